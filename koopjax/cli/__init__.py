@@ -1,0 +1,1 @@
+"""The ``koopjax`` command line (impure shell: argument parsing, files, progress)."""

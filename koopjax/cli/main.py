@@ -1,0 +1,66 @@
+"""Entry point of the ``koopjax`` command: one program, several sub-commands.
+
+Each sub-command lives in its own module ``koopjax.cli.<name>`` exposing
+``add_arguments(parser)`` and ``run(args) -> int``; modules are imported only when their
+sub-command runs, so ``koopjax --help`` stays fast and optional dependencies stay optional.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+from koopjax.errors import KoopjaxError
+
+# name -> (module, one-line help). Order is the order shown by --help.
+SUBCOMMANDS: dict[str, tuple[str, str]] = {
+    "reproduce": ("koopjax.cli.reproduce", "run the paper's experiments and write REPORT.md"),
+    "online": ("koopjax.cli.online", "online ACD-EDMD fit on a trajectory (demo)"),
+    "simulate": ("koopjax.cli.simulate", "run a data-collection protocol on the simulator"),
+    "evaluate": ("koopjax.cli.evaluate", "evaluate models on a logged dataset from a config"),
+    "grasp": ("koopjax.cli.grasp", "the grasping experiment (paper Table III)"),
+    "run": ("koopjax.cli.run", "run the controller on a plant at the sample rate"),
+    "import": ("koopjax.cli.import_data", "convert CSV/NPZ/MAT files into a dataset"),
+}
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="koopjax", description=__doc__.splitlines()[0])
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    for name, (module_name, help_text) in SUBCOMMANDS.items():
+        p = sub.add_parser(name, help=help_text, description=help_text)
+        p.set_defaults(_module=module_name)
+        try:
+            module = importlib.import_module(module_name)
+        except ModuleNotFoundError as err:
+            if err.name != module_name:
+                raise
+            p.set_defaults(_missing=True)
+            continue
+        module.add_arguments(p)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args, extra = parser.parse_known_args(argv)
+    if args.command is None:
+        parser.print_help()
+        return 2
+    if getattr(args, "_missing", False):
+        print(f"koopjax {args.command}: not available in this version", file=sys.stderr)
+        return 2
+    module = importlib.import_module(args._module)
+    if extra and not getattr(module, "ACCEPTS_OVERRIDES", False):
+        parser.error(f"unrecognized arguments: {' '.join(extra)}")
+    args.overrides = extra
+    try:
+        return int(module.run(args) or 0)
+    except KoopjaxError as err:
+        print(f"koopjax {args.command}: error: {err}", file=sys.stderr)
+        return 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())

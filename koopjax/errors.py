@@ -1,0 +1,36 @@
+"""Named exceptions raised on bad input, bad configuration and hardware faults.
+
+Every exception says *what* was wrong, *where* (argument, file, row, field) and, where
+possible, *what to do*. They all derive from :class:`KoopjaxError` so callers can catch the
+family at once.
+"""
+
+from __future__ import annotations
+
+
+class KoopjaxError(Exception):
+    """Base class of every error koopjax raises on purpose."""
+
+
+class ShapeError(KoopjaxError, ValueError):
+    """An array has the wrong rank, length or trailing dimension."""
+
+
+class DataError(KoopjaxError, ValueError):
+    """Data are unusable: non-finite where they cannot be masked, too short, inconsistent."""
+
+
+class DatasetFormatError(DataError):
+    """A logged dataset on disk does not follow the format (file, row and field named)."""
+
+
+class ConfigError(KoopjaxError, ValueError):
+    """A configuration key, value, method or dictionary name does not exist or is invalid."""
+
+
+class HardwareError(KoopjaxError, RuntimeError):
+    """A device misbehaved: timeout, malformed reply, wrong identity, lost connection."""
+
+
+class SafetyError(HardwareError):
+    """A safety condition tripped (watchdog, stale mocap, out-of-range command)."""

@@ -1,0 +1,1 @@
+"""Estimators: pure functions from snapshot windows to models."""
