@@ -1,0 +1,231 @@
+"""Discrete-time SINDy: agreement with pysindy / scikit-learn's Lasso, masks, jit/vmap, bad input.
+
+Agreement tolerance (float64, converged FISTA): coefficients within ``COEF_ATOL`` of the
+reference's, and identical support (FISTA's proximal iterate and coordinate descent both give
+exact zeros).
+"""
+
+from __future__ import annotations
+
+import warnings
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pysindy as ps
+import pytest
+from sklearn.linear_model import Lasso
+from sklearn.preprocessing import StandardScaler
+
+from conftest import gripper_like
+from koopjax.errors import ConfigError
+from koopjax.estimators.base import make_window
+from koopjax.models.library import LibrarySpec, sindy_library
+from koopjax.models.sindy import (fit_sindy, lasso_objective, sindy_estimator)
+
+COEF_ATOL = 1e-6
+
+
+def _nonlinear_data(M=200, n=3, m=2, seed=0):
+    rng = np.random.default_rng(seed)
+    X, U = rng.normal(size=(M, n)), rng.normal(size=(M, m))
+    A = 0.5 * rng.normal(size=(n, n))
+    Xn = X @ A + 0.3 * np.sin(X) - 0.2 * U[:, :1] ** 2 + 0.01 * rng.normal(size=(M, n))
+    return X, U, Xn
+
+
+def _pysindy_lasso(X, U, Xn, alpha, spec=LibrarySpec()):
+    lib = (ps.PolynomialLibrary(degree=2, include_interaction=False)
+           + ps.FourierLibrary(n_frequencies=spec.frequencies))
+    lasso = Lasso(alpha=alpha, fit_intercept=False, tol=1e-13, max_iter=500_000)
+    model = ps.DiscreteSINDy(optimizer=ps.optimizers.WrappedOptimizer(lasso, unbias=False),
+                             feature_library=lib)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        model.fit(X, t=1.0, x_next=Xn, u=U)
+    return model.coefficients().T  # (p, n)
+
+
+def _fit(X, U, Xn, weights=None, **kw):
+    est = sindy_estimator(**kw)
+    w = make_window(X, U, Xn, weights=weights)
+    return jax.jit(est.fit)(est.init(w), w), est
+
+
+def _assert_agree(ours, ref):
+    np.testing.assert_allclose(ours, ref, atol=COEF_ATOL, rtol=0)
+    np.testing.assert_array_equal(ours != 0, ref != 0)
+
+
+@pytest.mark.parametrize("case", ["gaussian", "gripper_finger"])
+def test_agrees_with_pysindy_discrete_lasso(x64, case):
+    if case == "gaussian":
+        X, U, Xn = _nonlinear_data()
+        alpha = 1e-2
+    else:  # one finger of the gripper-like data, in dm so that x² stays O(1)
+        Xa, Ua = gripper_like(300, seed=3)
+        X, U, Xn = Xa[:-1, :3] / 100, Ua[:, :1], Xa[1:, :3] / 100
+        alpha = 1e-3
+    ref = _pysindy_lasso(X, U, Xn, alpha)
+    params, _ = _fit(X, U, Xn, alpha=alpha, standardize="none", num_iters=10_000)
+    assert 0 < np.count_nonzero(ref) < ref.size  # a sparse, non-trivial support
+    _assert_agree(np.asarray(params.coefficients), ref)
+
+
+@pytest.mark.parametrize("mode", ["center", "scale"])
+def test_centred_modes_agree_with_sklearn_intercept(x64, mode):
+    X, U, Xn = _nonlinear_data(seed=1)
+    Theta = np.asarray(sindy_library(X, U))[:, 1:]
+    if mode == "scale":
+        scaler = StandardScaler().fit(Theta)
+        F, scale = scaler.transform(Theta), scaler.scale_
+    else:
+        F, scale = Theta, np.ones(Theta.shape[1])
+    lasso = Lasso(alpha=2e-2, tol=1e-13, max_iter=500_000).fit(F, Xn)
+    coef = lasso.coef_.T / scale[:, None]
+    # sklearn's intercept is in F's coordinates: standardised F has mean 0
+    shift = Theta.mean(0) @ coef if mode == "scale" else 0.0
+    ref = np.vstack([lasso.intercept_ - shift, coef])
+    params, _ = _fit(X, U, Xn, alpha=2e-2, standardize=mode, num_iters=3000)
+    ours = np.asarray(params.coefficients)
+    np.testing.assert_allclose(ours, ref, atol=COEF_ATOL, rtol=0)
+    np.testing.assert_array_equal(ours[1:] != 0, ref[1:] != 0)
+
+
+def test_weights_equal_sklearn_sample_weight_and_masking_equals_slice(x64):
+    X, U, Xn = _nonlinear_data(M=120, seed=2)
+    rng = np.random.default_rng(0)
+    w = rng.uniform(0.2, 2.0, size=120)
+    w[::7] = 0.0
+    params, _ = _fit(X, U, Xn, weights=w, alpha=1e-2, standardize="none", num_iters=5000)
+    Theta = np.asarray(sindy_library(X, U))
+    ref = Lasso(alpha=1e-2, fit_intercept=False, tol=1e-13, max_iter=500_000).fit(
+        Theta, Xn, sample_weight=w).coef_.T
+    _assert_agree(np.asarray(params.coefficients), ref)
+    # weight 0 with garbage (NaN) data == the explicit slice without those rows
+    Xbad = X.copy()
+    Xbad[::7] = np.nan
+    masked, _ = _fit(Xbad, U, Xn, weights=w, alpha=1e-2, standardize="scale", num_iters=500)
+    keep = w > 0
+    sliced, _ = _fit(X[keep], U[keep], Xn[keep], weights=w[keep], alpha=1e-2,
+                     standardize="scale", num_iters=500)
+    np.testing.assert_allclose(masked.coefficients, sliced.coefficients, atol=1e-10)
+
+
+def test_small_window_objective_close_to_converged_lasso(x64):
+    """With N_T = 10 < p = 45 the default iteration count nearly reaches the optimum."""
+    Xa, Ua = gripper_like(40, seed=5)
+    X, U, Xn = Xa[20:30], Ua[20:30], Xa[21:31]
+    Theta = np.asarray(sindy_library(X, U))
+    Xi = np.asarray(fit_sindy(jnp.asarray(Theta), jnp.asarray(Xn), jnp.ones(10), alpha=0.1,
+                              standardize="scale"))
+    sc = StandardScaler().fit(Theta[:, 1:])
+    keep = sc.scale_ > 1e-9
+    F = sc.transform(Theta[:, 1:])[:, keep]
+    ref = Lasso(alpha=0.1, tol=1e-14, max_iter=1_000_000).fit(F, Xn).coef_.T
+    wn = np.full(10, 0.1)
+    Yc = Xn - Xn.mean(0)
+    ours_s = (Xi[1:] * sc.scale_[:, None])[keep]
+    f_ours = float(lasso_objective(F, Yc, wn, ours_s, 0.1))
+    f_ref = float(lasso_objective(F, Yc, wn, ref, 0.1))
+    assert f_ref <= f_ours <= f_ref * (1 + 2e-2)
+
+
+def test_threshold_zeroes_small_coefficients(x64):
+    X, U, Xn = _nonlinear_data(seed=4)
+    loose, _ = _fit(X, U, Xn, alpha=1e-3, num_iters=2000)
+    tight, _ = _fit(X, U, Xn, alpha=1e-3, num_iters=2000, threshold=0.05)
+    assert np.count_nonzero(tight.coefficients[1:]) < np.count_nonzero(loose.coefficients[1:])
+    huge, est = _fit(X, U, Xn, alpha=1e-3, num_iters=200, threshold=1e9)
+    np.testing.assert_array_equal(np.asarray(huge.coefficients[1:]), 0.0)
+    # only the intercept is left: every prediction is the mean next state
+    np.testing.assert_allclose(est.predict(huge, X[0], U[0]), Xn.mean(0), atol=1e-12)
+
+
+def test_increment_target_and_prediction(x64):
+    X, U, Xn = _nonlinear_data(seed=5)
+    state, est_s = _fit(X, U, Xn, alpha=1e-3, target="state", num_iters=500)
+    inc, est_i = _fit(X, U, Xn, alpha=1e-3, target="increment", num_iters=500)
+    Theta = np.asarray(sindy_library(X, U))
+    np.testing.assert_allclose(jax.vmap(est_s.predict, (None, 0, 0))(state, X, U),
+                               Theta @ np.asarray(state.coefficients), atol=1e-12)
+    np.testing.assert_allclose(jax.vmap(est_i.predict, (None, 0, 0))(inc, X, U),
+                               X + Theta @ np.asarray(inc.coefficients), atol=1e-12)
+
+
+def test_jit_equals_nojit_and_vmap_equals_loop():
+    Xa, Ua = gripper_like(30, seed=6)
+    Xa, Ua = Xa.astype(np.float32), Ua.astype(np.float32)
+    est = sindy_estimator(alpha=1e-2, num_iters=150)
+    starts = np.arange(0, 20, 4)
+    windows = [make_window(Xa[s:s + 10], Ua[s:s + 10], Xa[s + 1:s + 11]) for s in starts]
+    p0 = est.init(windows[0])
+    fit = jax.jit(est.fit)
+    jitted = [fit(p0, w) for w in windows]
+    eager = est.fit(p0, windows[1])  # op-by-op dispatch; one window keeps the test fast
+    np.testing.assert_allclose(eager.coefficients, jitted[1].coefficients, rtol=2e-4,
+                               atol=2e-4)
+    stacked = jax.tree.map(lambda *a: jnp.stack(a), *windows)
+    batched = jax.jit(jax.vmap(est.fit, (None, 0)))(p0, stacked)
+    for k, b in enumerate(jitted):
+        np.testing.assert_allclose(batched.coefficients[k], b.coefficients, rtol=2e-4,
+                                   atol=2e-4)
+        x_next = est.predict(b, Xa[starts[k] + 10], Ua[starts[k] + 10])
+        assert x_next.dtype == jnp.float32 and x_next.shape == (9,)
+
+
+def test_one_trace_per_shape():
+    traces = []
+    est = sindy_estimator(num_iters=20)
+
+    @jax.jit
+    def step(params, window, x, u):
+        traces.append(1)
+        params = est.fit(params, window)
+        return params, est.predict(params, x, u)
+
+    Xa, Ua = gripper_like(30, seed=7)
+    Xa, Ua = Xa.astype(np.float32), Ua.astype(np.float32)
+    w = make_window(Xa[:5], Ua[:5], Xa[1:6])
+    params = est.init(w)
+    for s in range(6):
+        w = make_window(Xa[s:s + 5], Ua[s:s + 5], Xa[s + 1:s + 6])
+        params, x_next = step(params, w, Xa[s + 5], Ua[s + 5])
+    assert len(traces) == 1
+    assert params.coefficients.dtype == jnp.float32
+
+
+@pytest.mark.parametrize("standardize", ["none", "center", "scale"])
+def test_degenerate_windows_are_finite(standardize):
+    Xa, Ua = gripper_like(12, seed=8)
+    Xa, Ua = Xa.astype(np.float32), Ua.astype(np.float32)
+    est = sindy_estimator(standardize=standardize)
+    fit, predict = jax.jit(est.fit), jax.jit(est.predict)
+    const_u = np.full((10, 2), 0.27, np.float32)
+    cases = {
+        "constant inputs": make_window(Xa[:10], const_u, Xa[1:11]),
+        "one pair": make_window(Xa[:3], Ua[:3], Xa[1:4], weights=np.array([0, 0, 1.])),
+        "constant everything": make_window(np.tile(Xa[:1], (5, 1)), const_u[:5],
+                                           np.tile(Xa[:1], (5, 1))),
+    }
+    for name, w in cases.items():
+        params = fit(est.init(w), w)
+        x_next = predict(params, Xa[10], const_u[0])
+        assert np.all(np.isfinite(params.coefficients)), name
+        assert np.all(np.isfinite(x_next)), name
+    if standardize != "none":  # a constant input carries no information: zero coefficients
+        params = fit(est.init(cases["constant inputs"]), cases["constant inputs"])
+        from koopjax.models.library import sindy_feature_names
+        names = sindy_feature_names([f"x{i}" for i in range(9)], ["u1", "u2"])
+        rows = [i for i, nm in enumerate(names) if "u" in nm]
+        np.testing.assert_array_equal(np.asarray(params.coefficients)[rows], 0.0)
+    empty = make_window(Xa[:4], Ua[:4], Xa[1:5], weights=np.zeros(4))
+    params = fit(est.init(empty), empty)
+    np.testing.assert_array_equal(predict(params, Xa[4], Ua[4]), Xa[4])  # persistence
+
+
+def test_bad_options_raise():
+    with pytest.raises(ConfigError, match="standardize"):
+        sindy_estimator(standardize="zscore")
+    with pytest.raises(ConfigError, match="target"):
+        sindy_estimator(target="derivative")
