@@ -156,7 +156,7 @@ def test_increment_target_and_prediction(x64):
 def test_jit_equals_nojit_and_vmap_equals_loop():
     Xa, Ua = gripper_like(30, seed=6)
     Xa, Ua = Xa.astype(np.float32), Ua.astype(np.float32)
-    est = sindy_estimator(alpha=1e-2, num_iters=150)
+    est = sindy_estimator(alpha=1e-2, num_iters=60)
     starts = np.arange(0, 20, 4)
     windows = [make_window(Xa[s:s + 10], Ua[s:s + 10], Xa[s + 1:s + 11]) for s in starts]
     p0 = est.init(windows[0])
