@@ -1,0 +1,28 @@
+"""koopjax: online Koopman-operator modelling and MPC of soft multi-fingered grippers in JAX.
+
+The pipeline, one package per stage::
+
+    dictionaries -> estimators (EDMD, EDMDc) & models (SINDy, LSTM) -> online -> control
+                 -> plants (simulator) & hardware (rig shell) -> evaluation -> cli
+"""
+
+from koopjax.dictionaries import (Dictionary, acd_dictionary, gripper_dictionary,
+                                  identity_dictionary, polynomial_dictionary, rbf_dictionary)
+from koopjax.errors import (ConfigError, DataError, DatasetFormatError, HardwareError,
+                            KoopjaxError, SafetyError, ShapeError)
+from koopjax.estimators.base import Estimator, Window, make_window
+from koopjax.estimators.edmd import (EDMDModel, edmd_estimator, eigenfunctions, fit_edmd,
+                                     koopman_spectrum, predict, rollout)
+from koopjax.estimators.edmdc import EDMDcModel, edmdc_estimator, fit_edmdc
+from koopjax.online import online_predictions, recursive_online_predictions
+
+__version__ = "0.1.0"
+
+__all__ = [
+    "ConfigError", "DataError", "DatasetFormatError", "Dictionary", "EDMDModel", "EDMDcModel",
+    "Estimator", "HardwareError", "KoopjaxError", "SafetyError", "ShapeError", "Window",
+    "acd_dictionary", "edmd_estimator", "edmdc_estimator", "eigenfunctions", "fit_edmd",
+    "fit_edmdc", "gripper_dictionary", "identity_dictionary", "koopman_spectrum", "make_window",
+    "online_predictions", "polynomial_dictionary", "predict", "rbf_dictionary",
+    "recursive_online_predictions", "rollout",
+]

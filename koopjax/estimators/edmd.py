@@ -1,0 +1,313 @@
+"""EDMD with inputs in the dictionary — ACD-EDMD when the dictionary is an ACD (paper eq. 2–3).
+
+The snapshot pairs are lifted as ``Ψ_m = Ψ(x_m, u_m)`` and ``Ψ_{m+1} = Ψ(x_{m+1}, u_{m+1})``
+(the next sample with the next input), so ``K = G† A`` is square over the whole dictionary.
+States are read back through ``B``, the selection of the features holding the (normalised)
+raw states: ``x̂_{t+1} = Ψ(x_t, u_t) K B``. Because ``K B = G† A B = argmin ‖Ψ_X W - X̃_next‖``,
+the one-step readout ``W = K B`` is fitted directly when only predictions are needed (the
+online loop); :func:`fit_edmd` returns both and a test checks they agree.
+
+Everything is computed in the dictionary's normalised coordinates and mapped back to
+physical units on output.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from koopjax import _validation as V
+from koopjax.dictionaries.base import Dictionary
+from koopjax.errors import DataError, ShapeError
+from koopjax.estimators.base import Estimator, Window, make_window
+from koopjax.estimators.linalg import weighted_lstsq
+
+
+class EDMDModel(NamedTuple):
+    """A fitted EDMD model (a pytree; the dictionary's spec is static).
+
+    Attributes:
+      dictionary: the :class:`Dictionary` (with its normalisation) the model lives on.
+      readout: ``(N, n)`` one-step map from features to the normalised next state, ``K B``.
+      K: ``(N, N)`` Koopman matrix over the dictionary, or ``None`` when fitted without the
+        next inputs (online readout fits).
+      rank: ``()`` numerical rank of the data the model was fitted on.
+      count: ``()`` number of snapshot pairs used.
+    """
+
+    dictionary: Dictionary
+    readout: jax.Array
+    K: jax.Array | None
+    rank: jax.Array
+    count: jax.Array
+
+
+@dataclasses.dataclass(frozen=True)
+class EDMDOptions:
+    """Static hyper-parameters of an EDMD fit (hashable, so equal options share compilations).
+
+    Attributes:
+      rcond: relative eigenvalue tolerance of the pseudo-inverse (None: dtype default).
+      ridge: Tikhonov weight ``λ`` on ``‖W - W_0‖²``.
+      prior: ``"zero"`` (pull toward 0), ``"fixed"`` (toward the model given to the
+        estimator, e.g. fitted offline) or ``"previous"`` (toward the previous window's fit).
+      solver: see :func:`koopjax.estimators.linalg.weighted_lstsq`.
+    """
+
+    rcond: float | None = None
+    ridge: float = 0.0
+    prior: str = "zero"
+    solver: str = "auto"
+
+    def __post_init__(self):
+        if self.prior not in ("zero", "fixed", "previous"):
+            raise ValueError(f"prior must be 'zero', 'fixed' or 'previous'; got {self.prior!r}")
+        if self.ridge < 0:
+            raise ValueError(f"ridge must be >= 0; got {self.ridge}")
+        if self.solver == "cholesky" and self.ridge <= 0:
+            raise ValueError("solver='cholesky' needs ridge > 0 (use 'dual' or 'primal' for ridge = 0)")
+
+
+def _lift_pairs(dictionary: Dictionary, X, U):
+    if dictionary.input_dim:
+        return jax.vmap(dictionary.lift)(X, U)
+    return jax.vmap(lambda x: dictionary.lift(x))(X)
+
+
+def fit_window(dictionary: Dictionary, window: Window, options: EDMDOptions = EDMDOptions(),
+               prior_readout=None, *, with_koopman: bool = False) -> EDMDModel:
+    """Fits EDMD on a masked window (pure, jittable; ``options`` is static).
+
+    Args:
+      dictionary: the dictionary (a pytree; its arrays may be traced, e.g. under ``vmap``).
+      window: a :class:`Window` of ``capacity`` pairs.
+      options: :class:`EDMDOptions`.
+      prior_readout: ``(N, n)`` readout the ridge pulls toward (``None``: zeros).
+      with_koopman: also fit the square ``K (N, N)`` from the next inputs.
+
+    Returns:
+      :class:`EDMDModel` in the dictionary's normalised coordinates.
+    """
+    Psi_x = _lift_pairs(dictionary, window.X, window.U)
+    Y = dictionary.normalize_state(window.X_next)
+    kw = dict(rcond=options.rcond, ridge=options.ridge, solver=options.solver)
+    res = weighted_lstsq(Psi_x, Y, window.weights, prior=prior_readout, **kw)
+    K = None
+    if with_koopman:
+        Psi_y = _lift_pairs(dictionary, window.X_next, window.U_next)
+        K = weighted_lstsq(Psi_x, Psi_y, window.weights, **kw).W
+    return EDMDModel(dictionary, res.W, K, res.rank, res.count)
+
+
+def predict(model, x, u):
+    """One-step prediction ``x̂_{t+1} = Ψ(x_t, u_t) K B`` in physical units.
+
+    Works for :class:`EDMDModel` and :class:`koopjax.estimators.edmdc.EDMDcModel`.
+
+    Args:
+      model: a fitted model.
+      x: ``(n,)`` state.
+      u: ``(m,)`` input.
+
+    Returns:
+      ``(n,)`` predicted next state. Pure; jit/vmap/grad-compatible.
+    """
+    if hasattr(model, "predict_one"):
+        return model.predict_one(x, u)
+    d = model.dictionary
+    z = d.lift(x, u) if d.input_dim else d.lift(x)
+    return d.denormalize_state(z @ model.readout.astype(z.dtype))
+
+
+def rollout(model, x0, U):
+    """Multi-step prediction, re-lifting the predicted state at every step.
+
+    Args:
+      model: a fitted :class:`EDMDModel` (or any model with ``predict``).
+      x0: ``(n,)`` initial state.
+      U: ``(T, m)`` inputs.
+
+    Returns:
+      ``(T + 1, n)`` predicted states, ``X[0] = x0``. Pure (``lax.scan``).
+    """
+    if hasattr(model, "rollout"):
+        return model.rollout(x0, U)
+
+    def _step(x, u):
+        x_next = predict(model, x, u)
+        return x_next, x_next
+
+    x0 = jnp.asarray(x0)
+    _, X = jax.lax.scan(_step, x0, jnp.asarray(U, x0.dtype))
+    return jnp.concatenate([x0[None], X], axis=0)
+
+
+def check_pairs(dictionary: Dictionary, X, U, X_next, U_next=None, where: str = "fit") -> None:
+    """Host-side shape checks for snapshot pairs (raises :class:`ShapeError`)."""
+    n, m = dictionary.state_dim, dictionary.input_dim
+    rows, _ = V.check_matrix("X", X, cols=n, where=where)
+    V.check_matrix("X_next", X_next, cols=n, rows=rows, where=where)
+    if U is not None or m:
+        if U is None:
+            raise ShapeError(f"{where}: the dictionary uses {m} inputs; pass U of shape ({rows}, {m})")
+        V.check_matrix("U", U, rows=rows, where=where)
+        if m and np.shape(U)[1] != m:
+            raise ShapeError(f"U in {where} must have {m} columns (the dictionary's input_dim); "
+                             f"got shape {np.shape(U)}")
+    if U_next is not None:
+        V.check_matrix("U_next", U_next, rows=rows, cols=np.shape(U)[1], where=where)
+    if rows < 1:
+        raise ShapeError(f"{where}: need at least one snapshot pair; got 0")
+
+
+def fit_edmd(dictionary: Dictionary, X, U, X_next, U_next=None, *, weights=None, rcond=None,
+             ridge: float = 0.0, prior: EDMDModel | None = None, solver: str = "auto") -> EDMDModel:
+    """Fits (ACD-)EDMD on snapshot pairs, paper eq. 2.
+
+    Args:
+      dictionary: a dictionary with ``input_dim == U.shape[1]``.
+      X: ``(M, n)`` states ``x_m``; U: ``(M, m)`` inputs ``u_m``.
+      X_next: ``(M, n)`` successors ``x_{m+1}``.
+      U_next: ``(M, m)`` next inputs ``u_{m+1}``; given, the square ``K (N, N)`` is fitted too.
+      weights: ``(M,)`` optional pair weights.
+      rcond, ridge, solver: see :class:`EDMDOptions`.
+      prior: a model whose readout (and ``K``) the ridge pulls toward, e.g. fitted offline.
+
+    Returns:
+      :class:`EDMDModel`. Pairs with a non-finite entry are masked out (``model.count``).
+
+    Raises:
+      ShapeError: inconsistent shapes. DataError: no finite pair left.
+    """
+    check_pairs(dictionary, X, U, X_next, U_next)
+    window = make_window(X, U, X_next, U_next, weights)
+    if int(window.count()) == 0:
+        raise DataError("fit_edmd: every snapshot pair has a non-finite entry or zero weight")
+    options = EDMDOptions(rcond=rcond, ridge=float(ridge), solver=solver,
+                          prior="fixed" if prior is not None else "zero")
+    prior_readout = None if prior is None else prior.readout
+    model = _fit_jit(dictionary, window, options, prior_readout, U_next is not None)
+    if prior is not None and prior.K is not None and model.K is not None:
+        Psi_x = _lift_pairs(dictionary, window.X, window.U)
+        Psi_y = _lift_pairs(dictionary, window.X_next, window.U_next)
+        K = weighted_lstsq(Psi_x, Psi_y, window.weights, prior=prior.K, rcond=rcond,
+                           ridge=float(ridge), solver=solver).W
+        model = model._replace(K=K)
+    return model
+
+
+_fit_jit = jax.jit(lambda d, w, o, p, k: fit_window(d, w, o, p, with_koopman=k),
+                   static_argnums=(2, 4))
+
+
+class KoopmanSpectrum(NamedTuple):
+    """Koopman eigen-decomposition of a fitted ``K`` (paper eq. 3).
+
+    Attributes:
+      eigenvalues: ``(N,)`` complex ``λ_n``.
+      eigenvectors: ``(N, N)`` complex right eigenvectors ``η_n`` (columns), ``K η = λ η``.
+      left_eigenvectors: ``(N, N)`` complex ``w_n`` (columns) scaled so ``w_nᵀ η_n = 1``.
+      modes: ``(N, n)`` complex Koopman modes ``v_n = (w_nᵀ B)ᵀ`` in physical units (rows).
+    """
+
+    eigenvalues: np.ndarray
+    eigenvectors: np.ndarray
+    left_eigenvectors: np.ndarray
+    modes: np.ndarray
+
+
+def koopman_spectrum(model: EDMDModel) -> KoopmanSpectrum:
+    """Eigenvalues, eigenvectors, eigenfunctions' coefficients and modes of ``K``.
+
+    With ``φ_n(x, u) = Ψ(x, u) η_n`` the eigenfunctions, the one-step prediction is
+    ``x̂_{t+1} = shift + scale ⊙ Σ_n λ_n φ_n(x_t, u_t) v_n`` (``scale``/``shift`` undo the
+    normalisation, applied inside ``modes``; the shift is added separately).
+
+    Not jittable: NumPy eigen-decomposition on the host (float64).
+
+    Raises:
+      DataError: the model has no square ``K`` (fit with ``U_next``) or no state selection.
+    """
+    if model.K is None:
+        raise DataError("koopman_spectrum: the model has no square K; fit it with U_next")
+    idx = model.dictionary.state_features
+    if idx is None:
+        raise DataError("koopman_spectrum: the dictionary does not contain the raw states, "
+                        "so B (state selection) is undefined; use include_state=True")
+    K = np.asarray(model.K, np.float64)
+    lam, eta = np.linalg.eig(K)
+    w_t = np.linalg.inv(eta)  # rows are w_nᵀ with w_nᵀ η_n = 1
+    n = model.dictionary.state_dim
+    scale = np.asarray(model.dictionary.params["scale"], np.float64)[:n]
+    modes = w_t[:, list(idx)] * scale[None, :]
+    return KoopmanSpectrum(lam, eta, w_t.T, modes)
+
+
+def eigenfunctions(model: EDMDModel, spectrum: KoopmanSpectrum, X, U=None):
+    """Evaluates ``φ_n(x_m, u_m) = Ψ(x_m, u_m) η_n``: ``X (M, n)`` -> ``(M, N)`` complex."""
+    Psi = np.asarray(_lift_pairs(model.dictionary, jnp.asarray(X), None if U is None else jnp.asarray(U)))
+    return Psi @ spectrum.eigenvectors
+
+
+class EDMDParams(NamedTuple):
+    """Estimator parameters of EDMD: the model plus the fixed prior readout (if any)."""
+
+    model: EDMDModel
+    prior: jax.Array
+
+
+def edmd_estimator(dictionary: Dictionary, *, rcond=None, ridge: float = 0.0, prior=None,
+                   solver: str = "auto") -> Estimator:
+    """ACD-EDMD as an :class:`Estimator` (the online loop and the MPC use this).
+
+    Args:
+      dictionary: the dictionary; its arrays travel in the parameters, so one compiled
+        ``fit`` serves every dictionary of the same spec.
+      rcond, ridge, solver: see :class:`EDMDOptions`.
+      prior: ``None`` (ridge toward zero), ``"previous"`` (toward the previous window's
+        readout — keeps ``N_T = 3`` well posed on noisy data) or an :class:`EDMDModel`
+        (toward a fixed model, e.g. fitted offline; its dictionary must match).
+
+    Returns:
+      ``Estimator(init, fit, predict)`` whose params are :class:`EDMDParams`.
+    """
+    if isinstance(prior, str):
+        if prior != "previous":
+            raise ValueError(f"prior must be None, 'previous' or an EDMDModel; got {prior!r}")
+        mode = "previous"
+    else:
+        mode = "zero" if prior is None else "fixed"
+    options = EDMDOptions(rcond=rcond, ridge=float(ridge), prior=mode, solver=solver)
+    n, N = dictionary.state_dim, dictionary.dim
+    fixed = None if mode != "fixed" else jnp.asarray(prior.readout)
+
+    def init(window: Window) -> EDMDParams:
+        dtype = window.X.dtype
+        zero = jnp.zeros((N, n), dtype)
+        model = EDMDModel(jax.tree_util.tree_map(lambda a: jnp.asarray(a, dtype), dictionary),
+                          zero, None, jnp.zeros((), jnp.int32), jnp.zeros((), jnp.int32))
+        return EDMDParams(model, zero if fixed is None else fixed.astype(dtype))
+
+    return Estimator(init, _EDMDFit(options), _edmd_predict)
+
+
+@dataclasses.dataclass(frozen=True)
+class _EDMDFit:
+    """``fit(params, window)`` of :func:`edmd_estimator`; hashable by its options."""
+
+    options: EDMDOptions
+
+    def __call__(self, params: EDMDParams, window: Window) -> EDMDParams:
+        mode = self.options.prior
+        prior = None if mode == "zero" else (params.model.readout if mode == "previous" else params.prior)
+        model = fit_window(params.model.dictionary, window, self.options, prior)
+        model = model._replace(rank=model.rank.astype(jnp.int32), count=model.count.astype(jnp.int32))
+        return params._replace(model=model)
+
+
+def _edmd_predict(params: EDMDParams, x, u):
+    return predict(params.model, x, u)
