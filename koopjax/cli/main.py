@@ -1,8 +1,9 @@
 """Entry point of the ``koopjax`` command: one program, several sub-commands.
 
 Each sub-command lives in its own module ``koopjax.cli.<name>`` exposing
-``add_arguments(parser)`` and ``run(args) -> int``; modules are imported only when their
-sub-command runs, so ``koopjax --help`` stays fast and optional dependencies stay optional.
+``add_arguments(parser)`` and ``run(args) -> int``. Sub-command modules import only
+``argparse`` at module level and keep heavy imports (JAX, MuJoCo, matplotlib) inside
+``run``, so ``koopjax --help`` stays fast and optional dependencies stay optional.
 """
 
 from __future__ import annotations

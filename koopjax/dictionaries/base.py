@@ -239,13 +239,22 @@ class Dictionary:
         """Feature indices holding the (normalised) raw states — the columns ``B`` selects."""
         return self.spec.state_features
 
-    def normalize_state(self, x):
+    def _state_affine(self, x):
         n = self.state_dim
-        return (x - self.params["shift"][:n]) / self.params["scale"][:n]
+        lead = (1,) * (jnp.ndim(x) - 1)
+        shift = self.params["shift"][:n].reshape(lead + (n,)).astype(jnp.result_type(x))
+        scale = self.params["scale"][:n].reshape(lead + (n,)).astype(jnp.result_type(x))
+        return shift, scale
+
+    def normalize_state(self, x):
+        """``(x - shift) / scale`` on ``(..., n)`` states."""
+        shift, scale = self._state_affine(x)
+        return (x - shift) / scale
 
     def denormalize_state(self, x_tilde):
-        n = self.state_dim
-        return x_tilde * self.params["scale"][:n] + self.params["shift"][:n]
+        """Inverse of :meth:`normalize_state`."""
+        shift, scale = self._state_affine(x_tilde)
+        return x_tilde * scale + shift
 
     def lift(self, x, u=None):
         """Evaluates the dictionary at one sample.

@@ -59,7 +59,7 @@ def _pinv_psd(S, rcond):
     tol = rcond * jnp.max(lam)
     keep = (lam > tol) & (lam > 0)
     inv = jnp.where(keep, 1.0 / jnp.where(keep, lam, 1.0), 0.0)
-    return (V * inv) @ V.T, jnp.sum(keep)
+    return (V * inv[None, :]) @ V.T, jnp.sum(keep)
 
 
 def weighted_lstsq(Psi, Y, weights, *, rcond=None, ridge=0.0, prior=None,

@@ -1,0 +1,169 @@
+"""EDMD / EDMDc against float64 NumPy references and exact recovery of linear systems."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import koopjax as kj
+from koopjax.errors import DataError, ShapeError
+from koopjax.estimators.linalg import weighted_lstsq
+from koopjax.estimators.numpy_reference import edmd_pinv
+
+RTOL = 1e-9  # float64 agreement of two exact minimum-norm routes
+
+
+def _linear_data(rng, M=60, n=3, m=2):
+    A = rng.normal(size=(n, n)) * 0.3
+    B = rng.normal(size=(n, m))
+    X = rng.normal(size=(M, n))
+    U = rng.normal(size=(M, m))
+    return A, B, X, U, X @ A.T + U @ B.T
+
+
+@pytest.mark.parametrize("M", [5, 10, 60])
+@pytest.mark.parametrize("solver", ["primal", "dual", "auto"])
+def test_fit_matches_numpy_pinv_of_G_times_A(x64, rng, M, solver):
+    d = kj.gripper_dictionary().with_bounds((-100, 100), (0.2, 0.35))
+    X = rng.normal(size=(M, 9)) * 40
+    U = rng.uniform(0.2, 0.35, (M, 2))
+    Xn = X + rng.normal(size=(M, 9))
+    Un = rng.uniform(0.2, 0.35, (M, 2))
+    model = kj.fit_edmd(d, X, U, Xn, Un, rcond=1e-12, solver=solver)
+    Psi = np.asarray(d.lift_batch(X, U))
+    Psi_y = np.asarray(d.lift_batch(Xn, Un))
+    K_ref = edmd_pinv(Psi, Psi_y, rcond=1e-12)
+    np.testing.assert_allclose(model.K, K_ref, rtol=1e-7, atol=1e-8)
+    assert int(model.rank) == np.linalg.matrix_rank(Psi)
+    # K B (state columns of K) is the one-step readout.
+    np.testing.assert_allclose(model.K[:, :9], model.readout, rtol=RTOL, atol=1e-10)
+
+
+def test_dual_and_primal_agree_with_ridge_and_prior(x64, rng):
+    Psi = rng.normal(size=(6, 20))
+    Y = rng.normal(size=(6, 4))
+    W0 = rng.normal(size=(20, 4))
+    w = np.array([1, 1, 0, 1, 1, 1.0])
+    sols = [weighted_lstsq(jnp.asarray(Psi), jnp.asarray(Y), jnp.asarray(w), ridge=0.3, prior=W0, solver=s).W
+            for s in ("primal", "dual", "cholesky")]
+    keep = w > 0
+    G = Psi[keep].T @ Psi[keep] / keep.sum() + 0.3 * np.eye(20)
+    A = Psi[keep].T @ Y[keep] / keep.sum()
+    ref = W0 + np.linalg.solve(G, A - Psi[keep].T @ Psi[keep] @ W0 / keep.sum())
+    for s in sols:
+        np.testing.assert_allclose(s, ref, rtol=1e-9, atol=1e-10)
+
+
+def test_exact_recovery_of_linear_system_with_inputs(x64, rng):
+    A, B, X, U, Xn = _linear_data(rng)
+    d = kj.identity_dictionary(3, 2)
+    model = kj.fit_edmd(d, X, U, Xn)
+    np.testing.assert_allclose(model.readout, np.vstack([A.T, B.T]), atol=1e-12)
+    c = kj.fit_edmdc(kj.identity_dictionary(3), X, U, Xn)
+    np.testing.assert_allclose(c.A, A, atol=1e-12)
+    np.testing.assert_allclose(c.B, B, atol=1e-12)
+    np.testing.assert_allclose(c.C, np.eye(3), atol=1e-12)
+    x, Useq = X[0], U[:7]
+    ref = [x]
+    for u in Useq:
+        ref.append(A @ ref[-1] + B @ u)
+    np.testing.assert_allclose(kj.rollout(model, x, Useq), np.stack(ref), atol=1e-10)
+    np.testing.assert_allclose(kj.rollout(c, x, Useq), np.stack(ref), atol=1e-10)
+
+
+def test_edmdc_with_rbf_lifting_fits_lifted_linear_model(x64, rng):
+    centers = rng.uniform(-1, 1, (8, 2))
+    d = kj.rbf_dictionary(centers)
+    X = rng.uniform(-1, 1, (100, 2))
+    U = rng.uniform(-1, 1, (100, 1))
+    Xn = np.stack([0.9 * X[:, 0] + 0.1 * X[:, 1] ** 2, 0.8 * X[:, 1] + 0.2 * U[:, 0]], axis=1)
+    model = kj.fit_edmdc(d, X, U, Xn)
+    Z = np.asarray(d.lift_batch(X))
+    Zn = np.asarray(d.lift_batch(Xn))
+    R = np.hstack([Z, U])
+    AB = np.linalg.lstsq(R, Zn, rcond=None)[0].T
+    np.testing.assert_allclose(np.hstack([model.A, model.B]), AB, rtol=1e-6, atol=1e-7)
+    pred = jax.vmap(lambda x, u: kj.predict(model, x, u))(X, U)
+    assert np.mean((np.asarray(pred) - Xn) ** 2) < 0.1 * np.mean((X - Xn) ** 2)
+
+
+@pytest.mark.parametrize("case", ["constant_pwm", "repeated_samples"])
+def test_rank_deficient_windows_give_finite_minimum_norm_model(x64, rng, case):
+    d = kj.gripper_dictionary().with_bounds((-100, 100), (0.2, 0.35))
+    X = rng.normal(size=(5, 9)) * 40
+    U = np.full((5, 2), 0.27)
+    if case == "repeated_samples":
+        X[:] = X[0]
+    Xn = X + 1.0
+    model = kj.fit_edmd(d, X, U, Xn, rcond=1e-12)
+    assert np.all(np.isfinite(model.readout))
+    Psi = np.asarray(d.lift_batch(X, U))
+    ref = np.linalg.pinv(Psi, rcond=1e-6) @ np.asarray(d.normalize_state(Xn))
+    np.testing.assert_allclose(model.readout, ref, rtol=1e-6, atol=1e-9)
+    assert int(model.rank) == np.linalg.matrix_rank(Psi) < 5 or case == "constant_pwm"
+
+
+def test_tikhonov_prior_pulls_toward_given_model(x64, rng):
+    d = kj.identity_dictionary(3, 2)
+    A, B, X, U, Xn = _linear_data(rng, M=4)
+    prior = kj.fit_edmd(d, *_linear_data(np.random.default_rng(1), M=50)[2:4],
+                        _linear_data(np.random.default_rng(1), M=50)[4])
+    strong = kj.fit_edmd(d, X, U, Xn, ridge=1e6, prior=prior)
+    np.testing.assert_allclose(strong.readout, prior.readout, atol=1e-4)
+    weak = kj.fit_edmd(d, X, U, Xn, ridge=1e-12, prior=prior)
+    free = kj.fit_edmd(d, X, U, Xn)
+    # Under-determined (4 pairs, 5 features): the prior picks the solution closest to it.
+    np.testing.assert_allclose(np.asarray(d.lift_batch(X, U)) @ weak.readout, Xn, atol=1e-6)
+    assert np.linalg.norm(weak.readout - prior.readout) <= np.linalg.norm(free.readout - prior.readout) + 1e-9
+
+
+def test_koopman_spectrum_reconstructs_one_step_prediction(x64, rng):
+    d = kj.polynomial_dictionary(2, 2, input_dim=1)
+    X = rng.uniform(-1, 1, (80, 2))
+    U = rng.uniform(-1, 1, (80, 1))
+    Xn = np.stack([0.9 * X[:, 0], 0.5 * X[:, 1] + 0.3 * X[:, 0] ** 2 + 0.2 * U[:, 0]], axis=1)
+    model = kj.fit_edmd(d, X, U, Xn, U_next=U)
+    spec = kj.koopman_spectrum(model)
+    K = np.asarray(model.K)
+    np.testing.assert_allclose(K @ spec.eigenvectors, spec.eigenvectors * spec.eigenvalues, atol=1e-8)
+    phi = kj.eigenfunctions(model, spec, X[:5], U[:5])
+    recon = np.real((phi * spec.eigenvalues) @ spec.modes)
+    direct = np.asarray(jax.vmap(lambda x, u: kj.predict(model, x, u))(X[:5], U[:5]))
+    np.testing.assert_allclose(recon, direct, atol=1e-6)
+
+
+def test_float32_after_normalisation_is_close_to_float64(rng):
+    d = kj.gripper_dictionary().with_bounds((-100, 100), (0.2, 0.35))
+    X = rng.normal(size=(10, 9)) * 40
+    U = rng.uniform(0.2, 0.35, (10, 2))
+    Xn = X * 0.95 + 1.0
+    m32 = kj.fit_edmd(d, X.astype(np.float32), U.astype(np.float32), Xn.astype(np.float32), rcond=1e-5)
+    p32 = kj.predict(m32, jnp.asarray(X[3], jnp.float32), jnp.asarray(U[3], jnp.float32))
+    Psi = np.stack([np.asarray(d.lift(x, u), np.float64) for x, u in zip(X, U)])
+    W = np.linalg.pinv(Psi, rcond=1e-10) @ ((Xn - 0.0) / 100.0)
+    p64 = Psi[3] @ W * 100.0
+    np.testing.assert_allclose(p32, p64, rtol=0, atol=1e-2)  # millimetres
+
+
+def test_bad_input_raises_named_errors(rng):
+    d = kj.gripper_dictionary()
+    X, U = rng.normal(size=(5, 9)), rng.normal(size=(5, 2))
+    with pytest.raises(ShapeError, match="X_next"):
+        kj.fit_edmd(d, X, U, X[:4])
+    with pytest.raises(ShapeError, match="U"):
+        kj.fit_edmd(d, X, U[:, :1], X)
+    with pytest.raises(DataError, match="non-finite"):
+        kj.fit_edmd(d, X, U, np.full_like(X, np.nan))
+    with pytest.raises(ShapeError, match="state only"):
+        kj.fit_edmdc(d, X, U, X)
+    with pytest.raises(DataError, match="square K"):
+        kj.koopman_spectrum(kj.fit_edmd(d, X, U, X))
+
+
+def test_nan_pairs_are_masked_in_fit(x64, rng):
+    A, B, X, U, Xn = _linear_data(rng, M=20)
+    Xn_bad = Xn.copy()
+    Xn_bad[[3, 7]] = np.nan
+    model = kj.fit_edmd(kj.identity_dictionary(3, 2), X, U, Xn_bad)
+    assert int(model.count) == 18
+    np.testing.assert_allclose(model.readout, np.vstack([A.T, B.T]), atol=1e-12)
