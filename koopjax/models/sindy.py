@@ -106,21 +106,24 @@ def lasso_fista(Theta: Array, Y: Array, wn: Array, alpha, *, num_iters: int = 30
     n = Y.shape[1]
     dtype = Theta.dtype
     sw = jnp.sqrt(wn)[:, None]
-    A = sw * Theta                     # (C, p): the weighted design, G = AᵀA
-    G = A.T @ A                        # (p, p)
-    B = A.T @ (sw * Y)                 # (p, n)
+    A = sw * Theta                     # (C, p): the weighted design, Gram matrix AᵀA
+    sY = sw * Y
     # λ_max(AᵀA) = λ_max(AAᵀ): take the cheaper side (window capacity is often < p).
-    small = A @ A.T if C < p else G
-    L = jnp.linalg.eigvalsh(small)[-1]
+    L = jnp.linalg.eigvalsh(A @ A.T if C < p else A.T @ A)[-1]
     L = jnp.maximum(L, jnp.finfo(dtype).tiny ** 0.5)
     step = 1.0 / L
+    if 2 * C < p:   # short windows: Aᵀ(AV - Y) costs 2Cpn, fewer flops than the Gram form
+        grad = lambda V: A.T @ (A @ V - sY)
+    else:           # long windows: precompute G = AᵀA (p²n per iteration)
+        G, B = A.T @ A, A.T @ sY
+        grad = lambda V: G @ V - B
     pen = jnp.ones((p,), dtype) if penalized is None else penalized.astype(dtype)
     tau = (alpha * step) * pen[:, None]
     Xi0 = jnp.zeros((p, n), dtype) if init is None else init.astype(dtype)
 
     def _step(carry, _):
         Xi, V, t = carry
-        Xi_new = soft_threshold(V - step * (G @ V - B), tau)
+        Xi_new = soft_threshold(V - step * grad(V), tau)
         # gradient-based restart (O'Donoghue & Candès): drop momentum when it points uphill
         restart = jnp.sum((V - Xi_new) * (Xi_new - Xi)) > 0
         t = jnp.where(restart, 1.0, t)

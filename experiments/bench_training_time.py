@@ -1,0 +1,306 @@
+"""Benchmark (paper Table II analogue): training time per time step, ACD-EDMD vs SINDy vs LSTM.
+
+For N_T = 3, 5, 10, on one synthetic gripper-like trajectory (9 tip coordinates in mm, 2 duty
+cycles in [0.2, 0.35]), measured side by side in the same run:
+
+* **per step**: one jitted ``fit + predict`` call on one window, called from Python and
+  waited for (``block_until_ready``); median over the trajectory's windows;
+* **vmapped**: the same call ``vmap``-ed over all windows of the trajectory, time per window;
+* **pysindy**: ``pysindy.DiscreteSINDy`` with the same library and scikit-learn's ``Lasso``
+  (same ``alpha``, ``standardize="none"`` equivalent) refit per window, both as pysindy wraps
+  it (``WrappedOptimizer``, one Lasso per state) and with the multi-target ``Lasso`` directly;
+* one-step online MSE (mm²) of each method through ``koopjax.online_predictions``;
+* the paper's Table II figures beside ours, read from ``../shared/paper_reference.json``.
+  Theirs were measured with MATLAB R2020a on the authors' machine; ours on whatever runs this.
+
+Then two side studies: the LSTM's warm start (accuracy and time, cold vs warm at two
+iteration counts) and the SINDy FISTA's optimality gap at the default iteration count.
+
+Usage::
+
+    PYTHONPATH=. python experiments/bench_training_time.py [--steps 120] [--pysindy-windows 20]
+
+Not a test: wall-clock numbers depend on the machine and its load.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import time
+import warnings
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from koopjax.estimators.base import make_window
+from koopjax.models import library_size, lstm_estimator, persistence_estimator, sindy_estimator
+from koopjax.models.library import sindy_library
+from koopjax.models.sindy import fit_sindy, lasso_objective
+from koopjax.online import online_predictions
+from koopjax.online.windows import pair_arrays, sliding_window
+
+N_TS = (3, 5, 10)
+SINDY_ALPHA = 1e-2
+
+
+def gripper_like(T: int, seed: int = 0, noise_mm: float = 0.05):
+    """Synthetic trajectories: ``X (T+1, 9)`` tip positions (mm), ``U (T, 2)`` duty cycles.
+
+    Bend angles follow a first-order lag toward an angle set by each finger's board (board 1:
+    fingers 1 and 3, board 2: finger 2); tips move on circles in bending planes 120° apart.
+    Inputs are piecewise constant in [0.2, 0.35] for 2 to 5 steps.
+    """
+    rng = np.random.default_rng(seed)
+    U = np.empty((T, 2))
+    t = 0
+    while t < T:
+        hold = int(rng.integers(2, 6))
+        U[t:t + hold] = rng.uniform(0.2, 0.35, size=2)
+        t += hold
+    theta = np.zeros((T + 1, 3))
+    board = np.array([0, 1, 0])
+    for k in range(T):
+        theta[k + 1] = 0.75 * theta[k] + 0.25 * 1.2 * (U[k, board] - 0.2) / 0.15
+    phi = np.deg2rad([90.0, 210.0, 330.0])
+    r = 30.0 - 80.0 * np.sin(theta)
+    X = np.stack([r * np.cos(phi), r * np.sin(phi), -80.0 * np.cos(theta)], axis=-1)
+    return X.reshape(T + 1, 9) + noise_mm * rng.standard_normal((T + 1, 9)), U
+
+
+def paper_table():
+    """Paper Table II from ``../shared/paper_reference.json`` (None if not found)."""
+    root = Path(__file__).resolve().parents[1]
+    for path in (root / ".." / "shared" / "paper_reference.json",
+                 Path("/work/shared/paper_reference.json")):
+        if path.exists():
+            return json.loads(path.read_text())["table_II_training_time_per_step_s"]
+    return None
+
+
+def windows_of(X, U, n_t):
+    """All full windows of the trajectory (capacity ``n_t``) and the ``(x_t, u_t)`` after each."""
+    pairs = pair_arrays(jnp.asarray(X), jnp.asarray(U), n_t)
+    ts = np.arange(n_t, U.shape[0])
+    W = jax.vmap(lambda t: sliding_window(pairs, t, n_t, n_t))(jnp.asarray(ts))
+    return W, jnp.asarray(X[ts]), jnp.asarray(U[ts]), ts
+
+
+def time_estimator(est, W, x, u, max_calls=60):
+    """Median per-call time of jitted fit+predict from Python, and vmapped time per window."""
+    p0 = est.init(jax.tree.map(lambda a: a[0], W))
+
+    @jax.jit
+    def step(params, window, x_t, u_t):
+        params = est.fit(params, window)
+        return params, est.predict(params, x_t, u_t)
+
+    k = min(max_calls, x.shape[0])
+    singles = [jax.tree.map(lambda a, i=i: a[i], W) for i in range(k)]
+    jax.block_until_ready(step(p0, singles[0], x[0], u[0]))
+    times = []
+    for i in range(k):
+        t0 = time.perf_counter()
+        jax.block_until_ready(step(p0, singles[i], x[i], u[i]))
+        times.append(time.perf_counter() - t0)
+    batched = jax.jit(jax.vmap(step, (None, 0, 0, 0)))
+    jax.block_until_ready(batched(p0, W, x, u))
+    best = np.inf
+    for _ in range(3):
+        t0 = time.perf_counter()
+        jax.block_until_ready(batched(p0, W, x, u))
+        best = min(best, time.perf_counter() - t0)
+    return float(np.median(times)), best / x.shape[0]
+
+
+def time_pysindy(X, U, n_t, ts, wrapped: bool, alpha=SINDY_ALPHA):
+    """Median per-window time of pysindy ``DiscreteSINDy`` + Lasso fit and one prediction."""
+    import pysindy as ps
+    from sklearn.linear_model import Lasso
+
+    times = []
+    for t in ts:
+        lib = ps.PolynomialLibrary(degree=2, include_interaction=False) + ps.FourierLibrary()
+        lasso = Lasso(alpha=alpha, fit_intercept=False)
+        opt = ps.optimizers.WrappedOptimizer(lasso, unbias=False) if wrapped else lasso
+        t0 = time.perf_counter()
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            model = ps.DiscreteSINDy(optimizer=opt, feature_library=lib)
+            model.fit(X[t - n_t:t], t=1.0, x_next=X[t - n_t + 1:t + 1], u=U[t - n_t:t])
+            model.predict(X[t:t + 1], u=U[t:t + 1])
+        times.append(time.perf_counter() - t0)
+    return float(np.median(times))
+
+
+def online_mse(est, X, U, n_t):
+    P = np.asarray(online_predictions(est, X, U, n_t))
+    err = (P[1:] - X[1:]) ** 2
+    return float(np.nanmean(err))
+
+
+def edmd_or_none():
+    """The ACD-EDMD estimator with the paper's 29-term gripper dictionary, if the core has it."""
+    try:
+        from koopjax.dictionaries import gripper_dictionary
+        from koopjax.estimators.edmd import edmd_estimator
+    except ImportError:  # core not merged: the row is reported as missing
+        return None
+    return edmd_estimator(gripper_dictionary().with_bounds((-100, 100), (0.2, 0.35)))
+
+
+def fmt_ms(s):
+    return "—" if s is None else (f"{s * 1e3:8.3f} ms" if s >= 1e-4 else f"{s * 1e6:7.1f} µs")
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--steps", type=int, default=120, help="trajectory length T")
+    ap.add_argument("--pysindy-windows", type=int, default=20, help="windows timed for pysindy")
+    ap.add_argument("--calls", type=int, default=60, help="windows timed per jitted method")
+    ap.add_argument("--skip-studies", action="store_true", help="only the main table")
+    args = ap.parse_args()
+
+    X, U = gripper_like(args.steps, seed=0)
+    X32, U32 = X.astype(np.float32), U.astype(np.float32)
+    paper = paper_table()
+    methods = {"ACD-EDMD": edmd_or_none(),
+               "SINDy (ours)": sindy_estimator(alpha=SINDY_ALPHA),
+               "LSTM (ours)": lstm_estimator(),
+               "persistence": persistence_estimator()}
+    print(f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} CPUs, "
+          f"jax {jax.__version__} on {jax.devices()[0].platform}, float32; shared machine, "
+          "timings under contention")
+    print(f"data: synthetic gripper-like trajectory, T = {args.steps} steps, 9 states (mm), "
+          f"2 inputs; SINDy library p = {library_size(9, 2)}, alpha = {SINDY_ALPHA}, "
+          "FISTA 300 iterations; LSTM 20 hidden, 100 Adam steps per window, cold start")
+    if methods["ACD-EDMD"] is None:
+        print("ACD-EDMD: PLACEHOLDER — koopjax.estimators.edmd not available in this checkout")
+    print()
+
+    rows = []
+    for n_t in N_TS:
+        W, x, u, ts = windows_of(X32, U32, n_t)
+        row = {"N_T": n_t}
+        for name, est in methods.items():
+            if est is None:
+                row[name] = (None, None, None)
+                continue
+            single, per_window = time_estimator(est, W, x, u, args.calls)
+            row[name] = (single, per_window, online_mse(est, X32, U32, n_t))
+        sel = ts[: args.pysindy_windows]
+        row["pysindy wrapped"] = time_pysindy(X, U, n_t, sel, wrapped=True)
+        row["pysindy multi"] = time_pysindy(X, U, n_t, sel, wrapped=False)
+        rows.append(row)
+
+    print("Training time per step (one jitted fit+predict on one window, median) / "
+          "vmapped time per window")
+    header = (f"{'N_T':>3} | {'ACD-EDMD':>22} | {'SINDy (ours)':>22} | {'LSTM (ours)':>22} | "
+              f"{'pysindy+Lasso':>11} | {'pysindy multi':>12} | {'paper ACD/SINDy/LSTM (MATLAB)':>30}")
+    print(header)
+    print("-" * len(header))
+    for k, row in enumerate(rows):
+        cells = []
+        for name in ("ACD-EDMD", "SINDy (ours)", "LSTM (ours)"):
+            s, v, _ = row[name]
+            cells.append("placeholder" if s is None else f"{fmt_ms(s)} / {fmt_ms(v)}")
+        pap = "—" if paper is None else " / ".join(
+            fmt_ms(paper[m][k]).strip() for m in ("ACD-EDMD", "SINDy", "LSTM"))
+        print(f"{row['N_T']:>3} | {cells[0]:>22} | {cells[1]:>22} | {cells[2]:>22} | "
+              f"{fmt_ms(row['pysindy wrapped']):>11} | {fmt_ms(row['pysindy multi']):>12} | "
+              f"{pap:>30}")
+    print()
+    print("Targets (measured in this run):")
+    for k, row in enumerate(rows):
+        s_single, s_vmap, _ = row["SINDy (ours)"]
+        l_single = row["LSTM (ours)"][0]
+        best_ps = min(row["pysindy wrapped"], row["pysindy multi"])
+        line = (f"  N_T={row['N_T']:>2}: pysindy(wrapped)/ours SINDy = "
+                f"{row['pysindy wrapped'] / s_single:6.0f}× per call, "
+                f"{row['pysindy wrapped'] / s_vmap:7.0f}× vmapped; "
+                f"fastest pysindy/ours = {best_ps / s_single:5.0f}× per call; "
+                f"LSTM per step {l_single * 1e3:.2f} ms (target < 10 ms)")
+        e_single = row["ACD-EDMD"][0]
+        if e_single is not None and paper is not None:
+            line += (f"; ACD-EDMD / paper LSTM = 1/{paper['LSTM'][k] / e_single:,.0f} "
+                     "(target < 1/1000)")
+        print(line)
+    print()
+    print("One-step online MSE (mm², synthetic data; via koopjax.online_predictions)")
+    print(f"{'N_T':>3} | " + " | ".join(f"{m:>12}" for m in methods))
+    for row in rows:
+        print(f"{row['N_T']:>3} | " + " | ".join(
+            "—".rjust(12) if row[m][2] is None else f"{row[m][2]:12.4g}" for m in methods))
+    print("paper's figures: MATLAB R2020a on the authors' machine, real gripper data — "
+          "absolute times are not comparable, ratios are indicative only.")
+
+    if args.skip_studies:
+        return
+    print()
+    warm_start_study(X32, U32)
+    print()
+    fista_gap_study(X, U)
+
+
+def warm_start_study(X, U):
+    """LSTM cold vs warm start: per-step time and one-step online MSE at two step counts."""
+    print("LSTM warm start (online scan carries the previous window's weights)")
+    print(f"{'N_T':>3} | {'Adam steps':>10} | {'cold ms/step':>12} | {'warm ms/step':>12} | "
+          f"{'cold MSE':>10} | {'warm MSE':>10}")
+    for n_t in (5, 10):
+        W, x, u, _ = windows_of(X, U, n_t)
+        for steps in (25, 100):
+            out = []
+            for warm in (False, True):
+                est = lstm_estimator(num_steps=steps, warm_start=warm)
+                single, _ = time_estimator(est, W, x, u, max_calls=30)
+                out.append((single, online_mse(est, X, U, n_t)))
+            print(f"{n_t:>3} | {steps:>10} | {out[0][0] * 1e3:12.2f} | {out[1][0] * 1e3:12.2f} | "
+                  f"{out[0][1]:10.4g} | {out[1][1]:10.4g}")
+
+
+def fista_gap_study(X, U):
+    """Relative LASSO objective gap of FISTA at 100/300/1000 iterations vs 20000 (float64)."""
+    prev = jax.config.jax_enable_x64
+    jax.config.update("jax_enable_x64", True)
+    try:
+        print(f"SINDy FISTA optimality (alpha = {SINDY_ALPHA}, standardize='scale', float64): "
+              "median relative objective gap to a 20000-iteration solve")
+        for n_t in N_TS:
+            gaps = {k: [] for k in (100, 300, 1000)}
+            for t in range(n_t, min(U.shape[0], n_t + 40)):
+                Xw, Uw, Yw = X[t - n_t:t], U[t - n_t:t], X[t - n_t + 1:t + 1]
+                Theta = sindy_library(jnp.asarray(Xw), jnp.asarray(Uw))
+                w = jnp.ones(n_t)
+                ref = fit_sindy(Theta, jnp.asarray(Yw), w, alpha=SINDY_ALPHA, num_iters=20000)
+                f_ref = _raw_objective(Theta, Yw, ref)
+                for k in gaps:
+                    Xi = fit_sindy(Theta, jnp.asarray(Yw), w, alpha=SINDY_ALPHA, num_iters=k)
+                    gaps[k].append((_raw_objective(Theta, Yw, Xi) - f_ref) / f_ref)
+            print(f"  N_T={n_t:>2}: " + ", ".join(
+                f"{k} it: {np.median(v):.2e}" for k, v in gaps.items()))
+    finally:
+        jax.config.update("jax_enable_x64", prev)
+
+
+def _raw_objective(Theta, Y, Xi):
+    """The 'scale'-mode LASSO objective evaluated from raw-feature coefficients."""
+    from koopjax.models._weighted import normalized_weights, weighted_moments
+
+    Theta = jnp.asarray(Theta)
+    wn = normalized_weights(jnp.ones(Theta.shape[0]))
+    mu, sd, varies = weighted_moments(Theta, wn)
+    varies = varies.at[0].set(False)
+    scale = jnp.where(varies, sd, 1.0)
+    F = (Theta - mu) * (varies / scale)
+    Xi_s = Xi * scale[:, None] * varies[:, None]
+    Y = jnp.asarray(Y)
+    return float(lasso_objective(F, Y - wn @ Y, wn, Xi_s, SINDY_ALPHA))
+
+
+if __name__ == "__main__":
+    main()
