@@ -91,7 +91,8 @@ def windows_of(X, U, n_t):
 
 
 def time_estimator(est, W, x, u, max_calls=60):
-    """Median per-call time of jitted fit+predict from Python, and vmapped time per window."""
+    """Jitted fit+predict from Python: median wall time per call, vmapped wall time per window,
+    and median process CPU time per call (less sensitive to other processes on a shared box)."""
     p0 = est.init(jax.tree.map(lambda a: a[0], W))
 
     @jax.jit
@@ -102,11 +103,12 @@ def time_estimator(est, W, x, u, max_calls=60):
     k = min(max_calls, x.shape[0])
     singles = [jax.tree.map(lambda a, i=i: a[i], W) for i in range(k)]
     jax.block_until_ready(step(p0, singles[0], x[0], u[0]))
-    times = []
+    times, cpu = [], []
     for i in range(k):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         jax.block_until_ready(step(p0, singles[i], x[i], u[i]))
         times.append(time.perf_counter() - t0)
+        cpu.append(time.process_time() - c0)
     batched = jax.jit(jax.vmap(step, (None, 0, 0, 0)))
     jax.block_until_ready(batched(p0, W, x, u))
     best = np.inf
@@ -114,27 +116,29 @@ def time_estimator(est, W, x, u, max_calls=60):
         t0 = time.perf_counter()
         jax.block_until_ready(batched(p0, W, x, u))
         best = min(best, time.perf_counter() - t0)
-    return float(np.median(times)), best / x.shape[0]
+    return float(np.median(times)), best / x.shape[0], float(np.median(cpu))
 
 
 def time_pysindy(X, U, n_t, ts, wrapped: bool, alpha=SINDY_ALPHA):
-    """Median per-window time of pysindy ``DiscreteSINDy`` + Lasso fit and one prediction."""
+    """Median wall and process-CPU time per window of pysindy ``DiscreteSINDy`` + Lasso fit and
+    one prediction."""
     import pysindy as ps
     from sklearn.linear_model import Lasso
 
-    times = []
+    times, cpu = [], []
     for t in ts:
         lib = ps.PolynomialLibrary(degree=2, include_interaction=False) + ps.FourierLibrary()
         lasso = Lasso(alpha=alpha, fit_intercept=False)
         opt = ps.optimizers.WrappedOptimizer(lasso, unbias=False) if wrapped else lasso
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
             model = ps.DiscreteSINDy(optimizer=opt, feature_library=lib)
             model.fit(X[t - n_t:t], t=1.0, x_next=X[t - n_t + 1:t + 1], u=U[t - n_t:t])
             model.predict(X[t:t + 1], u=U[t:t + 1])
         times.append(time.perf_counter() - t0)
-    return float(np.median(times))
+        cpu.append(time.process_time() - c0)
+    return float(np.median(times)), float(np.median(cpu))
 
 
 def online_mse(est, X, U, n_t):
@@ -163,10 +167,16 @@ def main():
     ap.add_argument("--pysindy-windows", type=int, default=20, help="windows timed for pysindy")
     ap.add_argument("--calls", type=int, default=60, help="windows timed per jitted method")
     ap.add_argument("--skip-studies", action="store_true", help="only the main table")
+    ap.add_argument("--studies-only", action="store_true", help="only the side studies")
     args = ap.parse_args()
 
     X, U = gripper_like(args.steps, seed=0)
     X32, U32 = X.astype(np.float32), U.astype(np.float32)
+    if args.studies_only:
+        warm_start_study(X32, U32)
+        print()
+        fista_gap_study(X, U)
+        return
     paper = paper_table()
     methods = {"ACD-EDMD": edmd_or_none(),
                "SINDy (ours)": sindy_estimator(alpha=SINDY_ALPHA),
@@ -188,46 +198,54 @@ def main():
         row = {"N_T": n_t}
         for name, est in methods.items():
             if est is None:
-                row[name] = (None, None, None)
+                row[name] = (None, None, None, None)
                 continue
-            single, per_window = time_estimator(est, W, x, u, args.calls)
-            row[name] = (single, per_window, online_mse(est, X32, U32, n_t))
+            single, per_window, cpu = time_estimator(est, W, x, u, args.calls)
+            row[name] = (single, per_window, online_mse(est, X32, U32, n_t), cpu)
         sel = ts[: args.pysindy_windows]
         row["pysindy wrapped"] = time_pysindy(X, U, n_t, sel, wrapped=True)
         row["pysindy multi"] = time_pysindy(X, U, n_t, sel, wrapped=False)
         rows.append(row)
 
-    print("Training time per step (one jitted fit+predict on one window, median) / "
-          "vmapped time per window")
-    header = (f"{'N_T':>3} | {'ACD-EDMD':>22} | {'SINDy (ours)':>22} | {'LSTM (ours)':>22} | "
-              f"{'pysindy+Lasso':>11} | {'pysindy multi':>12} | {'paper ACD/SINDy/LSTM (MATLAB)':>30}")
+    print("Training time per step: wall time of one jitted fit+predict call on one window "
+          "(median) / vmapped wall time per window / process CPU time per call (median)")
+    header = (f"{'N_T':>3} | {'ACD-EDMD':>32} | {'SINDy (ours)':>32} | {'LSTM (ours)':>32} | "
+              f"{'pysindy+Lasso':>22} | {'pysindy multi-Lasso':>22}")
     print(header)
     print("-" * len(header))
-    for k, row in enumerate(rows):
+    for row in rows:
         cells = []
         for name in ("ACD-EDMD", "SINDy (ours)", "LSTM (ours)"):
-            s, v, _ = row[name]
-            cells.append("placeholder" if s is None else f"{fmt_ms(s)} / {fmt_ms(v)}")
-        pap = "—" if paper is None else " / ".join(
-            fmt_ms(paper[m][k]).strip() for m in ("ACD-EDMD", "SINDy", "LSTM"))
-        print(f"{row['N_T']:>3} | {cells[0]:>22} | {cells[1]:>22} | {cells[2]:>22} | "
-              f"{fmt_ms(row['pysindy wrapped']):>11} | {fmt_ms(row['pysindy multi']):>12} | "
-              f"{pap:>30}")
+            s, v, _, c = row[name]
+            cells.append("placeholder" if s is None else
+                         f"{fmt_ms(s)} /{fmt_ms(v)} /{fmt_ms(c)}")
+        ps_cells = [f"{fmt_ms(row[k][0])} /{fmt_ms(row[k][1])}"
+                    for k in ("pysindy wrapped", "pysindy multi")]
+        print(f"{row['N_T']:>3} | {cells[0]:>32} | {cells[1]:>32} | {cells[2]:>32} | "
+              f"{ps_cells[0]:>22} | {ps_cells[1]:>22}")
+    if paper is not None:
+        print("paper Table II (MATLAB R2020a, the authors' machine): " + "; ".join(
+            f"N_T={nt}: ACD-EDMD {fmt_ms(paper['ACD-EDMD'][k]).strip()}, SINDy "
+            f"{fmt_ms(paper['SINDy'][k]).strip()}, LSTM {fmt_ms(paper['LSTM'][k]).strip()}"
+            for k, nt in enumerate(paper["N_T"])))
+    else:
+        print("paper Table II: ../shared/paper_reference.json not found")
     print()
-    print("Targets (measured in this run):")
+    print("Targets (measured in this run; wall time, CPU time in brackets):")
     for k, row in enumerate(rows):
-        s_single, s_vmap, _ = row["SINDy (ours)"]
-        l_single = row["LSTM (ours)"][0]
-        best_ps = min(row["pysindy wrapped"], row["pysindy multi"])
+        s_single, s_vmap, _, s_cpu = row["SINDy (ours)"]
+        l_single, l_cpu = row["LSTM (ours)"][0], row["LSTM (ours)"][3]
+        psw, psc = row["pysindy wrapped"]
+        best_ps = min(row["pysindy wrapped"][0], row["pysindy multi"][0])
         line = (f"  N_T={row['N_T']:>2}: pysindy(wrapped)/ours SINDy = "
-                f"{row['pysindy wrapped'] / s_single:6.0f}× per call, "
-                f"{row['pysindy wrapped'] / s_vmap:7.0f}× vmapped; "
-                f"fastest pysindy/ours = {best_ps / s_single:5.0f}× per call; "
-                f"LSTM per step {l_single * 1e3:.2f} ms (target < 10 ms)")
+                f"{psw / s_single:5.0f}× per call [{psc / s_cpu:5.0f}×], "
+                f"{psw / s_vmap:6.0f}× vmapped; fastest pysindy/ours = "
+                f"{best_ps / s_single:4.0f}× per call; LSTM per step "
+                f"{l_single * 1e3:.2f} ms [{l_cpu * 1e3:.2f}] (target < 10 ms)")
         e_single = row["ACD-EDMD"][0]
         if e_single is not None and paper is not None:
-            line += (f"; ACD-EDMD / paper LSTM = 1/{paper['LSTM'][k] / e_single:,.0f} "
-                     "(target < 1/1000)")
+            line += (f"; ACD-EDMD = paper LSTM / {paper['LSTM'][k] / e_single:,.0f} "
+                     "(target > 1000)")
         print(line)
     print()
     print("One-step online MSE (mm², synthetic data; via koopjax.online_predictions)")
@@ -257,32 +275,36 @@ def warm_start_study(X, U):
             out = []
             for warm in (False, True):
                 est = lstm_estimator(num_steps=steps, warm_start=warm)
-                single, _ = time_estimator(est, W, x, u, max_calls=30)
+                single, _, _ = time_estimator(est, W, x, u, max_calls=30)
                 out.append((single, online_mse(est, X, U, n_t)))
             print(f"{n_t:>3} | {steps:>10} | {out[0][0] * 1e3:12.2f} | {out[1][0] * 1e3:12.2f} | "
                   f"{out[0][1]:10.4g} | {out[1][1]:10.4g}")
 
 
 def fista_gap_study(X, U):
-    """Relative LASSO objective gap of FISTA at 100/300/1000 iterations vs 20000 (float64)."""
+    """Relative LASSO objective gap of FISTA at 100..1000 iterations vs 20000 (float64)."""
     prev = jax.config.jax_enable_x64
     jax.config.update("jax_enable_x64", True)
     try:
         print(f"SINDy FISTA optimality (alpha = {SINDY_ALPHA}, standardize='scale', float64): "
               "median relative objective gap to a 20000-iteration solve")
+        def fit(Theta, Y, w, num_iters):
+            one = lambda th, y: fit_sindy(th, y, w, alpha=SINDY_ALPHA, num_iters=num_iters)
+            return jax.jit(jax.vmap(one))(Theta, Y)
+
         for n_t in N_TS:
-            gaps = {k: [] for k in (100, 300, 1000)}
-            for t in range(n_t, min(U.shape[0], n_t + 40)):
-                Xw, Uw, Yw = X[t - n_t:t], U[t - n_t:t], X[t - n_t + 1:t + 1]
-                Theta = sindy_library(jnp.asarray(Xw), jnp.asarray(Uw))
-                w = jnp.ones(n_t)
-                ref = fit_sindy(Theta, jnp.asarray(Yw), w, alpha=SINDY_ALPHA, num_iters=20000)
-                f_ref = _raw_objective(Theta, Yw, ref)
-                for k in gaps:
-                    Xi = fit_sindy(Theta, jnp.asarray(Yw), w, alpha=SINDY_ALPHA, num_iters=k)
-                    gaps[k].append((_raw_objective(Theta, Yw, Xi) - f_ref) / f_ref)
-            print(f"  N_T={n_t:>2}: " + ", ".join(
-                f"{k} it: {np.median(v):.2e}" for k, v in gaps.items()))
+            ts = range(n_t, min(U.shape[0], n_t + 40))
+            Theta = jnp.stack([sindy_library(jnp.asarray(X[t - n_t:t]), jnp.asarray(U[t - n_t:t]))
+                               for t in ts])
+            Y = jnp.stack([jnp.asarray(X[t - n_t + 1:t + 1]) for t in ts])
+            w = jnp.ones(n_t)
+            objective = jax.vmap(_raw_objective)
+            f_ref = objective(Theta, Y, fit(Theta, Y, w, 20000))
+            gaps = {}
+            for k in (100, 200, 300, 1000):
+                f_k = objective(Theta, Y, fit(Theta, Y, w, k))
+                gaps[k] = float(jnp.median((f_k - f_ref) / f_ref))
+            print(f"  N_T={n_t:>2}: " + ", ".join(f"{k} it: {v:.2e}" for k, v in gaps.items()))
     finally:
         jax.config.update("jax_enable_x64", prev)
 
@@ -291,15 +313,13 @@ def _raw_objective(Theta, Y, Xi):
     """The 'scale'-mode LASSO objective evaluated from raw-feature coefficients."""
     from koopjax.models._weighted import normalized_weights, weighted_moments
 
-    Theta = jnp.asarray(Theta)
     wn = normalized_weights(jnp.ones(Theta.shape[0]))
     mu, sd, varies = weighted_moments(Theta, wn)
     varies = varies.at[0].set(False)
     scale = jnp.where(varies, sd, 1.0)
     F = (Theta - mu) * (varies / scale)
     Xi_s = Xi * scale[:, None] * varies[:, None]
-    Y = jnp.asarray(Y)
-    return float(lasso_objective(F, Y - wn @ Y, wn, Xi_s, SINDY_ALPHA))
+    return lasso_objective(F, Y - wn @ Y, wn, Xi_s, SINDY_ALPHA)
 
 
 if __name__ == "__main__":
