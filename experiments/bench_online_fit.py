@@ -4,8 +4,9 @@ Prints, for N_T = 3, 5, 10 and the paper's 29-term gripper dictionary:
 
 * per-step time of the jitted ``lax.scan`` online loop (refit + one-step prediction),
 * per-step time of a NumPy float64 loop doing the same fits (``pinv(G) @ A`` per window),
+* the same for the sliding-window kernel route (``method="kernel"``, ridge > 0),
 * vmapped throughput in window-fits per second over many trajectories, for the exact
-  pseudo-inverse route (``solver="dual"``, eigh) and the Cholesky route (``ridge > 0``).
+  pseudo-inverse route (``solver="dual"``, eigh per window) and the kernel route.
 
 Usage::
 
@@ -27,8 +28,12 @@ import numpy as np
 
 import koopjax as kj
 from koopjax.estimators.numpy_reference import gripper_lift, online_predictions_numpy
+from koopjax.online.kernel import kernel_online_predictions
 from koopjax.online.loop import _online_jit
 from koopjax.online.windows import pair_arrays, sliding_window
+
+
+RIDGE = 1e-4  # Tikhonov weight of the kernel route (relative to the mean squared residual)
 
 
 def trajectory(rng, T):
@@ -69,46 +74,43 @@ def main():
     print(f"dictionary: {d.dim} terms; trajectory of {args.steps} steps; "
           f"throughput batch = {args.trials} trajectories")
     print()
-    header = (f"{'N_T':>4} | {'scan pinv /step':>15} | {'scan chol /step':>15} | {'API call /step':>14} | "
-              f"{'numpy /step':>11} | {'speed-up':>8} | {'vmap pinv fits/s':>16} | {'vmap chol fits/s':>16}")
+    header = (f"{'N_T':>4} | {'scan pinv /step':>15} | {'kernel /step':>12} | {'API /step':>10} | "
+              f"{'numpy /step':>11} | {'numpy/scan':>10} | {'numpy/kernel':>12} | "
+              f"{'vmap pinv fits/s':>16} | {'kernel fits/s':>14}")
     print(header)
     print("-" * len(header))
     Xb = np.stack([trajectory(np.random.default_rng(s), args.steps)[0] for s in range(args.trials)]).astype(np.float32)
     Ub = np.stack([trajectory(np.random.default_rng(s), args.steps)[1] for s in range(args.trials)]).astype(np.float32)
+    xj, uj = jnp.asarray(X32), jnp.asarray(U32)
     for n_t in (3, 5, 10):
-        per_step = {}
-        for solver, ridge in (("dual", 0.0), ("cholesky", 1e-6)):
-            est = kj.edmd_estimator(d, ridge=ridge, solver=solver)
-            pairs = pair_arrays(jnp.asarray(X32), jnp.asarray(U32), n_t)
-            p0 = est.init(sliding_window(pairs, 0, n_t, n_t))
-            xj, uj, nts = jnp.asarray(X32), jnp.asarray(U32), jnp.array([n_t], jnp.int32)
-            per_step[solver] = best_time(lambda: _online_jit(est.fit, est.predict, xj, uj, nts, p0, n_t, "scan")
-                                         .block_until_ready(), args.repeats) / args.steps
-        api_step = best_time(lambda: kj.online_predictions(d, X32, U32, n_t).block_until_ready(),
-                             args.repeats) / args.steps
+        nts = jnp.array([n_t], jnp.int32)
+        est = kj.edmd_estimator(d, solver="dual")
+        p0 = est.init(sliding_window(pair_arrays(xj, uj, n_t), 0, n_t, n_t))
+        scan_step = best_time(lambda: _online_jit(est.fit, est.predict, xj, uj, nts, p0, n_t, "scan")
+                              .block_until_ready(), args.repeats) / args.steps
+        kernel = jax.jit(lambda x, u: kernel_online_predictions(d, x, u, n_t, capacity=n_t, ridge=RIDGE))
+        kernel_step = best_time(lambda: kernel(xj, uj).block_until_ready(), args.repeats) / args.steps
+        api_step = best_time(lambda: kj.online_predictions(d, X32, U32, n_t, ridge=RIDGE, method="kernel")
+                             .block_until_ready(), args.repeats) / args.steps
         Xs, Us = X[: args.numpy_steps + 1], U[: args.numpy_steps]
         t0 = time.perf_counter()
         online_predictions_numpy(gripper_lift, Xs, Us, n_t, rcond=1e-12, shift=shift, scale=scale)
         np_step = (time.perf_counter() - t0) / (args.numpy_steps - n_t)
-        rates = []
-        for solver, ridge in (("dual", 0.0), ("cholesky", 1e-6)):
-            est = kj.edmd_estimator(d, ridge=ridge, solver=solver)
-            pairs = pair_arrays(jnp.asarray(X32), jnp.asarray(U32), n_t)
-            p0 = est.init(sliding_window(pairs, 0, n_t, n_t))
-            run = jax.jit(jax.vmap(lambda x, u: _online_jit(est.fit, est.predict, x, u,
-                                                            jnp.array([n_t], jnp.int32), p0, n_t, "vmap")))
-            secs = best_time(lambda: run(Xb, Ub).block_until_ready(), max(2, args.repeats // 2))
-            rates.append(args.trials * args.steps / secs)
-        best = min(per_step.values())
-        print(f"{n_t:>4} | {per_step['dual'] * 1e6:>12.2f} µs | {per_step['cholesky'] * 1e6:>12.2f} µs | "
-              f"{api_step * 1e6:>11.2f} µs | {np_step * 1e6:>8.1f} µs | {np_step / best:>7.0f}× | "
-              f"{rates[0]:>16,.0f} | {rates[1]:>16,.0f}")
+        run_pinv = jax.jit(jax.vmap(lambda x, u: _online_jit(est.fit, est.predict, x, u, nts, p0, n_t, "vmap")))
+        pinv_rate = args.trials * args.steps / best_time(lambda: run_pinv(Xb, Ub).block_until_ready(), 2)
+        run_kernel = jax.jit(jax.vmap(lambda x, u: kernel_online_predictions(d, x, u, n_t, capacity=n_t, ridge=RIDGE)))
+        kernel_rate = args.trials * args.steps / best_time(lambda: run_kernel(Xb, Ub).block_until_ready(),
+                                                           args.repeats)
+        print(f"{n_t:>4} | {scan_step * 1e6:>12.2f} µs | {kernel_step * 1e6:>9.2f} µs | {api_step * 1e6:>7.1f} µs | "
+              f"{np_step * 1e6:>8.1f} µs | {np_step / scan_step:>9.0f}× | {np_step / kernel_step:>11.0f}× | "
+              f"{pinv_rate:>16,.0f} | {kernel_rate:>14,.0f}")
     print()
-    print("scan /step: the jitted lax.scan core over the whole trajectory divided by its length "
-          "(refit + predict per step; pinv = exact eigh route, chol = ridge 1e-6 Cholesky route). "
-          "API call /step: koopjax.online_predictions including its host-side checks. "
-          "numpy /step: the same pinv(G) @ A fits in a float64 per-window loop. "
-          "speed-up: numpy / best scan.")
+    print("scan pinv /step: the jitted lax.scan core (exact pseudo-inverse, eigh per window) over the "
+          "trajectory, divided by its length. kernel /step: the sliding-window dual route "
+          f"(koopjax.online.kernel, ridge {RIDGE:g}) for the same trajectory. API /step: "
+          "koopjax.online_predictions(method='kernel') including host-side checks. numpy /step: "
+          "pinv(G) @ A per window in float64. fits/s: one window refit + prediction, vmapped over "
+          "the batch of trajectories.")
 
 
 if __name__ == "__main__":

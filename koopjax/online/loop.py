@@ -23,9 +23,10 @@ from koopjax.dictionaries.base import Dictionary
 from koopjax.errors import DataError, ShapeError
 from koopjax.estimators.base import Estimator
 from koopjax.estimators.edmd import edmd_estimator
+from koopjax.online.kernel import kernel_online_predictions
 from koopjax.online.windows import pair_arrays, sliding_window
 
-METHODS = ("scan", "vmap")
+METHODS = ("scan", "vmap", "kernel")
 TRACE_COUNT = {"online": 0}  # incremented at trace time; tests use it to prove no recompiles
 
 
@@ -76,6 +77,15 @@ def _online_many(fit, predict, X, U, n_ts, params0, capacity, method):
 _online_jit = jax.jit(_online_many, static_argnums=(0, 1, 6, 7))
 
 
+def _kernel_many(dictionary, X, U, n_ts, prior_readout, capacity, ridge):
+    TRACE_COUNT["online"] += 1
+    return jax.vmap(lambda nt: kernel_online_predictions(dictionary, X, U, nt, capacity=capacity, ridge=ridge,
+                                                         prior_readout=prior_readout))(n_ts)
+
+
+_kernel_jit = jax.jit(_kernel_many, static_argnums=(5, 6))
+
+
 def _as_estimator(model, rcond, ridge, prior, solver) -> Estimator:
     if isinstance(model, Dictionary):
         return edmd_estimator(model, rcond=rcond, ridge=ridge, prior=prior, solver=solver)
@@ -101,7 +111,10 @@ def online_predictions(model, X, U, window: int | Sequence[int], *, capacity: in
       capacity: static window capacity (default ``max(window)``); keep it fixed across calls
         to reuse one compilation.
       rcond, ridge, prior, solver: EDMD options, see :func:`koopjax.estimators.edmd.edmd_estimator`.
-      method: ``"scan"`` (default) or ``"vmap"`` (see :func:`online_scan`).
+      method: ``"scan"`` (default; sequential, any estimator, any prior), ``"vmap"`` (all
+        steps in parallel; estimators that ignore the previous fit) or ``"kernel"`` (the
+        sliding-window dual route of :mod:`koopjax.online.kernel`, fastest; needs a
+        Dictionary, ``ridge > 0`` and no ``"previous"`` prior).
 
     Returns:
       ``(T + 1, n)`` — or ``(len(window), T + 1, n)`` for a sequence — with NaN where no
@@ -130,6 +143,19 @@ def online_predictions(model, X, U, window: int | Sequence[int], *, capacity: in
     if not bool(jnp.any(jnp.all(jnp.isfinite(X[:-1]), 1) & jnp.all(jnp.isfinite(U), 1)
                         & jnp.all(jnp.isfinite(X[1:]), 1))):
         raise DataError("online_predictions: no snapshot pair is finite; check the data for NaN/inf")
+    if method not in METHODS:
+        raise ValueError(f"online_predictions: method must be one of {METHODS}; got {method!r}")
+    if method == "kernel":
+        if not isinstance(model, Dictionary) or ridge <= 0 or isinstance(prior, str):
+            raise ValueError("online_predictions: method='kernel' needs a Dictionary, ridge > 0 and "
+                             "prior=None or a fitted EDMDModel (not 'previous'); use method='scan'")
+        if model.state_dim != n or model.input_dim != U.shape[1]:
+            raise ShapeError(f"online_predictions: the dictionary expects {model.state_dim} states and "
+                             f"{model.input_dim} inputs; data have {n} and {U.shape[1]}")
+        d = jax.tree_util.tree_map(lambda a: jnp.asarray(a, X.dtype), model)
+        prior_readout = None if prior is None else jnp.asarray(prior.readout, X.dtype)
+        P = _kernel_jit(d, X, U, jnp.asarray(n_ts, jnp.int32), prior_readout, capacity, float(ridge))
+        return P[0] if scalar else P
     est = _as_estimator(model, rcond, ridge, prior, solver)
     if isinstance(model, Dictionary) and (model.state_dim != n or model.input_dim not in (0, U.shape[1])):
         raise ShapeError(f"online_predictions: the dictionary expects {model.state_dim} states and "

@@ -159,3 +159,23 @@ def test_online_rejects_bad_input(trajectory):
         kj.online_predictions(d, np.full_like(X, np.nan), U, 3)
     with pytest.raises(ShapeError, match="expects 9 states"):
         kj.online_predictions(d, X[:, :6], U, 3)
+
+
+@pytest.mark.parametrize("with_prior", [False, True])
+def test_kernel_route_equals_batch_ridge_refit(x64, rng, with_prior):
+    X, U = gripper_like_trajectory(rng, T=40, noise=0.2)
+    X[9] = np.nan
+    d = _dictionary()
+    prior = kj.fit_edmd(d, X[:20][:-1], U[:19], X[1:20]) if with_prior else None
+    fast = kj.online_predictions(d, X, U, [3, 5, 10], ridge=1e-4, prior=prior, method="kernel")
+    ref = kj.online_predictions(d, X, U, [3, 5, 10], ridge=1e-4, prior=prior, solver="primal")
+    assert np.array_equal(np.isnan(fast), np.isnan(ref))
+    np.testing.assert_allclose(fast, ref, rtol=1e-7, atol=1e-7, equal_nan=True)
+
+
+def test_kernel_route_rejects_what_it_cannot_do(trajectory):
+    X, U = trajectory
+    with pytest.raises(ValueError, match="ridge > 0"):
+        kj.online_predictions(_dictionary(), X, U, 3, method="kernel")
+    with pytest.raises(ValueError, match="method must be one of"):
+        kj.online_predictions(_dictionary(), X, U, 3, method="magic")
