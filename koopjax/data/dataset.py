@@ -1,0 +1,547 @@
+"""The logged-dataset format: one CSV per trial plus a ``dataset.json`` (``DESIGN.md`` §5).
+
+Every source of data (the MuJoCo simulator, the emulated rig, the real rig's logger, the
+importer) writes this format and every consumer reads it, so a dataset from any source is
+evaluated the same way.
+
+Layout of a dataset directory::
+
+    DIR/
+      dataset.json          # column names, sample time, units, per-trial metadata
+      <trial name>.csv      # header ``t,<state names>,<input names>``, one row per sample
+
+``dataset.json`` holds::
+
+    {"format": "koopjax-dataset", "version": 1,
+     "state_names": ["x1", ...], "input_names": ["u1", "u2"],
+     "sample_time": 0.5,                       # seconds
+     "units": {"t": "s", "x1": "mm", ..., "u1": "duty fraction"},
+     "metadata": {...},                        # dataset-wide (source, protocol, ...)
+     "trials": [{"name": "set_00", "file": "set_00.csv", "metadata": {...}}, ...]}
+
+Per-trial metadata carries at least ``object`` (int or null), ``plate``, ``loaded`` and
+``source`` when the writer knows them; the reader keeps whatever is there.
+
+Row convention: row ``k`` holds the time ``t_k`` (seconds, strictly increasing, finite), the
+state ``x_k`` observed at ``t_k`` and the input ``u_k`` applied from ``t_k`` to ``t_{k+1}``.
+A trial of ``T + 1`` rows therefore yields ``X (T+1, n)`` and ``U (T, m)`` in the core's
+convention (:meth:`Trial.pairs`); the last row's input is usually NaN (nothing was applied
+after the last sample).
+
+Missing values: ``nan`` (any case) or an empty cell is a missing sample (an occluded marker),
+kept as NaN and never an error. Anything else that does not parse as a number is an error.
+The time column may not be missing.
+
+Errors: every defect raises :class:`koopjax.errors.DatasetFormatError` naming the file, the
+line (1-based, the header is line 1) and the field.
+
+Not jittable: everything here performs file I/O.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import os
+import pathlib
+import re
+from typing import Any, NamedTuple, Sequence
+
+import numpy as np
+
+from koopjax.errors import DatasetFormatError
+
+FORMAT_NAME = "koopjax-dataset"
+FORMAT_VERSION = 1
+INDEX_FILE = "dataset.json"
+TIME_COLUMN = "t"
+
+_MISSING = {"", "nan", "+nan", "-nan"}
+_SAFE_NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.\-]*$")
+
+
+class Trial(NamedTuple):
+    """One logged trial.
+
+    Attributes:
+      name: trial name, also the CSV file stem (letters, digits, ``_ . -``).
+      t: ``(T+1,)`` sample times, seconds, strictly increasing.
+      X: ``(T+1, n)`` states at ``t`` (mm for tip positions), NaN where missing.
+      U: ``(T+1, m)`` inputs applied from ``t[k]`` to ``t[k+1]`` (duty fractions); the last
+        row is usually NaN.
+      metadata: per-trial facts (object, plate, loaded, source, ...), JSON-serialisable.
+    """
+
+    name: str
+    t: np.ndarray
+    X: np.ndarray
+    U: np.ndarray
+    metadata: dict
+
+    def pairs(self) -> tuple[np.ndarray, np.ndarray]:
+        """The trial in the core's convention.
+
+        Returns:
+          ``(X, U)`` with ``X (T+1, n)`` and ``U (T, m)``: ``U[k]`` drives ``X[k] -> X[k+1]``.
+        """
+        return self.X, self.U[:-1]
+
+    @property
+    def num_samples(self) -> int:
+        """Number of rows ``T + 1``."""
+        return int(self.t.shape[0])
+
+
+class Dataset(NamedTuple):
+    """A logged dataset: trials plus the column description shared by all of them.
+
+    Attributes:
+      trials: list of :class:`Trial`.
+      state_names: the ``n`` state column names, in order.
+      input_names: the ``m`` input column names, in order.
+      sample_time: nominal sample period, seconds.
+      units: column name -> unit string (``"t"`` included).
+      metadata: dataset-wide facts (source, protocol, config, ...).
+    """
+
+    trials: list
+    state_names: tuple
+    input_names: tuple
+    sample_time: float
+    units: dict
+    metadata: dict
+
+    def trial(self, name: str) -> Trial:
+        """Returns the trial called ``name``; ``KeyError`` if absent."""
+        for tr in self.trials:
+            if tr.name == name:
+                return tr
+        raise KeyError(f"dataset has no trial {name!r} (trials: {', '.join(t.name for t in self.trials)})")
+
+
+class DatasetSummary(NamedTuple):
+    """What :func:`validate_dataset` found in a valid dataset.
+
+    Attributes:
+      path: the dataset directory.
+      num_trials: number of trials.
+      rows: trial name -> number of rows.
+      missing: trial name -> number of missing (NaN) state cells.
+    """
+
+    path: pathlib.Path
+    num_trials: int
+    rows: dict
+    missing: dict
+
+
+# ----------------------------------------------------------------------------- helpers
+
+
+def _error(file, message: str, *, line: int | None = None, field: str | None = None) -> DatasetFormatError:
+    where = [f"file {file}"]
+    if line is not None:
+        where.append(f"line {line}")
+    if field is not None:
+        where.append(f"field {field!r}")
+    return DatasetFormatError(f"{', '.join(where)}: {message}")
+
+
+def _format_cell(value: float) -> str:
+    v = float(value)
+    if math.isnan(v):
+        return "nan"
+    if math.isinf(v):
+        return "inf" if v > 0 else "-inf"
+    return repr(v)  # shortest text that round-trips exactly
+
+
+def _parse_cell(text: str, *, file, line: int, field: str) -> float:
+    s = text.strip()
+    if s.lower() in _MISSING:
+        return math.nan
+    try:
+        return float(s)
+    except ValueError:
+        raise _error(file, f"cell {text!r} is not a number (write nan or leave it empty for a "
+                           "missing sample)", line=line, field=field) from None
+
+
+def _check_names(names, what: str, file) -> tuple[str, ...]:
+    if not isinstance(names, (list, tuple)) or not all(isinstance(n, str) and n for n in names):
+        raise _error(file, f"{what} must be a list of non-empty strings; got {names!r}", field=what)
+    names = tuple(names)
+    if len(set(names)) != len(names):
+        dup = sorted({n for n in names if names.count(n) > 1})
+        raise _error(file, f"{what} repeats column names {dup}", field=what)
+    if TIME_COLUMN in names:
+        raise _error(file, f"{what} may not contain the time column {TIME_COLUMN!r}", field=what)
+    return names
+
+
+def _check_trial_name(name, file) -> str:
+    if not isinstance(name, str) or not _SAFE_NAME.match(name):
+        raise _error(file, f"trial name {name!r} must start with a letter or digit and use only "
+                           "letters, digits, '_', '.', '-'", field="name")
+    return name
+
+
+def _to_jsonable(value):
+    """Converts NumPy scalars/arrays and tuples inside metadata to plain JSON types."""
+    if isinstance(value, dict):
+        return {str(k): _to_jsonable(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_to_jsonable(v) for v in value]
+    if isinstance(value, np.ndarray):
+        return _to_jsonable(value.tolist())
+    if isinstance(value, np.generic):
+        return value.item()
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    return value
+
+
+def _write_json_atomic(path: pathlib.Path, obj) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    with open(tmp, "w", encoding="utf-8") as fh:
+        json.dump(_to_jsonable(obj), fh, indent=1, allow_nan=False)
+        fh.write("\n")
+        fh.flush()
+        os.fsync(fh.fileno())
+    os.replace(tmp, path)
+
+
+def _index(state_names, input_names, sample_time, units, metadata, trials) -> dict:
+    return {
+        "format": FORMAT_NAME,
+        "version": FORMAT_VERSION,
+        "state_names": list(state_names),
+        "input_names": list(input_names),
+        "sample_time": float(sample_time),
+        "units": dict(units or {}),
+        "metadata": dict(metadata or {}),
+        "trials": list(trials),
+    }
+
+
+def default_units(state_names: Sequence[str], input_names: Sequence[str]) -> dict:
+    """Units of the gripper convention: seconds, millimetres, duty fractions."""
+    units = {TIME_COLUMN: "s"}
+    units.update({n: "mm" for n in state_names})
+    units.update({n: "duty fraction" for n in input_names})
+    return units
+
+
+# ----------------------------------------------------------------------------- writing
+
+
+def _write_trial_csv(path: pathlib.Path, trial: Trial, state_names, input_names) -> None:
+    t = np.asarray(trial.t, dtype=float)
+    X = np.asarray(trial.X, dtype=float)
+    U = np.asarray(trial.U, dtype=float)
+    n, m = len(state_names), len(input_names)
+    rows = t.shape[0] if t.ndim == 1 else -1
+    if t.ndim != 1 or X.shape != (rows, n) or U.shape not in ((rows, m), (rows - 1, m)):
+        raise DatasetFormatError(
+            f"trial {trial.name!r}: shapes t {t.shape}, X {X.shape}, U {U.shape} do not fit "
+            f"(T+1,), (T+1, {n}), (T+1, {m}) or (T, {m})")
+    if U.shape[0] == rows - 1:  # core convention (T, m): pad the last row with NaN
+        U = np.vstack([U, np.full((1, m), np.nan)])
+    with open(path, "w", encoding="utf-8", newline="") as fh:
+        writer = csv.writer(fh, lineterminator="\n")
+        writer.writerow([TIME_COLUMN, *state_names, *input_names])
+        for k in range(rows):
+            writer.writerow([_format_cell(t[k])] + [_format_cell(v) for v in X[k]]
+                            + [_format_cell(v) for v in U[k]])
+
+
+def write_dataset(path: str | os.PathLike, dataset: Dataset, *, overwrite: bool = False) -> pathlib.Path:
+    """Writes ``dataset`` as a dataset directory and validates what was written.
+
+    Args:
+      path: directory to create (parents included).
+      dataset: the trials and their column description. A trial's ``U`` may be ``(T+1, m)``
+        or ``(T, m)`` (then the last row is written as NaN).
+      overwrite: allow writing into a directory that already holds a ``dataset.json``.
+
+    Returns:
+      The dataset directory.
+
+    Raises:
+      DatasetFormatError: bad names or shapes, or an existing dataset without ``overwrite``.
+
+    Not jittable: writes files.
+    """
+    root = pathlib.Path(path)
+    index_path = root / INDEX_FILE
+    state_names = _check_names(dataset.state_names, "state_names", index_path)
+    input_names = _check_names(dataset.input_names, "input_names", index_path)
+    if set(state_names) & set(input_names):
+        raise _error(index_path, f"names used as both state and input: {sorted(set(state_names) & set(input_names))}")
+    if index_path.exists() and not overwrite:
+        raise DatasetFormatError(f"{index_path} already exists; pass overwrite=True or choose another directory")
+    root.mkdir(parents=True, exist_ok=True)
+    entries, seen = [], set()
+    for trial in dataset.trials:
+        name = _check_trial_name(trial.name, index_path)
+        if name in seen:
+            raise _error(index_path, f"two trials are called {name!r}", field="name")
+        seen.add(name)
+        file = f"{name}.csv"
+        _write_trial_csv(root / file, trial, state_names, input_names)
+        entries.append({"name": name, "file": file, "metadata": dict(trial.metadata or {})})
+    units = dataset.units or default_units(state_names, input_names)
+    _write_json_atomic(index_path, _index(state_names, input_names, dataset.sample_time, units,
+                                          dataset.metadata, entries))
+    validate_dataset(root)
+    return root
+
+
+class TrialWriter:
+    """Appends one trial to a dataset directory row by row, flushing every row.
+
+    Made for run loops that must not lose data on a crash: the trial is listed in
+    ``dataset.json`` when it opens, and every :meth:`append` writes and flushes one CSV row,
+    so whatever was logged before a failure is a valid (shorter) trial. Several trials may be
+    written into one directory in turn; the column description must match the directory's.
+
+    Example::
+
+        with TrialWriter(out_dir, "grasp_03", state_names=STATE_NAMES, input_names=INPUT_NAMES,
+                         sample_time=0.5, trial_metadata={"object": 1}) as log:
+            for k in range(26):
+                log.append(t, tips, duty)
+
+    Not jittable: writes files.
+    """
+
+    def __init__(self, directory: str | os.PathLike, name: str, *, state_names: Sequence[str],
+                 input_names: Sequence[str], sample_time: float, units: dict | None = None,
+                 dataset_metadata: dict | None = None, trial_metadata: dict | None = None,
+                 fsync: bool = False):
+        """Opens ``directory/name.csv`` and registers the trial in ``dataset.json``.
+
+        Args:
+          directory: dataset directory (created if needed).
+          name: trial name (file stem); must not be listed yet.
+          state_names, input_names: column names, ``n`` and ``m`` of them.
+          sample_time: nominal sample period, seconds.
+          units: column -> unit; defaults to :func:`default_units`.
+          dataset_metadata: dataset-wide metadata, used when the directory is new.
+          trial_metadata: this trial's metadata (object, plate, loaded, source, ...).
+          fsync: also ``os.fsync`` after every row (slower, survives power loss).
+
+        Raises:
+          DatasetFormatError: the directory's dataset has other columns, or the name is taken.
+        """
+        self.root = pathlib.Path(directory)
+        self.name = _check_trial_name(name, self.root / INDEX_FILE)
+        self.state_names = _check_names(state_names, "state_names", self.root / INDEX_FILE)
+        self.input_names = _check_names(input_names, "input_names", self.root / INDEX_FILE)
+        self.path = self.root / f"{self.name}.csv"
+        self._fsync = fsync
+        self._last_t = -math.inf
+        self.rows = 0
+        self.root.mkdir(parents=True, exist_ok=True)
+        index_path = self.root / INDEX_FILE
+        if index_path.exists():
+            index = _read_index(self.root)
+            if tuple(index["state_names"]) != self.state_names or tuple(index["input_names"]) != self.input_names:
+                raise _error(index_path, "the existing dataset has columns "
+                             f"{index['state_names'] + index['input_names']}, this trial "
+                             f"{list(self.state_names + self.input_names)}; write it to another directory")
+            if any(e["name"] == self.name for e in index["trials"]):
+                raise _error(index_path, f"trial {self.name!r} is already listed", field="name")
+            index["trials"].append({"name": self.name, "file": self.path.name, "metadata": dict(trial_metadata or {})})
+        else:
+            index = _index(self.state_names, self.input_names, sample_time,
+                           units or default_units(self.state_names, self.input_names), dataset_metadata,
+                           [{"name": self.name, "file": self.path.name, "metadata": dict(trial_metadata or {})}])
+        self._fh = open(self.path, "w", encoding="utf-8", newline="")
+        self._fh.write(",".join([TIME_COLUMN, *self.state_names, *self.input_names]) + "\n")
+        self._flush()
+        _write_json_atomic(index_path, index)
+
+    def _flush(self) -> None:
+        self._fh.flush()
+        if self._fsync:
+            os.fsync(self._fh.fileno())
+
+    def append(self, t: float, x, u) -> None:
+        """Writes one row: time ``t`` (s), state ``x (n,)``, input ``u (m,)`` applied from ``t``.
+
+        Pass ``u`` full of NaN (or ``None``) for the last sample of a trial.
+
+        Raises:
+          DatasetFormatError: wrong sizes, non-finite or non-increasing time, closed writer.
+        """
+        if self._fh is None:
+            raise DatasetFormatError(f"file {self.path}: trial writer is closed")
+        x = np.asarray(x, dtype=float).reshape(-1)
+        u = np.full(len(self.input_names), np.nan) if u is None else np.asarray(u, dtype=float).reshape(-1)
+        line = self.rows + 2
+        if x.shape[0] != len(self.state_names):
+            raise _error(self.path, f"state has {x.shape[0]} values, expected {len(self.state_names)}", line=line)
+        if u.shape[0] != len(self.input_names):
+            raise _error(self.path, f"input has {u.shape[0]} values, expected {len(self.input_names)}", line=line)
+        t = float(t)
+        if not math.isfinite(t) or t <= self._last_t:
+            raise _error(self.path, f"time {t!r} must be finite and greater than the previous {self._last_t!r}",
+                         line=line, field=TIME_COLUMN)
+        self._fh.write(",".join([_format_cell(t)] + [_format_cell(v) for v in x] + [_format_cell(v) for v in u]) + "\n")
+        self._flush()
+        self._last_t = t
+        self.rows += 1
+
+    def close(self) -> None:
+        """Closes the CSV file (idempotent)."""
+        if self._fh is not None:
+            self._fh.close()
+            self._fh = None
+
+    def __enter__(self) -> "TrialWriter":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+# ----------------------------------------------------------------------------- reading
+
+
+def _read_index(root: pathlib.Path) -> dict:
+    index_path = root / INDEX_FILE
+    if not root.is_dir():
+        raise DatasetFormatError(f"{root} is not a directory; a dataset is a directory with {INDEX_FILE}")
+    if not index_path.is_file():
+        raise _error(index_path, "missing; a dataset directory needs this index file")
+    try:
+        with open(index_path, encoding="utf-8") as fh:
+            index = json.load(fh)
+    except json.JSONDecodeError as err:
+        raise _error(index_path, f"is not valid JSON ({err.msg})", line=err.lineno) from None
+    if not isinstance(index, dict):
+        raise _error(index_path, "must hold a JSON object")
+    if index.get("format", FORMAT_NAME) != FORMAT_NAME:
+        raise _error(index_path, f"format is {index.get('format')!r}, expected {FORMAT_NAME!r}", field="format")
+    version = index.get("version", FORMAT_VERSION)
+    if not isinstance(version, int) or version > FORMAT_VERSION:
+        raise _error(index_path, f"version {version!r} is not supported (this reader knows {FORMAT_VERSION})",
+                     field="version")
+    for key in ("state_names", "input_names", "sample_time", "trials"):
+        if key not in index:
+            raise _error(index_path, "required key is missing", field=key)
+    state_names = _check_names(index["state_names"], "state_names", index_path)
+    input_names = _check_names(index["input_names"], "input_names", index_path)
+    if set(state_names) & set(input_names):
+        raise _error(index_path, f"names used as both state and input: {sorted(set(state_names) & set(input_names))}")
+    st = index["sample_time"]
+    if isinstance(st, bool) or not isinstance(st, (int, float)) or not st > 0 or not math.isfinite(st):
+        raise _error(index_path, f"must be a positive number of seconds; got {st!r}", field="sample_time")
+    for key in ("units", "metadata"):
+        if not isinstance(index.setdefault(key, {}), dict):
+            raise _error(index_path, "must be a JSON object", field=key)
+    if not isinstance(index["trials"], list):
+        raise _error(index_path, "must be a list of {name, file, metadata}", field="trials")
+    names = set()
+    for i, entry in enumerate(index["trials"]):
+        if not isinstance(entry, dict) or "name" not in entry:
+            raise _error(index_path, f"trial entry {i} must be an object with a 'name'", field="trials")
+        name = _check_trial_name(entry["name"], index_path)
+        if name in names:
+            raise _error(index_path, f"two trials are called {name!r}", field="trials")
+        names.add(name)
+        entry.setdefault("file", f"{name}.csv")
+        if not isinstance(entry["file"], str) or pathlib.Path(entry["file"]).name != entry["file"]:
+            raise _error(index_path, f"trial {name!r}: file must be a plain file name in the dataset "
+                                     f"directory; got {entry['file']!r}", field="file")
+        if not isinstance(entry.setdefault("metadata", {}), dict):
+            raise _error(index_path, f"trial {name!r}: metadata must be a JSON object", field="metadata")
+    return index
+
+
+def _read_trial_csv(path: pathlib.Path, state_names, input_names):
+    expected = [TIME_COLUMN, *state_names, *input_names]
+    if not path.is_file():
+        raise _error(path, f"listed in {INDEX_FILE} but missing")
+    with open(path, encoding="utf-8", newline="") as fh:
+        reader = csv.reader(fh)
+        try:
+            header = [h.strip() for h in next(reader)]
+        except StopIteration:
+            raise _error(path, "is empty; expected a header " + ",".join(expected), line=1) from None
+        missing = [c for c in expected if c not in header]
+        if missing:
+            raise _error(path, f"header lacks column(s) {missing} named in {INDEX_FILE}", line=1, field=missing[0])
+        extra = [c for c in header if c not in expected]
+        if extra:
+            raise _error(path, f"header has column(s) {extra} not named in {INDEX_FILE}", line=1, field=extra[0])
+        if len(set(header)) != len(header):
+            dup = sorted({c for c in header if header.count(c) > 1})
+            raise _error(path, f"header repeats column(s) {dup}", line=1, field=dup[0])
+        order = [header.index(c) for c in expected]  # columns are matched by name
+        rows = []
+        for line_no, cells in enumerate(reader, start=2):
+            if not cells or (len(cells) == 1 and not cells[0].strip()):
+                continue  # blank line (e.g. a trailing newline)
+            if len(cells) != len(header):
+                raise _error(path, f"row has {len(cells)} cells, header has {len(header)}", line=line_no)
+            rows.append([_parse_cell(cells[j], file=path, line=line_no, field=header[j]) for j in order])
+    if not rows:
+        raise _error(path, "has a header but no data rows", line=2)
+    data = np.asarray(rows, dtype=float)
+    t = data[:, 0]
+    bad = np.flatnonzero(~np.isfinite(t))
+    if bad.size:
+        raise _error(path, "time may not be missing or infinite", line=int(bad[0]) + 2, field=TIME_COLUMN)
+    steps = np.flatnonzero(np.diff(t) <= 0)
+    if steps.size:
+        k = int(steps[0]) + 1
+        raise _error(path, f"time {t[k]!r} does not increase (previous {t[k - 1]!r})", line=k + 2, field=TIME_COLUMN)
+    n = len(state_names)
+    return t, data[:, 1:1 + n], data[:, 1 + n:]
+
+
+def read_dataset(path: str | os.PathLike) -> Dataset:
+    """Reads and validates a dataset directory.
+
+    Args:
+      path: the directory holding ``dataset.json``.
+
+    Returns:
+      :class:`Dataset` with trials in the order ``dataset.json`` lists them; arrays are
+      float64, NaN where a sample is missing.
+
+    Raises:
+      DatasetFormatError: naming file, line and field of the first defect found.
+
+    Not jittable: reads files.
+    """
+    root = pathlib.Path(path)
+    index = _read_index(root)
+    state_names = tuple(index["state_names"])
+    input_names = tuple(index["input_names"])
+    trials = []
+    for entry in index["trials"]:
+        t, X, U = _read_trial_csv(root / entry["file"], state_names, input_names)
+        trials.append(Trial(entry["name"], t, X, U, dict(entry["metadata"])))
+    return Dataset(trials, state_names, input_names, float(index["sample_time"]), dict(index["units"]),
+                   dict(index["metadata"]))
+
+
+def validate_dataset(path: str | os.PathLike) -> DatasetSummary:
+    """Checks a dataset directory completely; raises on the first defect.
+
+    Returns:
+      :class:`DatasetSummary` (trial count, rows and missing state cells per trial).
+
+    Raises:
+      DatasetFormatError: naming file, line and field.
+
+    Not jittable: reads files.
+    """
+    ds = read_dataset(path)
+    return DatasetSummary(pathlib.Path(path), len(ds.trials),
+                          {tr.name: tr.num_samples for tr in ds.trials},
+                          {tr.name: int(np.isnan(tr.X).sum()) for tr in ds.trials})

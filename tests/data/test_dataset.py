@@ -1,0 +1,193 @@
+"""Round trips and defect detection of the logged-dataset format."""
+
+import json
+
+import numpy as np
+import pytest
+
+from koopjax.data import (Dataset, Trial, TrialWriter, read_dataset, validate_dataset, write_dataset)
+from koopjax.errors import DatasetFormatError
+from koopjax.plants.interface import INPUT_NAMES, STATE_NAMES
+
+
+def _trial(name, rows=7, seed=0, u_rows=None):
+    rng = np.random.default_rng(seed)
+    t = 0.5 * np.arange(rows)
+    X = rng.normal(scale=40.0, size=(rows, 9))
+    X[2, 3] = np.nan  # an occluded sample
+    U = rng.uniform(0.2, 0.35, size=(rows if u_rows is None else u_rows, 2))
+    if u_rows is None:
+        U[-1] = np.nan
+    return Trial(name, t, X, U, {"object": 1, "plate": "symmetric", "loaded": True, "source": "test"})
+
+
+def _dataset(trials):
+    return Dataset(trials, STATE_NAMES, INPUT_NAMES, 0.5, {}, {"source": "test", "nested": {"a": [1, 2]}})
+
+
+def _same(a, b):
+    return np.array_equal(a, b, equal_nan=True)
+
+
+def test_round_trip_is_exact(tmp_path):
+    ds = _dataset([_trial("a", seed=1), _trial("b", rows=3, seed=2)])
+    write_dataset(tmp_path / "d", ds)
+    back = read_dataset(tmp_path / "d")
+    assert back.state_names == STATE_NAMES and back.input_names == INPUT_NAMES
+    assert back.sample_time == 0.5
+    assert back.metadata == ds.metadata
+    assert back.units["t"] == "s" and back.units["x1"] == "mm"
+    assert [t.name for t in back.trials] == ["a", "b"]
+    for orig, got in zip(ds.trials, back.trials):
+        assert _same(orig.t, got.t) and _same(orig.X, got.X) and _same(orig.U, got.U)
+        assert got.metadata == orig.metadata
+    assert np.isnan(back.trials[0].X[2, 3])  # missing stays missing
+
+
+def test_pairs_follow_core_convention(tmp_path):
+    tr = _trial("a", rows=5)
+    X, U = tr.pairs()
+    assert X.shape == (5, 9) and U.shape == (4, 2)
+    assert _same(U, tr.U[:4])
+
+
+def test_core_convention_inputs_are_padded(tmp_path):
+    tr = _trial("a", rows=5, u_rows=4)
+    write_dataset(tmp_path / "d", _dataset([tr]))
+    got = read_dataset(tmp_path / "d").trials[0]
+    assert got.U.shape == (5, 2) and np.isnan(got.U[-1]).all() and _same(got.U[:4], tr.U)
+
+
+def test_refuses_to_overwrite(tmp_path):
+    write_dataset(tmp_path, _dataset([_trial("a")]))
+    with pytest.raises(DatasetFormatError, match="already exists"):
+        write_dataset(tmp_path, _dataset([_trial("a")]))
+    write_dataset(tmp_path, _dataset([_trial("a", seed=5)]), overwrite=True)
+
+
+def test_validator_summary(tmp_path):
+    write_dataset(tmp_path, _dataset([_trial("a", rows=7), _trial("b", rows=4)]))
+    s = validate_dataset(tmp_path)
+    assert s.num_trials == 2 and s.rows == {"a": 7, "b": 4} and s.missing == {"a": 1, "b": 1}
+
+
+def _write_and_edit(tmp_path, edit):
+    write_dataset(tmp_path, _dataset([_trial("a")]))
+    path = tmp_path / "a.csv"
+    lines = path.read_text().splitlines()
+    path.write_text("\n".join(edit(lines)) + "\n")
+    return path
+
+
+@pytest.mark.parametrize("edit, pattern", [
+    # missing column
+    (lambda L: [",".join(l.split(",")[:-1]) for l in L], r"a\.csv, line 1, field 'u2'.*lacks"),
+    # extra column
+    (lambda L: [L[0] + ",extra"] + [l + ",1.0" for l in L[1:]], r"line 1, field 'extra'.*not named"),
+    # non-numeric cell on data line 4, column x2
+    (lambda L: L[:3] + [",".join(c if j != 4 else "abc" for j, c in enumerate(L[3].split(",")))] + L[4:],
+     r"a\.csv, line 4, field 'x2'.*'abc' is not a number"),
+    # non-increasing time on line 5
+    (lambda L: L[:4] + [",".join(["0.5"] + L[4].split(",")[1:])] + L[5:], r"line 5, field 't'.*does not increase"),
+    # missing time
+    (lambda L: L[:2] + [",".join(["nan"] + L[2].split(",")[1:])] + L[3:], r"line 3, field 't'.*may not be missing"),
+    # short row
+    (lambda L: L[:5] + [",".join(L[5].split(",")[:4])] + L[6:], r"line 6.*4 cells"),
+    # header only
+    (lambda L: L[:1], r"no data rows"),
+])
+def test_bad_csv_names_file_line_field(tmp_path, edit, pattern):
+    _write_and_edit(tmp_path, edit)
+    with pytest.raises(DatasetFormatError, match=pattern):
+        read_dataset(tmp_path)
+
+
+def test_empty_cell_and_nan_spellings_are_missing(tmp_path):
+    def edit(L):
+        cells = L[3].split(",")
+        cells[1], cells[2], cells[3] = "", "NaN", "-nan"
+        return L[:3] + [",".join(cells)] + L[4:]
+    _write_and_edit(tmp_path, edit)
+    X = read_dataset(tmp_path).trials[0].X
+    assert np.isnan(X[2, :3]).all()
+
+
+def test_columns_are_matched_by_name(tmp_path):
+    def swap(L):
+        out = []
+        for l in L:
+            c = l.split(",")
+            c[1], c[2] = c[2], c[1]
+            out.append(",".join(c))
+        return out
+    tr = _trial("a")
+    write_dataset(tmp_path, _dataset([tr]))
+    p = tmp_path / "a.csv"
+    p.write_text("\n".join(swap(p.read_text().splitlines())) + "\n")
+    assert _same(read_dataset(tmp_path).trials[0].X, tr.X)
+
+
+def _edit_index(tmp_path, fn):
+    write_dataset(tmp_path, _dataset([_trial("a")]))
+    path = tmp_path / "dataset.json"
+    index = json.loads(path.read_text())
+    fn(index)
+    path.write_text(json.dumps(index))
+
+
+@pytest.mark.parametrize("fn, pattern", [
+    (lambda i: i["state_names"].append("x4"), r"a\.csv, line 1, field 'x4'.*lacks"),
+    (lambda i: i.pop("sample_time"), r"dataset\.json, field 'sample_time'.*missing"),
+    (lambda i: i.__setitem__("sample_time", -1), r"field 'sample_time'.*positive"),
+    (lambda i: i["trials"].append({"name": "ghost"}), r"ghost\.csv: listed in dataset\.json but missing"),
+    (lambda i: i["trials"][0].__setitem__("file", "../x.csv"), r"field 'file'"),
+    (lambda i: i.__setitem__("input_names", ["u1", "u1"]), r"repeats"),
+    (lambda i: i.__setitem__("version", 99), r"version 99"),
+])
+def test_bad_index_is_named(tmp_path, fn, pattern):
+    _edit_index(tmp_path, fn)
+    with pytest.raises(DatasetFormatError, match=pattern):
+        read_dataset(tmp_path)
+
+
+def test_broken_json_and_missing_index(tmp_path):
+    with pytest.raises(DatasetFormatError, match="dataset.json: missing"):
+        read_dataset(tmp_path)
+    (tmp_path / "dataset.json").write_text("{not json")
+    with pytest.raises(DatasetFormatError, match="line 1.*not valid JSON"):
+        read_dataset(tmp_path)
+
+
+def test_trial_writer_survives_a_crash_and_appends_trials(tmp_path):
+    kw = dict(state_names=STATE_NAMES, input_names=INPUT_NAMES, sample_time=0.5)
+    ref = _trial("a", rows=6)
+    log = TrialWriter(tmp_path, "a", trial_metadata=ref.metadata, dataset_metadata={"source": "rig"}, **kw)
+    for k in range(4):
+        log.append(ref.t[k], ref.X[k], ref.U[k])
+    # Without closing (as after a crash) the rows written so far are a valid trial.
+    got = read_dataset(tmp_path).trials[0]
+    assert got.num_samples == 4 and _same(got.X, ref.X[:4]) and _same(got.U, ref.U[:4])
+    with pytest.raises(DatasetFormatError, match="line 6, field 't'"):
+        log.append(ref.t[1], ref.X[4], ref.U[4])
+    with pytest.raises(DatasetFormatError, match="state has 3"):
+        log.append(9.0, ref.X[4][:3], ref.U[4])
+    log.append(ref.t[4], ref.X[4], None)
+    log.close()
+    log.close()  # idempotent
+    with TrialWriter(tmp_path, "b", **kw) as log2:
+        log2.append(0.0, ref.X[0], ref.U[0])
+    ds = read_dataset(tmp_path)
+    assert [t.name for t in ds.trials] == ["a", "b"] and ds.metadata == {"source": "rig"}
+    assert ds.trials[0].metadata == ref.metadata and np.isnan(ds.trials[0].U[-1]).all()
+    with pytest.raises(DatasetFormatError, match="already listed"):
+        TrialWriter(tmp_path, "b", **kw)
+    with pytest.raises(DatasetFormatError, match="existing dataset has columns"):
+        TrialWriter(tmp_path, "c", state_names=("z1",), input_names=INPUT_NAMES, sample_time=0.5)
+
+
+def test_bad_trial_names_and_shapes(tmp_path):
+    with pytest.raises(DatasetFormatError, match="trial name"):
+        write_dataset(tmp_path / "x", _dataset([_trial("../evil")]))
+    bad = _trial("a")._replace(X=np.zeros((3, 9)))
+    with pytest.raises(DatasetFormatError, match="shapes"):
+        write_dataset(tmp_path / "y", _dataset([bad]))
