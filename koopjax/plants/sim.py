@@ -1,0 +1,409 @@
+"""``GripperSim``: the MuJoCo simulator of the soft 3-finger gripper, as a :class:`Plant`.
+
+One :meth:`GripperSim.step` applies the two PWM duties for one sample period (0.5 s, 250
+physics steps of 2 ms run inside MuJoCo in one call) and returns the mocap observation at
+the end of the period. The pneumatics (duty -> pump -> chamber pressure) are a piecewise
+first-order model with the time constants of :func:`koopjax.plants.params.board_time_constants`,
+integrated exactly by MuJoCo's ``filterexact`` actuator dynamics; the pressure bends every
+joint of the fingers on that board (see :mod:`koopjax.plants.mjcf`).
+
+Pump modes per board: ``"pressurise"`` (target = +stall pressure of the duty), ``"depressurise"``
+(target = -stall pressure, the vacuum side), ``"hold"`` (pump off, valves closed, slow leak)
+and ``"vent"`` (valve open to atmosphere).
+
+Observations: ``tips`` are mocap samples (Gaussian noise, occlusion bursts as NaN), in mm in
+the plate frame (origin at the centre of the plate's lower face, z up along the plate normal,
+so hanging tips have z ~ -100 mm); ``pressures`` are the boards' sensor readings (kPa, with
+sensor noise). The noise-free truth is in ``info["tips_true"]`` and
+``info["pressures_true"]``, for emulators and tests.
+
+Determinism: for a given seed, object placement, mocap noise, occlusions and sensor noise come
+from separate streams of ``numpy.random.SeedSequence(seed)``; MuJoCo itself is deterministic.
+
+Not jittable: advances a physics engine.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Sequence
+
+import mujoco
+import numpy as np
+
+from koopjax.errors import ConfigError, ShapeError
+from koopjax.plants.interface import INPUT_NAMES, STATE_NAMES, GraspOutcome, Observation
+from koopjax.plants.mjcf import ARM_ACTUATOR, build_mjcf, grasp_height_mm
+from koopjax.plants.params import (BOARD_OF_FINGER, OBJECTS, PLATES, ObjectSpec, SimParams, board_fingers,
+                                   board_time_constants)
+
+MODES = ("pressurise", "depressurise", "hold", "vent")
+_CHUNK_STEPS = 5  # physics steps between arm set-point updates while the arm moves (10 ms)
+
+
+class OcclusionProcess:
+    """Per-marker two-state Markov chain: visible <-> occluded, giving NaN in bursts.
+
+    With long-run occluded fraction ``r`` and mean burst length ``b`` samples, a hidden marker
+    reappears with probability ``1/b`` per sample and a visible one disappears with
+    probability ``r / (b (1 - r))``, so the stationary occluded fraction is ``r``.
+    """
+
+    def __init__(self, n_markers: int, rate: float, mean_burst: float, rng: np.random.Generator):
+        if not 0.0 <= rate < 1.0:
+            raise ConfigError(f"occlusion_rate must be in [0, 1); got {rate}")
+        if mean_burst < 1.0:
+            raise ConfigError(f"mean_burst_samples must be >= 1; got {mean_burst}")
+        self.rate, self.mean_burst, self.rng = rate, mean_burst, rng
+        self.p_end = 1.0 / mean_burst
+        self.p_start = rate * self.p_end / (1.0 - rate) if rate > 0 else 0.0
+        # Start in the stationary distribution so the rate holds from the first sample.
+        self.hidden = rng.random(n_markers) < rate
+
+    def sample(self) -> np.ndarray:
+        """Advances one sample; returns the ``(n_markers,)`` boolean mask of hidden markers."""
+        u = self.rng.random(self.hidden.shape[0])
+        self.hidden = np.where(self.hidden, u >= self.p_end, u < self.p_start)
+        return self.hidden.copy()
+
+
+class GripperSim:
+    """The simulated gripper: MuJoCo physics, pneumatic boards, arm positioner and mocap.
+
+    Example::
+
+        sim = GripperSim()
+        obs = sim.reset(object_id=1, plate="symmetric", seed=0)
+        for _ in range(20):
+            obs = sim.step(np.array([0.30, 0.30]))
+        outcome = sim.lift_test(np.array([0.30, 0.30]))
+
+    Not jittable: advances a physics engine and draws random numbers.
+    """
+
+    state_names = STATE_NAMES
+    input_names = INPUT_NAMES
+
+    def __init__(self, params: SimParams | None = None, *, objects: dict | None = None,
+                 noise_mm: float | None = None, occlusion_rate: float | None = None,
+                 mean_burst_samples: float | None = None):
+        """Creates a simulator (models are compiled lazily per plate and object).
+
+        Args:
+          params: all physical parameters; defaults to :class:`SimParams` ().
+          objects: object id -> :class:`ObjectSpec`, merged over the default six.
+          noise_mm, occlusion_rate, mean_burst_samples: shortcuts overriding ``params.mocap``.
+        """
+        params = params or SimParams()
+        mocap = params.mocap._replace(**{k: v for k, v in dict(
+            noise_mm=noise_mm, occlusion_rate=occlusion_rate, mean_burst_samples=mean_burst_samples).items()
+            if v is not None})
+        self.params = params._replace(mocap=mocap)
+        self.objects = dict(OBJECTS)
+        self.objects.update(objects or {})
+        self.sample_time = float(self.params.sample_time_s)
+        self._steps_per_sample = int(round(self.sample_time / self.params.timestep_s))
+        if abs(self._steps_per_sample * self.params.timestep_s - self.sample_time) > 1e-9:
+            raise ConfigError(f"sample_time_s {self.sample_time} is not a multiple of timestep_s "
+                              f"{self.params.timestep_s}")
+        self._models: dict = {}
+        self._tau = [board_time_constants(self.params.pneumatic, len(board_fingers(b))) for b in (0, 1)]
+        self.model = self.data = None
+        self.stopped = True
+
+    # ----------------------------------------------------------------- model bookkeeping
+
+    def _model(self, plate: str, object_id: int | None):
+        key = (plate, object_id)
+        if key not in self._models:
+            if plate not in PLATES:
+                raise ConfigError(f"unknown plate {plate!r}; choose one of {sorted(PLATES)}")
+            if object_id is not None and object_id not in self.objects:
+                raise ConfigError(f"unknown object_id {object_id!r}; choose one of {sorted(self.objects)} or None")
+            obj = self.objects[object_id] if object_id is not None else None
+            model = mujoco.MjModel.from_xml_string(build_mjcf(self.params, PLATES[plate], obj))
+            ids = {
+                "tips": [mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SITE, f"f{i}_tip") for i in (1, 2, 3)],
+                "plate": mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, "plate"),
+                "object": mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, "object"),
+                "object_geom": mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, "object_geom"),
+                "table": mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, "table"),
+                "finger_geoms": {mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, f"f{i}_g{k}")
+                                 for i in (1, 2, 3) for k in range(self.params.finger.n_links)},
+            }
+            self._models[key] = (model, ids)
+        return self._models[key]
+
+    def _require_reset(self):
+        if self.data is None:
+            raise ConfigError("GripperSim: call reset() before step(), observe() or lift_test()")
+
+    # ----------------------------------------------------------------- the plant protocol
+
+    def reset(self, *, object_id: int | None = None, plate: str = "symmetric", seed: int = 0,
+              initial_pressure_kpa: Sequence[float] | None = None, descend: bool = True) -> Observation:
+        """Starts a trial: arm above the object, descends to the grasp height, waits; t = 0.
+
+        Args:
+          object_id: 1..6 (see :data:`koopjax.plants.params.OBJECTS`), or None for no object.
+          plate: ``"symmetric"`` or ``"asymmetric"``.
+          seed: seeds object placement, mocap noise, occlusions and sensor noise.
+          initial_pressure_kpa: ``(2,)`` board pressures held during the approach (e.g. an
+            inflated start for depressurising sets); default atmospheric.
+          descend: simulate the approach from ``approach_mm`` above; False starts at the grasp
+            height directly (the settle wait still runs).
+
+        Returns:
+          The observation at t = 0 (duty zeros: pumps off).
+        """
+        self.model, self._ids = self._model(plate, object_id)
+        self.plate, self.object_id = plate, object_id
+        self.object_spec = self.objects[object_id] if object_id is not None else None
+        m = self.model
+        self.data = d = mujoco.MjData(m)
+        streams = np.random.SeedSequence(int(seed)).spawn(4)
+        place_rng, self._noise_rng, occ_rng, self._sensor_rng = (np.random.default_rng(s) for s in streams)
+        mc = self.params.mocap
+        self._occlusion = OcclusionProcess(3, mc.occlusion_rate, mc.mean_burst_samples, occ_rng)
+        if object_id is not None:
+            adr = m.jnt_qposadr[m.body_jntadr[self._ids["object"]]]
+            jitter = self.params.object_jitter_mm / 1000.0
+            d.qpos[adr:adr + 2] = place_rng.normal(0.0, jitter, size=2)
+            yaw = math.radians(place_rng.uniform(-1, 1) * self.params.object_yaw_jitter_deg)
+            d.qpos[adr + 3:adr + 7] = [math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2)]
+        p0 = np.zeros(2) if initial_pressure_kpa is None else np.asarray(initial_pressure_kpa, dtype=float)
+        if p0.shape != (2,):
+            raise ShapeError(f"initial_pressure_kpa must have shape (2,); got {p0.shape}")
+        pmax = self.params.pneumatic.max_pressure_kpa
+        p0 = np.clip(p0, -pmax, pmax)
+        d.act[:2] = p0
+        d.ctrl[:2] = p0  # target = current: pressure stays put during the approach
+        arm = self.params.arm
+        self._arm_target = arm.approach_mm / 1000.0 if descend else 0.0
+        arm_adr = m.jnt_qposadr[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, "arm")]
+        self._arm_qadr = arm_adr
+        d.qpos[arm_adr] = self._arm_target
+        d.ctrl[ARM_ACTUATOR] = self._arm_target
+        mujoco.mj_forward(m, d)
+        self.modes = ["hold", "hold"]
+        if descend:
+            self._move_arm(0.0, arm.speed_mm_s)
+        mujoco.mj_step(m, d, nstep=int(round(arm.settle_s / self.params.timestep_s)))
+        self._t0 = d.time
+        self.modes = ["pressurise", "pressurise"]
+        self._duty = np.zeros(2)
+        self._grasp_object_z = self._object_z()
+        self.stopped = False
+        return self.observe()
+
+    def set_mode(self, modes: str | Sequence[str]) -> None:
+        """Sets the pump mode of both boards (one string) or of each board (two strings)."""
+        modes = [modes, modes] if isinstance(modes, str) else list(modes)
+        if len(modes) != 2 or any(md not in MODES for md in modes):
+            raise ConfigError(f"modes must be one of {MODES} (or two of them); got {modes!r}")
+        self.modes = modes
+
+    def clamp_duty(self, duty) -> np.ndarray:
+        """Clamps duties to ``params.duty_range``; NaN becomes the lower bound."""
+        duty = np.asarray(duty, dtype=float).reshape(-1)
+        if duty.shape != (2,):
+            raise ShapeError(f"duty must have shape (2,) (u1 for board 1, u2 for board 2); got {np.shape(duty)}")
+        lo, hi = self.params.duty_range
+        return np.clip(np.where(np.isfinite(duty), duty, lo), lo, hi)
+
+    def _apply_command(self, duty: np.ndarray) -> None:
+        """Sets each board's target pressure and the time constant of the way it will move."""
+        pn = self.params.pneumatic
+        m, d = self.model, self.data
+        for b in (0, 1):
+            mode, p = self.modes[b], float(d.act[b])
+            tau = self._tau[b]
+            stall = float(pn.stall_pressure_kpa(duty[b]))
+            if mode == "pressurise":
+                target = stall
+                rate = tau["inflate"] if p < target else tau["leak"]
+            elif mode == "depressurise":
+                target = -stall
+                rate = tau["deflate"] if p > target else tau["leak"]
+            elif mode == "hold":
+                target, rate = 0.0, tau["hold"]
+            else:  # vent
+                target, rate = 0.0, tau["vent"]
+            d.ctrl[b] = target
+            m.actuator_dynprm[b, 0] = rate
+
+    def _run(self, nstep: int) -> None:
+        if nstep > 0:
+            mujoco.mj_step(self.model, self.data, nstep=nstep)
+
+    def advance(self, seconds: float, duty=None) -> None:
+        """Runs the physics for ``seconds`` (rounded to 2 ms steps) with the current command.
+
+        Args:
+          seconds: simulated time to advance.
+          duty: ``(2,)`` duties to apply (clamped); None keeps the last ones.
+
+        For emulators that need finer time than one sample period; :meth:`step` is
+        ``advance(sample_time, duty)`` followed by :meth:`observe`.
+        """
+        self._require_reset()
+        if duty is not None:
+            self._duty = self.clamp_duty(duty)
+        self._apply_command(self._duty)
+        self._run(int(round(seconds / self.params.timestep_s)))
+
+    def step(self, duty) -> Observation:
+        """Applies ``duty`` (``(2,)`` fractions, clamped to the usable range) for one period.
+
+        Returns:
+          The observation at the end of the period.
+        """
+        self._require_reset()
+        self._duty = self.clamp_duty(duty)
+        self._apply_command(self._duty)
+        self._run(self._steps_per_sample)
+        return self.observe()
+
+    def observe(self) -> Observation:
+        """Samples the mocap and the pressure sensors now (advances the noise streams)."""
+        self._require_reset()
+        truth = self.true_tips_mm()
+        tips = truth + self._noise_rng.normal(0.0, self.params.mocap.noise_mm, size=truth.shape)
+        hidden = self._occlusion.sample()
+        tips = tips.reshape(3, 3)
+        tips[hidden] = np.nan
+        p_true = self.true_pressures_kpa()
+        p_meas = p_true + self._sensor_rng.normal(0.0, self.params.pneumatic.sensor_noise_kpa, size=2)
+        info = {
+            "tips_true": truth,
+            "pressures_true": p_true,
+            "occluded": hidden,
+            "modes": tuple(self.modes),
+            "arm_height_mm": self.plate_height_mm(),
+            "object_pos_mm": self.object_position_mm(),
+            "object_contacts": self.object_finger_contacts(),
+            "sim_time_s": float(self.data.time),
+        }
+        return Observation(float(self.data.time - self._t0), tips.reshape(-1), p_meas, self._duty.copy(), info)
+
+    # ----------------------------------------------------------------- truth accessors
+
+    def true_tips_mm(self) -> np.ndarray:
+        """Noise-free ``(9,)`` tip positions, mm, plate frame."""
+        d = self.data
+        pb = self._ids["plate"]
+        origin, R = d.xpos[pb], d.xmat[pb].reshape(3, 3)
+        return np.concatenate([(d.site_xpos[s] - origin) @ R for s in self._ids["tips"]]) * 1000.0
+
+    def true_pressures_kpa(self) -> np.ndarray:
+        """Noise-free ``(2,)`` chamber gauge pressures of boards 1 and 2, kPa."""
+        return np.array(self.data.act[:2], dtype=float)
+
+    def plate_height_mm(self) -> float:
+        """Height of the plate's lower face above the table, mm."""
+        return float(self.data.xpos[self._ids["plate"]][2] * 1000.0)
+
+    def _object_z(self) -> float:
+        ob = self._ids["object"]
+        return float(self.data.xpos[ob][2]) if ob >= 0 else math.nan
+
+    def object_position_mm(self) -> np.ndarray:
+        """World position of the object's centre, mm (NaN when there is no object)."""
+        ob = self._ids["object"]
+        return self.data.xpos[ob] * 1000.0 if ob >= 0 else np.full(3, np.nan)
+
+    def object_finger_contacts(self) -> int:
+        """Number of active contacts between the object and the fingers."""
+        og = self._ids["object_geom"]
+        if og < 0:
+            return 0
+        fingers = self._ids["finger_geoms"]
+        n = 0
+        for c in self.data.contact[:self.data.ncon]:
+            if (c.geom1 == og and c.geom2 in fingers) or (c.geom2 == og and c.geom1 in fingers):
+                n += 1
+        return n
+
+    def _object_on_table(self) -> bool:
+        og, tg = self._ids["object_geom"], self._ids["table"]
+        for c in self.data.contact[:self.data.ncon]:
+            if {c.geom1, c.geom2} == {og, tg}:
+                return True
+        return False
+
+    # ----------------------------------------------------------------- arm and lift test
+
+    def _move_arm(self, target_m: float, speed_mm_s: float, monitor=None) -> bool:
+        """Ramps the arm set point to ``target_m`` (joint coordinate, m) at ``speed_mm_s``."""
+        start = self._arm_target
+        dist = target_m - start
+        duration = abs(dist) * 1000.0 / speed_mm_s
+        n_chunks = max(1, int(math.ceil(duration / (_CHUNK_STEPS * self.params.timestep_s))))
+        for c in range(1, n_chunks + 1):
+            self._arm_target = start + dist * c / n_chunks
+            self.data.ctrl[ARM_ACTUATOR] = self._arm_target
+            self._run(_CHUNK_STEPS)
+            if monitor is not None and not monitor():
+                return False
+        return True
+
+    def lift_test(self, duty, hold_s: float = 3.0) -> GraspOutcome:
+        """Lifts the arm by ``arm.lift_mm`` holding ``duty``, then holds for ``hold_s`` (§V-D).
+
+        Success (judged from the contact state, never from object identity): at the end of
+        the lift the object is off the table and has risen at least half the plate's rise
+        (a grasp may tilt the object), and during the hold its height relative to the plate
+        drifts less than 15 mm and it never touches the table again.
+
+        Returns:
+          :class:`GraspOutcome`; ``self.last_lift_trace`` holds ``(t_s, plate_mm, object_mm)``
+          rows sampled every 10 ms for figures.
+        """
+        self._require_reset()
+        if self.object_id is None:
+            return GraspOutcome(False, 0.0, 0.0, "no object")
+        self._duty = self.clamp_duty(duty)
+        self.set_mode("pressurise")
+        self._apply_command(self._duty)
+        arm = self.params.arm
+        tol = 0.015
+        plate_z = lambda: float(self.data.xpos[self._ids["plate"]][2])  # noqa: E731
+        z_obj0, z_plate0 = self._object_z(), plate_z()
+        trace = []
+
+        def record():
+            trace.append((self.data.time - self._t0, self.plate_height_mm(), self._object_z() * 1000.0))
+            return True
+
+        self._move_arm(self._arm_target + arm.lift_mm / 1000.0, arm.speed_mm_s, monitor=record)
+        rise_plate = plate_z() - z_plate0
+        rise_obj = self._object_z() - z_obj0
+        lifted_mm = rise_obj * 1000.0
+        if rise_obj < 0.5 * rise_plate or self._object_on_table():
+            self.last_lift_trace = np.array(trace)
+            return GraspOutcome(False, lifted_mm, 0.0, "slipped during lift")
+        rel0 = self._object_z() - plate_z()
+        dt_chunk = _CHUNK_STEPS * self.params.timestep_s
+        for c in range(int(round(hold_s / dt_chunk))):
+            self._run(_CHUNK_STEPS)
+            record()
+            if abs(self._object_z() - plate_z() - rel0) > tol or self._object_on_table():
+                self.last_lift_trace = np.array(trace)
+                held = c * dt_chunk
+                return GraspOutcome(False, lifted_mm, held, f"dropped after {held:.2f} s of the hold")
+        self.last_lift_trace = np.array(trace)
+        return GraspOutcome(True, lifted_mm, float(hold_s), "held")
+
+    def safe_stop(self) -> None:
+        """Pumps off and vent both boards (idempotent)."""
+        if self.data is not None and not self.stopped:
+            self.set_mode("vent")
+            self._duty = np.zeros(2)
+            self._apply_command(self._duty)
+        self.stopped = True
+
+    def close(self) -> None:
+        """Releases the MuJoCo data (the compiled models are dropped too)."""
+        self.safe_stop()
+        self.data = None
+        self._models.clear()
