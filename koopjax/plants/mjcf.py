@@ -51,7 +51,9 @@ def _object_xml(obj: ObjectSpec) -> str:
     common = f'name="object_geom" mass="{m:.6g}" friction="{obj.friction:.4g} 0.005 0.0001" priority="1" ' \
              f'condim="4" rgba="0.95 0.55 0.1 1"'
     if obj.soft:
-        # Compliant surface: slower, wider contact impedance lets the fingers sink a few mm.
+        # Compliant surface: slower, wider contact impedance lets the fingers sink a few mm;
+        # the flattened contact patch (~10 mm) resists rolling (condim 6, rolling friction in m).
+        common = common.replace('condim="4"', 'condim="6"').replace(" 0.0001\"", " 0.005\"")
         common += ' solref="0.03 1" solimp="0.5 0.95 0.01 0.5 2"'
     if obj.shape == "sphere":
         r = obj.size_mm[0] / 2000.0
