@@ -90,8 +90,24 @@ class Snapshot(NamedTuple):
     tips_mm: np.ndarray  # (3, 3) world positions of the tip sites
 
 
+def _gl_backend() -> str:
+    try:  # the backend MuJoCo chose at import time
+        from mujoco.rendering.classic import gl_context
+        return str(getattr(gl_context, "_MUJOCO_GL", "")).lower()
+    except ImportError:
+        import os
+        return os.environ.get("MUJOCO_GL", "").lower()
+
+
 def render_scene(sim: GripperSim, width: int = 480, height: int = 360) -> np.ndarray | None:
-    """Renders the current scene offscreen; None when no OpenGL context is available."""
+    """Renders the current scene offscreen; None when no headless OpenGL backend is active.
+
+    Only the headless backends (EGL, OSMesa) are tried: MuJoCo fixes its backend when it is
+    first imported, and its default (GLFW) can abort the process on a machine without a
+    display instead of raising.
+    """
+    if _gl_backend() not in ("egl", "osmesa"):
+        return None
     try:
         renderer = mujoco.Renderer(sim.model, height, width)
     except Exception:  # no GL context on this machine: caller falls back to matplotlib

@@ -104,8 +104,13 @@ def _duty_pairs(n: int, design: str, rng: np.random.Generator, duty_range) -> li
 def build_specs(config, params: SimParams | None = None) -> list:
     """Trial specs of ``config.protocol`` (``unloaded_offline``, ``loaded_offline``, ``online_trials``)."""
     params = params or sim_params_from_config(config)
-    rng = np.random.default_rng(np.random.SeedSequence([int(config.seed), 7]))
-    seeds = iter(np.random.SeedSequence(int(config.seed)).generate_state(10_000))
+    if config.protocol not in PROTOCOLS:
+        raise ConfigError(f"unknown protocol {config.protocol!r}; choose one of {PROTOCOLS}")
+    # Protocols draw from separate streams, so equal seeds never repeat trials across them.
+    stream = np.random.SeedSequence([int(config.seed), PROTOCOLS.index(config.protocol)])
+    policy_seq, trial_seq = stream.spawn(2)
+    rng = np.random.default_rng(policy_seq)
+    seeds = iter(trial_seq.generate_state(10_000))
     ts = params.sample_time_s
     specs = []
     if config.protocol == "unloaded_offline":
