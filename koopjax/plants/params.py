@@ -146,8 +146,10 @@ class ObjectSpec(NamedTuple):
         return float(self.size_mm[0] if self.shape == "sphere" else self.size_mm[-1])
 
 
-# Objects 1-3 follow the paper's descriptions; 4-6 are this project's choice, spanning easy
-# to impossible through mass, friction and size (never tuned to a success table).
+# Objects 1-3 follow the paper's descriptions (sizes and masses are estimates); 4-6 are this
+# project's choice, spanning hard to impossible through mass and friction. The masses of 4 and
+# 5 were set from a constant-duty lift sweep of this simulator so that they are held only near
+# the top of the duty range (PARAMETERS.md); nothing was set from the paper's success table.
 OBJECTS: dict[int, ObjectSpec] = {
     1: ObjectSpec("plush orange", "sphere", (75.0,), 45.0, 1.0, soft=True,
                   note="plush toy, fabric on silicone grips well; compliant surface"),
@@ -155,12 +157,12 @@ OBJECTS: dict[int, ObjectSpec] = {
                   note="empty cardboard box; silicone on cardboard ~0.5-0.7"),
     3: ObjectSpec("larger square box", "box", (65.0, 65.0, 65.0), 80.0, 0.6,
                   note="cardboard box with light contents"),
-    4: ObjectSpec("weighted small box", "box", (60.0, 40.0, 45.0), 110.0, 0.6,
-                  note="object 2 with sand inside: same shape, ~3x the mass, near the estimated "
-                       "friction capacity of the grasp at 35 % duty"),
-    5: ObjectSpec("glossy cylinder", "cylinder", (60.0, 90.0), 60.0, 0.3,
-                  note="smooth plastic bottle; low silicone-on-glossy-plastic friction halves the "
-                       "capacity"),
+    4: ObjectSpec("weighted small box", "box", (60.0, 40.0, 45.0), 60.0, 0.6,
+                  note="object 2 with sand inside: same shape, 1.7x the mass; held only near the "
+                       "top of the duty range"),
+    5: ObjectSpec("glossy cylinder", "cylinder", (60.0, 90.0), 40.0, 0.3,
+                  note="smooth plastic bottle, taller than the fingers reach; low "
+                       "silicone-on-glossy-plastic friction"),
     6: ObjectSpec("heavy can", "cylinder", (66.0, 80.0), 450.0, 0.5,
                   note="full food can: weight far beyond what three fingers squeeze-hold"),
 }
