@@ -369,6 +369,7 @@ class GripperSim:
         tol = 0.015
         plate_z = lambda: float(self.data.xpos[self._ids["plate"]][2])  # noqa: E731
         z_obj0, z_plate0 = self._object_z(), plate_z()
+        touching_before = self.object_finger_contacts()
         trace = []
 
         def record():
@@ -381,7 +382,8 @@ class GripperSim:
         lifted_mm = rise_obj * 1000.0
         if rise_obj < 0.5 * rise_plate or self._object_on_table():
             self.last_lift_trace = np.array(trace)
-            return GraspOutcome(False, lifted_mm, 0.0, "slipped during lift")
+            reason = "slipped during lift" if touching_before else "no finger touched the object before the lift"
+            return GraspOutcome(False, lifted_mm, 0.0, reason)
         rel0 = self._object_z() - plate_z()
         dt_chunk = _CHUNK_STEPS * self.params.timestep_s
         for c in range(int(round(hold_s / dt_chunk))):
