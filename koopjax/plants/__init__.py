@@ -24,6 +24,10 @@ _LAZY = {
     "OBJECTS": "koopjax.plants.params",
     "PLATES": "koopjax.plants.params",
     "constant_curvature_tips_mm": "koopjax.plants.mjcf",
+    "rest_tips_mm": "koopjax.plants.kinematics",
+    "steady_tips_mm": "koopjax.plants.kinematics",
+    "tips_from_angles_mm": "koopjax.plants.kinematics",
+    "tips_from_pressures_mm": "koopjax.plants.kinematics",
 }
 
 __all__ = ["GraspOutcome", "INPUT_NAMES", "Observation", "Plant", "STATE_NAMES", *sorted(_LAZY)]

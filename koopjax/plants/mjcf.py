@@ -21,8 +21,6 @@ Not jittable: builds strings for MuJoCo.
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 
 from koopjax.plants.params import BOARD_OF_FINGER, ObjectSpec, PlateSpec, SimParams
@@ -164,26 +162,8 @@ def plate_geometry_mm(params: SimParams, plate: PlateSpec) -> dict:
 
 
 def constant_curvature_tips_mm(params: SimParams, plate: PlateSpec, tip_angles_deg) -> np.ndarray:
-    """Tip positions (mm, plate frame) of fingers bent to ``tip_angles_deg`` (3,) along an arc.
+    """Tips (``(9,)`` mm, plate frame) of fingers bent to ``tip_angles_deg`` (3,) along a
+    polygonal arc; see :func:`koopjax.plants.kinematics.tips_from_angles_mm`."""
+    from koopjax.plants.kinematics import tips_from_angles_mm
 
-    The pseudo-rigid chain with equal joint angles is a polygonal arc; this returns the
-    polygon's tip exactly (``n_links`` equal segments, each turned by ``angle / n_links``).
-    Useful for designing desired trajectories in the tip coordinates.
-
-    Returns:
-      ``(9,)`` tips ``[x1, y1, z1, ..., z3]``.
-    """
-    f = params.finger
-    out = []
-    for i, ang in enumerate(np.asarray(tip_angles_deg, dtype=float)):
-        per = math.radians(ang) / f.n_links
-        inward, down = 0.0, 0.0
-        for k in range(f.n_links):
-            theta = per * (k + 1)  # hinge k sits at the start of link k
-            inward += f.link_length_mm * math.sin(theta)
-            down += f.link_length_mm * math.cos(theta)
-        mx, my = plate.mounts_mm[i]
-        dx, dy = plate.bend_dirs[i]
-        n = math.hypot(dx, dy)
-        out += [mx + inward * dx / n, my + inward * dy / n, -down]
-    return np.array(out)
+    return tips_from_angles_mm(tip_angles_deg, plate, params)

@@ -133,3 +133,14 @@ def test_lift_moves_the_plate_by_the_lift_height(sim):
     z0 = sim.plate_height_mm()
     sim.lift_test([0.2, 0.2], hold_s=0.5)
     assert sim.plate_height_mm() - z0 == pytest.approx(sim.params.arm.lift_mm, abs=3.0)
+
+
+@pytest.mark.parametrize("duty", [(0.25, 0.30), (0.30, 0.22)])
+def test_kinematics_helper_predicts_steady_free_tips(wide_sim, duty):
+    """The pure-NumPy steady-tip helper agrees with the simulated fingers (gravity: mm)."""
+    from koopjax.plants.kinematics import rest_tips_mm, steady_tips_mm
+
+    tips, _ = _steady_tips(wide_sim, list(duty), seconds=14.0, plate="asymmetric")
+    np.testing.assert_allclose(tips.reshape(-1), steady_tips_mm(duty, "asymmetric"), atol=3.5)
+    moved = np.linalg.norm((steady_tips_mm(duty, "asymmetric") - rest_tips_mm("asymmetric")).reshape(3, 3), axis=1)
+    assert np.all(moved > 20.0)
