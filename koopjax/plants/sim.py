@@ -15,7 +15,11 @@ Observations: ``tips`` are mocap samples (Gaussian noise, occlusion bursts as Na
 the plate frame (origin at the centre of the plate's lower face, z up along the plate normal,
 so hanging tips have z ~ -100 mm); ``pressures`` are the boards' sensor readings (kPa, with
 sensor noise). The noise-free truth is in ``info["tips_true"]`` and
-``info["pressures_true"]``, for emulators and tests.
+``info["pressures_true"]``, for emulators and tests; ``info`` also holds ``occluded`` (3,),
+``modes``, ``arm_phase`` (grasp | lift | hold), ``arm_height_mm``, ``object_pos_mm``,
+``object_contacts`` and ``sim_time_s``. For emulators that run at other rates,
+:meth:`GripperSim.advance` moves the physics by any multiple of 2 ms with the current command,
+and :meth:`GripperSim.set_mode` switches a board between pressurise, depressurise, hold, vent.
 
 Determinism: for a given seed, object placement, mocap noise, occlusions and sensor noise come
 from separate streams of ``numpy.random.SeedSequence(seed)``; MuJoCo itself is deterministic.
@@ -192,7 +196,7 @@ class GripperSim:
         self._t0 = d.time
         self.modes = ["pressurise", "pressurise"]
         self._duty = np.zeros(2)
-        self._grasp_object_z = self._object_z()
+        self.arm_phase = "grasp"
         self.stopped = False
         return self.observe()
 
@@ -279,6 +283,7 @@ class GripperSim:
             "pressures_true": p_true,
             "occluded": hidden,
             "modes": tuple(self.modes),
+            "arm_phase": self.arm_phase,
             "arm_height_mm": self.plate_height_mm(),
             "object_pos_mm": self.object_position_mm(),
             "object_contacts": self.object_finger_contacts(),
@@ -376,7 +381,9 @@ class GripperSim:
             trace.append((self.data.time - self._t0, self.plate_height_mm(), self._object_z() * 1000.0))
             return True
 
+        self.arm_phase = "lift"
         self._move_arm(self._arm_target + arm.lift_mm / 1000.0, arm.speed_mm_s, monitor=record)
+        self.arm_phase = "hold"
         rise_plate = plate_z() - z_plate0
         rise_obj = self._object_z() - z_obj0
         lifted_mm = rise_obj * 1000.0

@@ -97,3 +97,26 @@ def test_full_protocols_through_the_cli(tmp_path, name, trials, rows):
     assert summary.num_trials == trials and set(summary.rows.values()) == {rows}
     if name == "unloaded_offline":
         assert validate_dataset(tmp_path / "filtered").num_trials == 32
+
+
+def test_closed_loop_logging_with_trial_writer_matches_batch_trial(tmp_path):
+    """A run loop logging each step with TrialWriter reproduces run_trial's logged trial."""
+    from koopjax.data import TrialWriter
+    from koopjax.plants.batch import TrialSpec, run_trial
+    from koopjax.plants.sim import GripperSim
+
+    duties = np.column_stack([np.linspace(0.2, 0.35, 6), np.full(6, 0.3)])
+    ref = run_trial(GripperSim(occlusion_rate=0.2), TrialSpec("loop", duties, object_id=1, seed=4)).trial
+    sim = GripperSim(occlusion_rate=0.2)
+    obs = sim.reset(object_id=1, seed=4)
+    with TrialWriter(tmp_path, "loop", state_names=STATE_NAMES, input_names=INPUT_NAMES,
+                     sample_time=sim.sample_time, trial_metadata={"object": 1}) as log:
+        for u in duties:
+            applied = sim.clamp_duty(u)
+            log.append(obs.t, obs.tips, applied)
+            obs = sim.step(applied)
+        log.append(obs.t, obs.tips, None)
+    got = read_dataset(tmp_path).trials[0]
+    np.testing.assert_array_equal(got.t, ref.t)
+    np.testing.assert_array_equal(got.X, ref.X)  # NaN (occlusion) positions included
+    np.testing.assert_array_equal(got.U, ref.U)
