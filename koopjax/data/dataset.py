@@ -29,7 +29,8 @@ convention (:meth:`Trial.pairs`); the last row's input is usually NaN (nothing w
 after the last sample).
 
 Missing values: ``nan`` (any case) or an empty cell is a missing sample (an occluded marker),
-kept as NaN and never an error. Anything else that does not parse as a number is an error.
+kept as NaN and never an error. Anything else that does not parse as a finite number
+(including ``inf``) is an error.
 The time column may not be missing.
 
 Errors: every defect raises :class:`koopjax.errors.DatasetFormatError` naming the file, the
@@ -162,10 +163,13 @@ def _parse_cell(text: str, *, file, line: int, field: str) -> float:
     if s.lower() in _MISSING:
         return math.nan
     try:
-        return float(s)
+        value = float(s)
     except ValueError:
         raise _error(file, f"cell {text!r} is not a number (write nan or leave it empty for a "
                            "missing sample)", line=line, field=field) from None
+    if math.isinf(value):
+        raise _error(file, f"cell {text!r} is infinite; write nan for a missing sample", line=line, field=field)
+    return value
 
 
 def _check_names(names, what: str, file) -> tuple[str, ...]:

@@ -91,6 +91,9 @@ def _write_and_edit(tmp_path, edit):
     (lambda L: L[:4] + [",".join(["0.5"] + L[4].split(",")[1:])] + L[5:], r"line 5, field 't'.*does not increase"),
     # missing time
     (lambda L: L[:2] + [",".join(["nan"] + L[2].split(",")[1:])] + L[3:], r"line 3, field 't'.*may not be missing"),
+    # infinite cell
+    (lambda L: L[:2] + [",".join(c if j != 9 else "inf" for j, c in enumerate(L[2].split(",")))] + L[3:],
+     r"line 3, field 'z3'.*infinite"),
     # short row
     (lambda L: L[:5] + [",".join(L[5].split(",")[:4])] + L[6:], r"line 6.*4 cells"),
     # header only
