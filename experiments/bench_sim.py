@@ -79,13 +79,13 @@ def main() -> None:
     sim.advance(5.0, [0.3, 0.3])
     n = 5000
     wall, cpu = _timed(lambda: mujoco.mj_step(sim.model, sim.data, nstep=n), args.repeats)
-    rows.append(("mj_step, grasping object 1", f"{n} steps", wall, cpu, f"{n / wall:,.0f} steps/s"))
+    rows.append(("mj_step, grasping object 1", f"{n} steps", wall, cpu, f"{n / cpu:,.0f} steps/CPU-s"))
     sim.reset(object_id=None, seed=0)
     wall, cpu = _timed(lambda: [sim.step([0.3, 0.3]) for _ in range(20)], args.repeats)
-    rows.append(("GripperSim.step, unloaded", "20 x 0.5 s", wall, cpu, f"{20 * 250 / wall:,.0f} steps/s"))
+    rows.append(("GripperSim.step, unloaded", "20 x 0.5 s", wall, cpu, f"{20 * 250 / cpu:,.0f} steps/CPU-s"))
     sim.reset(object_id=3, seed=0)
     wall, cpu = _timed(lambda: [sim.step([0.3, 0.3]) for _ in range(20)], args.repeats)
-    rows.append(("GripperSim.step, object 3", "20 x 0.5 s", wall, cpu, f"{20 * 250 / wall:,.0f} steps/s"))
+    rows.append(("GripperSim.step, object 3", "20 x 0.5 s", wall, cpu, f"{20 * 250 / cpu:,.0f} steps/CPU-s"))
     for oid in (1, 3, 6):
         wall, cpu = _timed(lambda: grasp_trial_30s(sim, oid), args.repeats)
         rows.append((f"30 s grasp trial, object {oid}", "target < 1 s CPU", wall, cpu,
@@ -98,7 +98,8 @@ def main() -> None:
         rows.append((f"unloaded protocol (32 x 16 s), {threads} thread(s)", "target < 30 s wall", wall, cpu,
                      "meets target" if wall < 30.0 else "MISSES target"))
 
-    print(f"timestep {sim.params.timestep_s * 1e3:g} ms; best of {args.repeats}; wall and process CPU seconds")
+    print(f"timestep {sim.params.timestep_s * 1e3:g} ms; best of {args.repeats}; wall and process CPU seconds "
+          "(process CPU sums both threads; on a shared machine wall time includes waiting for a core)")
     print(f"| {'case':<46} | {'size':<18} | {'wall s':>8} | {'CPU s':>8} | {'note':<20} |")
     print(f"|{'-' * 48}|{'-' * 20}|{'-' * 10}|{'-' * 10}|{'-' * 22}|")
     for name, size, wall, cpu, note in rows:
