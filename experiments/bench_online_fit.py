@@ -27,6 +27,7 @@ import jax.numpy as jnp
 import numpy as np
 
 import koopjax as kj
+from koopjax.plants.synthetic import synthetic_gripper_trajectory
 from koopjax.estimators.numpy_reference import gripper_lift, online_predictions_numpy
 from koopjax.online.kernel import kernel_online_predictions
 from koopjax.online.loop import _online_jit
@@ -37,14 +38,7 @@ RIDGE = 1e-4  # Tikhonov weight of the kernel route (relative to the mean square
 
 
 def trajectory(rng, T):
-    U = rng.uniform(0.2, 0.35, (T, 2))
-    X = np.zeros((T + 1, 9))
-    bend = np.array([0.2, 0.3, 0.25])
-    for t in range(T + 1):
-        X[t] = np.concatenate([[40 * np.cos(1.5 * b), 40 * np.sin(1.5 * b), -80 + 30 * b] for b in bend])
-        if t < T:
-            bend = bend + 0.4 * (np.array([U[t, 0], U[t, 1], U[t, 0]]) * 2.5 - bend)
-    return X + 0.05 * rng.normal(size=X.shape), U
+    return synthetic_gripper_trajectory(rng, T, noise_mm=0.05)
 
 
 def best_time(fn, repeats):

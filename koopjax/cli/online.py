@@ -15,25 +15,11 @@ import pathlib
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", default="runs/online", help="output directory")
     parser.add_argument("--n-t", default="3,5,10", help="comma-separated window lengths N_T")
+    parser.add_argument("--data", default=None, help="a logged dataset directory (default: synthetic data)")
+    parser.add_argument("--trial", default=None, help="trial name in --data (default: the first)")
     parser.add_argument("--steps", type=int, default=60, help="synthetic trajectory length")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--no-plot", action="store_true", help="skip the PNG figure")
-
-
-def synthetic_trajectory(seed: int, steps: int):
-    """A smooth gripper-like trajectory (tips in mm, duties 0.20–0.35); NumPy, float64."""
-    import numpy as np
-
-    rng = np.random.default_rng(seed)
-    U = np.repeat(rng.uniform(0.2, 0.35, (steps // 4 + 1, 2)), 4, axis=0)[:steps]
-    X = np.zeros((steps + 1, 9))
-    bend = np.array([0.2, 0.3, 0.25])
-    for t in range(steps + 1):
-        X[t] = np.concatenate([[40 * np.cos(1.5 * b), 40 * np.sin(1.5 * b), -80 + 30 * b] for b in bend])
-        if t < steps:
-            target = np.array([U[t, 0], U[t, 1], U[t, 0]]) * 2.5
-            bend = bend + 0.4 * (target - bend) + 0.05 * bend * (target - bend)
-    return X + 0.05 * rng.normal(size=X.shape), U
 
 
 def run(args) -> int:
@@ -43,8 +29,26 @@ def run(args) -> int:
     import koopjax as kj
 
     n_ts = [int(v) for v in str(args.n_t).split(",") if v]
-    X, U = synthetic_trajectory(args.seed, args.steps)
-    d = kj.gripper_dictionary().with_bounds((-100, 100), (0.2, 0.35))
+    from koopjax.plants.synthetic import synthetic_gripper_trajectory
+
+    from koopjax.errors import DataError
+
+    if args.data:
+        from koopjax.data.dataset import read_dataset
+
+        dataset = read_dataset(args.data)
+        trials = {tr.name: tr for tr in dataset.trials}
+        if args.trial is not None and args.trial not in trials:
+            raise DataError(f"--trial {args.trial!r} is not in {args.data} (trials: {', '.join(trials)})")
+        trial = trials[args.trial] if args.trial else dataset.trials[0]
+        if len(dataset.state_names) != 9 or len(dataset.input_names) != 2:
+            raise DataError(f"{args.data}: the gripper demo needs 9 tip columns and 2 inputs; the dataset has "
+                            f"{len(dataset.state_names)} states and {len(dataset.input_names)} inputs")
+        X, U = trial.pairs()
+        print(f"trial {trial.name!r} of {args.data}: {len(U)} steps")
+    else:
+        X, U = synthetic_gripper_trajectory(np.random.default_rng(args.seed), args.steps, noise_mm=0.05, hold=4)
+    d = kj.gripper_dictionary().with_bounds((-120, 120), (0.2, 0.35))
     P = np.asarray(kj.online_predictions(d, X.astype(np.float32), U.astype(np.float32), n_ts))
     out = pathlib.Path(args.out)
     out.mkdir(parents=True, exist_ok=True)

@@ -22,6 +22,6 @@ def run(args) -> int:
     from koopjax.cli import online
 
     out = pathlib.Path(args.out)
-    ns = argparse.Namespace(out=str(out / "online"), n_t="3,5,10", steps=40 if args.quick else 200,
+    ns = argparse.Namespace(out=str(out / "online"), n_t="3,5,10", steps=40 if args.quick else 200, data=None, trial=None,
                             seed=0, no_plot=False)
     return online.run(ns)
