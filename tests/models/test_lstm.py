@@ -7,7 +7,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from conftest import gripper_like
+from _baseline_data import gripper_like
 from koopjax.errors import ConfigError
 from koopjax.estimators.base import make_window
 from koopjax.models.lstm import lstm_estimator
@@ -115,16 +115,30 @@ def test_masked_rows_equal_explicit_slice(x64):
                                rtol=1e-9, atol=1e-9)
 
 
-def test_jit_equals_nojit_and_vmap_equals_loop():
+def _three_windows():
     X, U = gripper_like(20, seed=4)
     X, U = X.astype(np.float32), U.astype(np.float32)
+    return [make_window(X[s:s + 5], U[s:s + 5], X[s + 1:s + 6]) for s in (0, 4, 8)], X, U
+
+
+@pytest.mark.slow
+def test_jit_equals_nojit():
+    windows, X, U = _three_windows()
     est = lstm_estimator(num_steps=3)
-    windows = [make_window(X[s:s + 5], U[s:s + 5], X[s + 1:s + 6]) for s in (0, 4, 8)]
+    p0 = est.init(windows[0])
+    jitted = jax.jit(est.fit)(p0, windows[0])
+    eager = est.fit(p0, windows[0])  # op-by-op dispatch outside the scans
+    np.testing.assert_allclose(eager.losses, jitted.losses, rtol=1e-4, atol=1e-6)
+    np.testing.assert_allclose(est.predict(eager, X[5], U[5]),
+                               jax.jit(est.predict)(jitted, X[5], U[5]), rtol=1e-4, atol=1e-3)
+
+
+def test_vmap_equals_loop():
+    windows, X, U = _three_windows()
+    est = lstm_estimator(num_steps=10)
     p0 = est.init(windows[0])
     fit = jax.jit(est.fit)
     looped = [fit(p0, w) for w in windows]
-    eager = est.fit(p0, windows[0])  # op-by-op dispatch outside the scans
-    np.testing.assert_allclose(eager.losses, looped[0].losses, rtol=1e-4, atol=1e-6)
     stacked = jax.tree.map(lambda *a: jnp.stack(a), *windows)
     batched = jax.jit(jax.vmap(est.fit, (None, 0)))(p0, stacked)
     predict = jax.jit(est.predict)

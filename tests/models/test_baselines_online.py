@@ -6,7 +6,7 @@ import jax
 import numpy as np
 import pytest
 
-from conftest import gripper_like
+from _baseline_data import gripper_like
 from koopjax.estimators.base import make_window
 from koopjax.models import lstm_estimator, persistence_estimator, sindy_estimator
 from koopjax.online import online_predictions
@@ -27,7 +27,8 @@ def _explicit(est, X, U, n_t):
     return out
 
 
-@pytest.mark.parametrize("name", ["sindy", "lstm", "persistence"])
+@pytest.mark.parametrize("name", ["sindy", pytest.param("lstm", marks=pytest.mark.slow),
+                                  "persistence"])
 def test_online_predictions_equal_explicit_windows(x64, name):
     X, U = gripper_like(T, seed=11)
     est = {"sindy": sindy_estimator(alpha=1e-2, num_iters=100),
