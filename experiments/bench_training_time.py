@@ -1,7 +1,7 @@
 """Benchmark (paper Table II analogue): training time per time step, ACD-EDMD vs SINDy vs LSTM.
 
-For N_T = 3, 5, 10, on one synthetic gripper-like trajectory (9 tip coordinates in mm, 2 duty
-cycles in [0.2, 0.35]), measured side by side in the same run:
+For N_T = 3, 5, 10, on one synthetic gripper trajectory (``koopjax.plants.synthetic``: 9 tip
+coordinates in mm, 2 duty cycles in [0.2, 0.35], 0.05 mm noise), side by side in the same run:
 
 * **per step**: one jitted ``fit + predict`` call on one window, called from Python and
   waited for (``block_until_ready``); median over the trajectory's windows;
@@ -43,33 +43,15 @@ from koopjax.models.library import sindy_library
 from koopjax.models.sindy import fit_sindy, lasso_objective
 from koopjax.online import online_predictions
 from koopjax.online.windows import pair_arrays, sliding_window
+from koopjax.plants.synthetic import synthetic_gripper_trajectory
 
 N_TS = (3, 5, 10)
 SINDY_ALPHA = 1e-2
 
 
 def gripper_like(T: int, seed: int = 0, noise_mm: float = 0.05):
-    """Synthetic trajectories: ``X (T+1, 9)`` tip positions (mm), ``U (T, 2)`` duty cycles.
-
-    Bend angles follow a first-order lag toward an angle set by each finger's board (board 1:
-    fingers 1 and 3, board 2: finger 2); tips move on circles in bending planes 120° apart.
-    Inputs are piecewise constant in [0.2, 0.35] for 2 to 5 steps.
-    """
-    rng = np.random.default_rng(seed)
-    U = np.empty((T, 2))
-    t = 0
-    while t < T:
-        hold = int(rng.integers(2, 6))
-        U[t:t + hold] = rng.uniform(0.2, 0.35, size=2)
-        t += hold
-    theta = np.zeros((T + 1, 3))
-    board = np.array([0, 1, 0])
-    for k in range(T):
-        theta[k + 1] = 0.75 * theta[k] + 0.25 * 1.2 * (U[k, board] - 0.2) / 0.15
-    phi = np.deg2rad([90.0, 210.0, 330.0])
-    r = 30.0 - 80.0 * np.sin(theta)
-    X = np.stack([r * np.cos(phi), r * np.sin(phi), -80.0 * np.cos(theta)], axis=-1)
-    return X.reshape(T + 1, 9) + noise_mm * rng.standard_normal((T + 1, 9)), U
+    """The project's synthetic gripper trajectory (9 tips in mm, 2 duties), inputs held 3 steps."""
+    return synthetic_gripper_trajectory(np.random.default_rng(seed), T, noise_mm=noise_mm, hold=3)
 
 
 def paper_table():
@@ -185,7 +167,7 @@ def main():
     print(f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} CPUs, "
           f"jax {jax.__version__} on {jax.devices()[0].platform}, float32; shared machine, "
           "timings under contention")
-    print(f"data: synthetic gripper-like trajectory, T = {args.steps} steps, 9 states (mm), "
+    print(f"data: koopjax.plants.synthetic trajectory (noise 0.05 mm, inputs held 3 steps), T = {args.steps} steps, 9 states (mm), "
           f"2 inputs; SINDy library p = {library_size(9, 2)}, alpha = {SINDY_ALPHA}, "
           "FISTA 300 iterations; LSTM 20 hidden, 100 Adam steps per window, cold start")
     if methods["ACD-EDMD"] is None:

@@ -27,7 +27,7 @@ def weighted_moments(A: Array, wn: Array) -> tuple[Array, Array, Array]:
       float32 column a std of order ``eps * |mean|``, and dividing by it would amplify noise.
     """
     mean = wn @ A
-    centred = A - mean
+    centred = A - mean[None, :]
     var = wn @ (centred * centred)
     std = jnp.sqrt(jnp.maximum(var, 0.0))
     eps = jnp.finfo(A.dtype).eps

@@ -61,7 +61,7 @@ class _LstmNet(nn.Module):
         b = self.param("b", nn.initializers.zeros, (4 * H,), dtype)
         W_out = self.param("W_out", nn.initializers.lecun_normal(), (H, self.out), dtype)
         b_out = self.param("b_out", nn.initializers.zeros, (self.out,), dtype)
-        P = Z @ W_in + b                                   # (C, 4H)
+        P = Z @ W_in + b[None, :]                                  # (C, 4H)
 
         def _step(carry, inp):
             p, a = inp
@@ -72,7 +72,7 @@ class _LstmNet(nn.Module):
             return (jnp.where(a, c_new, c), jnp.where(a, h_new, h)), h_new
 
         carry, Hs = jax.lax.scan(_step, carry, (P, active), unroll=self.unroll)
-        return carry, Hs @ W_out + b_out
+        return carry, Hs @ W_out + b_out[None, :]
 
 
 class LstmParams(NamedTuple):
@@ -170,11 +170,12 @@ def lstm_estimator(*, hidden: int = 20, num_steps: int = 100, learning_rate: flo
             D = Xn - X
             _, d_std, _ = weighted_moments(D, wn)
             y_scale = jnp.maximum(d_std, 1e-2 * x_scale)
-            Y = D / y_scale
+            Y = D / y_scale[None, :]
         else:
             y_scale = x_scale
-            Y = (Xn - x_mean) / x_scale
-        Z = jnp.concatenate([(X - x_mean) / x_scale, (U - u_mean) / u_scale], axis=-1)
+            Y = (Xn - x_mean[None, :]) / x_scale[None, :]
+        Z = jnp.concatenate([(X - x_mean[None, :]) / x_scale[None, :],
+                             (U - u_mean[None, :]) / u_scale[None, :]], axis=-1)
         Z = jnp.where(active[:, None], Z, 0.0)
         Y = jnp.where(active[:, None], Y, 0.0)
         carry0 = _zero_carry(dtype)

@@ -169,8 +169,8 @@ def fit_sindy(Theta: Array, Y: Array, weights: Array, *, alpha=1e-3, threshold=0
     y_mean = wn @ Y
     scale = jnp.where(varies, sd, 1.0) if standardize == "scale" else jnp.ones((p,), dtype)
     keep = varies.astype(dtype)
-    Theta_s = (Theta - mu) * (keep / scale)
-    Xi_s = lasso_fista(Theta_s, Y - y_mean, wn, alpha, num_iters=num_iters)
+    Theta_s = (Theta - mu[None, :]) * (keep / scale)[None, :]
+    Xi_s = lasso_fista(Theta_s, Y - y_mean[None, :], wn, alpha, num_iters=num_iters)
     Xi_s = jnp.where(jnp.abs(Xi_s) < threshold, 0.0, Xi_s) * keep[:, None]
     Xi = Xi_s / scale[:, None]
     intercept = y_mean - mu @ Xi
