@@ -145,8 +145,10 @@ def fit_sindy(Theta: Array, Y: Array, weights: Array, *, alpha=1e-3, threshold=0
         by :func:`~koopjax.models.library.sindy_library`).
       Y: ``(C, n)`` targets (next states or increments).
       weights: ``(C,)`` non-negative pair weights; 0 drops a row (its data must be finite).
-      alpha: LASSO regularisation ``α`` (scikit-learn scaling).
-      threshold: hard threshold on the solver's coefficients after the LASSO (0: none).
+      alpha: LASSO regularisation ``α`` (scikit-learn scaling); a scalar, may be traced
+        (``vmap`` over it for a regularisation sweep).
+      threshold: hard threshold on the solver's coefficients after the LASSO (0: none);
+        may be traced too.
       standardize: ``"none"``, ``"center"`` or ``"scale"`` (static).
       num_iters: FISTA iterations (static).
 

@@ -230,3 +230,17 @@ def test_bad_options_raise():
         sindy_estimator(standardize="zscore")
     with pytest.raises(ConfigError, match="target"):
         sindy_estimator(target="derivative")
+
+
+def test_regularisation_is_traceable_for_sweeps(x64):
+    """alpha and threshold are plain array arguments of fit_sindy: a vmapped sweep == a loop."""
+    X, U, Xn = _nonlinear_data(M=60, seed=9)
+    Theta, Y, w = jnp.asarray(sindy_library(X, U)), jnp.asarray(Xn), jnp.ones(60)
+    alphas = jnp.array([1e-3, 1e-2, 1e-1])
+    sweep = jax.jit(jax.vmap(lambda a: fit_sindy(Theta, Y, w, alpha=a, threshold=a,
+                                                 num_iters=200)))(alphas)
+    for k, a in enumerate(np.asarray(alphas)):
+        one = fit_sindy(Theta, Y, w, alpha=float(a), threshold=float(a), num_iters=200)
+        np.testing.assert_allclose(sweep[k], one, atol=1e-10)
+    nnz = [int(np.count_nonzero(s)) for s in np.asarray(sweep)]
+    assert nnz[0] > nnz[1] > nnz[2]  # more regularisation, sparser model
