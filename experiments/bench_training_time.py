@@ -157,6 +157,8 @@ def main():
     if args.studies_only:
         warm_start_study(X32, U32)
         print()
+        sindy_warm_study(X32, U32)
+        print()
         fista_gap_study(X, U)
         return
     paper = paper_table()
@@ -243,6 +245,8 @@ def main():
     print()
     warm_start_study(X32, U32)
     print()
+    sindy_warm_study(X32, U32)
+    print()
     fista_gap_study(X, U)
 
 
@@ -261,6 +265,20 @@ def warm_start_study(X, U):
                 out.append((single, online_mse(est, X, U, n_t)))
             print(f"{n_t:>3} | {steps:>10} | {out[0][0] * 1e3:12.2f} | {out[1][0] * 1e3:12.2f} | "
                   f"{out[0][1]:10.4g} | {out[1][1]:10.4g}")
+
+
+def sindy_warm_study(X, U):
+    """SINDy FISTA from zeros (300 it.) vs warm-started from the previous window (fewer it.)."""
+    print("SINDy warm start (FISTA starts from the previous window's coefficients)")
+    print(f"{'N_T':>3} | {'setting':>16} | {'ms/step':>8} | {'online MSE':>10}")
+    for n_t in N_TS:
+        W, x, u, _ = windows_of(X, U, n_t)
+        for warm, iters in ((False, 300), (True, 50), (True, 100)):
+            est = sindy_estimator(alpha=SINDY_ALPHA, num_iters=iters, warm_start=warm)
+            single, _, _ = time_estimator(est, W, x, u, max_calls=40)
+            label = f"{'warm' if warm else 'cold'} {iters} it"
+            print(f"{n_t:>3} | {label:>16} | {single * 1e3:8.3f} | "
+                  f"{online_mse(est, X, U, n_t):10.4g}")
 
 
 def fista_gap_study(X, U):

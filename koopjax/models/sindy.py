@@ -137,7 +137,8 @@ def lasso_fista(Theta: Array, Y: Array, wn: Array, alpha, *, num_iters: int = 30
 
 
 def fit_sindy(Theta: Array, Y: Array, weights: Array, *, alpha=1e-3, threshold=0.0,
-              standardize: str = "scale", num_iters: int = 300) -> Array:
+              standardize: str = "scale", num_iters: int = 300,
+              init: Array | None = None) -> Array:
     """Fits ``Y ≈ Θ Ξ`` by weighted LASSO on library features (see module docstring).
 
     Args:
@@ -151,6 +152,8 @@ def fit_sindy(Theta: Array, Y: Array, weights: Array, *, alpha=1e-3, threshold=0
         may be traced too.
       standardize: ``"none"``, ``"center"`` or ``"scale"`` (static).
       num_iters: FISTA iterations (static).
+      init: ``(p, n)`` raw-feature coefficients to start FISTA from (e.g. the previous
+        window's fit); mapped into the solver's coordinates. Default zeros.
 
     Returns:
       ``(p, n)`` coefficients on the raw features (intercept folded into row 0). Finite for
@@ -163,7 +166,7 @@ def fit_sindy(Theta: Array, Y: Array, weights: Array, *, alpha=1e-3, threshold=0
     wn = normalized_weights(weights.astype(dtype))
     p = Theta.shape[1]
     if standardize == "none":
-        Xi = lasso_fista(Theta, Y, wn, alpha, num_iters=num_iters)
+        Xi = lasso_fista(Theta, Y, wn, alpha, num_iters=num_iters, init=init)
         return jnp.where(jnp.abs(Xi) < threshold, 0.0, Xi)
 
     mu, sd, varies = weighted_moments(Theta, wn)
@@ -172,7 +175,9 @@ def fit_sindy(Theta: Array, Y: Array, weights: Array, *, alpha=1e-3, threshold=0
     scale = jnp.where(varies, sd, 1.0) if standardize == "scale" else jnp.ones((p,), dtype)
     keep = varies.astype(dtype)
     Theta_s = (Theta - mu[None, :]) * (keep / scale)[None, :]
-    Xi_s = lasso_fista(Theta_s, Y - y_mean[None, :], wn, alpha, num_iters=num_iters)
+    init_s = None if init is None else init * (scale * keep)[:, None]
+    Xi_s = lasso_fista(Theta_s, Y - y_mean[None, :], wn, alpha, num_iters=num_iters,
+                       init=init_s)
     Xi_s = jnp.where(jnp.abs(Xi_s) < threshold, 0.0, Xi_s) * keep[:, None]
     Xi = Xi_s / scale[:, None]
     intercept = y_mean - mu @ Xi
@@ -180,7 +185,7 @@ def fit_sindy(Theta: Array, Y: Array, weights: Array, *, alpha=1e-3, threshold=0
 
 
 def sindy_estimator(*, alpha=1e-3, threshold=0.0, standardize: str = "scale",
-                    target: str = "state", num_iters: int = 300,
+                    target: str = "state", num_iters: int = 300, warm_start: bool = False,
                     spec: LibrarySpec = LibrarySpec()) -> Estimator:
     """Discrete-time SINDy as an :class:`~koopjax.estimators.base.Estimator`.
 
@@ -191,11 +196,14 @@ def sindy_estimator(*, alpha=1e-3, threshold=0.0, standardize: str = "scale",
       target: ``"state"`` fits ``x_{t+1}`` (paper, pysindy's ``DiscreteSINDy``);
         ``"increment"`` fits ``x_{t+1} - x_t``, which shrinks toward persistence.
       num_iters: fixed FISTA iterations.
+      warm_start: start FISTA from the previous window's coefficients (beyond the paper;
+        consecutive online windows share all but one pair, so fewer iterations suffice).
       spec: library options (pairwise products, frequencies).
 
     Returns:
-      ``Estimator(init, fit, predict)`` with :class:`SindyParams`. ``fit`` ignores the
-      previous parameters (every window is a fresh fit, as in the paper). Pure; jit it.
+      ``Estimator(init, fit, predict)`` with :class:`SindyParams`. Without ``warm_start``,
+      ``fit`` ignores the previous parameters (every window is a fresh fit, as in the paper).
+      Pure; jit it.
 
     Raises:
       ConfigError: on an unknown ``standardize`` or ``target``.
@@ -212,11 +220,11 @@ def sindy_estimator(*, alpha=1e-3, threshold=0.0, standardize: str = "scale",
         return SindyParams(jnp.zeros((p, n), window.X.dtype), jnp.zeros((), jnp.int32))
 
     def fit(params: SindyParams, window: Window) -> SindyParams:
-        del params  # a fresh fit on every window
         Theta = sindy_library(window.X, window.U, spec)
         Y = window.X_next - window.X if target == "increment" else window.X_next
+        init_coef = params.coefficients if warm_start else None
         Xi = fit_sindy(Theta, Y, window.weights, alpha=alpha, threshold=threshold,
-                       standardize=standardize, num_iters=num_iters)
+                       standardize=standardize, num_iters=num_iters, init=init_coef)
         return SindyParams(Xi, window.count().astype(jnp.int32))
 
     def predict(params: SindyParams, x: Array, u: Array) -> Array:

@@ -244,3 +244,15 @@ def test_regularisation_is_traceable_for_sweeps(x64):
         np.testing.assert_allclose(sweep[k], one, atol=1e-10)
     nnz = [int(np.count_nonzero(s)) for s in np.asarray(sweep)]
     assert nnz[0] > nnz[1] > nnz[2]  # more regularisation, sparser model
+
+
+def test_warm_start_from_the_optimum_stays_there(x64):
+    """Started at the converged solution, FISTA stays put (the init map is consistent)."""
+    X, U, Xn = _nonlinear_data(M=80, seed=10)
+    converged, _ = _fit(X, U, Xn, alpha=1e-2, num_iters=3000)
+    est = sindy_estimator(alpha=1e-2, num_iters=5, warm_start=True)
+    w = make_window(X, U, Xn)
+    again = jax.jit(est.fit)(converged, w)
+    np.testing.assert_allclose(again.coefficients, converged.coefficients, atol=1e-9)
+    cold = jax.jit(sindy_estimator(alpha=1e-2, num_iters=5).fit)(converged, w)
+    assert np.abs(np.asarray(cold.coefficients - converged.coefficients)).max() > 1e-3
