@@ -32,6 +32,15 @@ feature Gram matrix, computed on the smaller of its two sides) and function-valu
 adaptive restart, for a fixed number of iterations in ``lax.scan``: jittable, vmappable over
 windows, differentiable. A hard threshold (``threshold``, applied to the solver's
 coefficients, i.e. standardised ones under ``"scale"``) sparsifies the result further.
+
+Convergence. Windows of ``N_T <= 10`` pairs and ``p = 45`` strongly collinear features
+(``z, z², sin z, cos z`` of a coordinate that moves a few millimetres) make the LASSO
+under-determined and ill-conditioned, so a fixed iteration count gives an approximate
+minimiser: at the default 300 iterations the objective is within a few per cent of the optimum
+on gripper-shaped windows (``experiments/bench_training_time.py`` prints the gap). On
+well-posed problems (more pairs than features) it agrees with scikit-learn's coordinate
+descent to 1e-6 in the coefficients and exactly on the support (``tests/models``).
+``warm_start=True`` starts from the previous window's coefficients instead of zeros.
 """
 
 from __future__ import annotations
