@@ -37,7 +37,6 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from koopjax.estimators.base import make_window
 from koopjax.models import library_size, lstm_estimator, persistence_estimator, sindy_estimator
 from koopjax.models.library import sindy_library
 from koopjax.models.sindy import fit_sindy, lasso_objective
