@@ -19,6 +19,12 @@ window's weights (``warm_start=True``). After training the network is run once m
 window; its final recurrent state is stored, and ``predict(params, x, u)`` takes one LSTM step
 from it. ``predict`` is therefore a one-step model conditioned on the window (the same
 recurrent state serves every call, e.g. every step of an MPC horizon).
+
+Warm start (beyond the paper) changes what is learnt, not the cost: a step costs the same
+number of Adam iterations either way. In ``experiments/bench_training_time.py`` on the
+synthetic trajectory it roughly halved the one-step online MSE at ``N_T = 10`` and made it
+slightly worse at ``N_T = 5``; the weights then carry information from earlier windows, so the
+model is no longer a pure function of the current window.
 """
 
 from __future__ import annotations

@@ -40,7 +40,11 @@ minimiser: at the default 300 iterations the objective is within a few per cent 
 on gripper-shaped windows (``experiments/bench_training_time.py`` prints the gap). On
 well-posed problems (more pairs than features) it agrees with scikit-learn's coordinate
 descent to 1e-6 in the coefficients and exactly on the support (``tests/models``).
-``warm_start=True`` starts from the previous window's coefficients instead of zeros.
+``warm_start=True`` starts from the previous window's coefficients instead of zeros. With few
+iterations that acts as a pull toward the previous model rather than a faster route to the same
+optimum: in the benchmark it lowered the online error at ``N_T = 5`` but diverged at
+``N_T = 3``, where a column that was nearly constant in one window (a huge raw coefficient)
+varies in the next. Off by default.
 """
 
 from __future__ import annotations
