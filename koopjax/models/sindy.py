@@ -28,9 +28,10 @@ coefficient, so constant inputs and tiny windows give finite models. Coefficient
 returned on the *raw* library, the intercept folded into the constant's row.
 
 The LASSO is solved by FISTA with step ``1/L`` (``L`` the largest eigenvalue of the weighted
-feature Gram matrix, computed on the smaller of its two sides) and function-value-free
-adaptive restart, for a fixed number of iterations in ``lax.scan``: jittable, vmappable over
-windows, differentiable. A hard threshold (``threshold``, applied to the solver's
+feature Gram matrix, computed on the smaller of its two sides) and Nesterov's momentum
+schedule, for a fixed number of iterations in ``lax.scan``: jittable, vmappable over windows,
+differentiable. (Gradient-based adaptive restart was tried and measured slower per iteration
+and no closer to the optimum on gripper-shaped windows.) A hard threshold (``threshold``, applied to the solver's
 coefficients, i.e. standardised ones under ``"scale"``) sparsifies the result further.
 
 Convergence. Windows of ``N_T <= 10`` pairs and ``p = 45`` strongly collinear features
@@ -53,6 +54,7 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from koopjax.errors import ConfigError
 from koopjax.estimators.base import Estimator, Window
@@ -101,7 +103,7 @@ def lasso_objective(Theta: Array, Y: Array, wn: Array, Xi: Array, alpha,
 
 def lasso_fista(Theta: Array, Y: Array, wn: Array, alpha, *, num_iters: int = 300,
                 penalized: Array | None = None, init: Array | None = None) -> Array:
-    """Solves the weighted LASSO of :func:`lasso_objective` by FISTA with adaptive restart.
+    """Solves the weighted LASSO of :func:`lasso_objective` by FISTA (Beck & Teboulle).
 
     Args:
       Theta: ``(C, p)`` features (already standardised as wanted).
@@ -134,18 +136,20 @@ def lasso_fista(Theta: Array, Y: Array, wn: Array, alpha, *, num_iters: int = 30
     tau = (alpha * step) * pen[:, None]
     Xi0 = jnp.zeros((p, n), dtype) if init is None else init.astype(dtype)
 
-    def _step(carry, _):
-        Xi, V, t = carry
-        Xi_new = soft_threshold(V - step * grad(V), tau)
-        # gradient-based restart (O'Donoghue & Candès): drop momentum when it points uphill
-        restart = jnp.sum((V - Xi_new) * (Xi_new - Xi)) > 0
-        t = jnp.where(restart, 1.0, t)
-        t_new = 0.5 * (1.0 + jnp.sqrt(1.0 + 4.0 * t * t))
-        V_new = Xi_new + ((t - 1.0) / t_new) * (Xi_new - Xi)
-        return (Xi_new, V_new, t_new), None
+    # Nesterov's schedule t_{k+1} = (1 + sqrt(1 + 4 t_k²)) / 2 does not depend on the data:
+    # precomputing the momentum factors keeps scalar bookkeeping out of the loop body (on a
+    # CPU every tiny op per iteration costs about as much as the products themselves).
+    t = np.ones(num_iters + 1)
+    for k in range(num_iters):
+        t[k + 1] = 0.5 * (1.0 + np.sqrt(1.0 + 4.0 * t[k] ** 2))
+    momentum = jnp.asarray((t[:-1] - 1.0) / t[1:], dtype)
 
-    (Xi, _, _), _ = jax.lax.scan(_step, (Xi0, Xi0, jnp.ones((), dtype)), None,
-                                 length=num_iters)
+    def _step(carry, beta):
+        Xi, V = carry
+        Xi_new = soft_threshold(V - step * grad(V), tau)
+        return (Xi_new, Xi_new + beta * (Xi_new - Xi)), None
+
+    (Xi, _), _ = jax.lax.scan(_step, (Xi0, Xi0), momentum)
     return Xi
 
 

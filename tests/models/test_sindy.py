@@ -67,7 +67,8 @@ def test_agrees_with_pysindy_discrete_lasso(x64, case):
         X, U, Xn = Xa[:-1, :3] / 100, Ua[:, :1], Xa[1:, :3] / 100
         alpha = 1e-3
     ref = _pysindy_lasso(X, U, Xn, alpha)
-    params, _ = _fit(X, U, Xn, alpha=alpha, standardize="none", num_iters=10_000)
+    # raw (unstandardised) features are ill-conditioned: FISTA's O(1/k²) needs many iterations
+    params, _ = _fit(X, U, Xn, alpha=alpha, standardize="none", num_iters=100_000)
     assert 0 < np.count_nonzero(ref) < ref.size  # a sparse, non-trivial support
     _assert_agree(np.asarray(params.coefficients), ref)
 
