@@ -170,7 +170,7 @@ def main():
           "timings under contention")
     print(f"data: koopjax.plants.synthetic trajectory (noise 0.05 mm, inputs held 3 steps), T = {args.steps} steps, 9 states (mm), "
           f"2 inputs; SINDy library p = {library_size(9, 2)}, alpha = {SINDY_ALPHA}, "
-          "FISTA 300 iterations; LSTM 20 hidden, 100 Adam steps per window, cold start")
+          "FISTA 300 iterations; LSTM 20 hidden, 50 Adam steps per window, cold start")
     if methods["ACD-EDMD"] is None:
         print("ACD-EDMD: PLACEHOLDER — koopjax.estimators.edmd not available in this checkout")
     print()
@@ -256,7 +256,7 @@ def warm_start_study(X, U):
           f"{'cold MSE':>10} | {'warm MSE':>10}")
     for n_t in (5, 10):
         W, x, u, _ = windows_of(X, U, n_t)
-        for steps in (25, 100):
+        for steps in (25, 50, 100):
             out = []
             for warm in (False, True):
                 est = lstm_estimator(num_steps=steps, warm_start=warm)

@@ -113,14 +113,16 @@ def _floored_scale(std: Array, mean: Array, rel: float = 1e-3) -> Array:
     return jnp.maximum(std, rel * jnp.maximum(jnp.abs(mean), 1.0))
 
 
-def lstm_estimator(*, hidden: int = 20, num_steps: int = 100, learning_rate: float = 1e-2,
+def lstm_estimator(*, hidden: int = 20, num_steps: int = 50, learning_rate: float = 1e-2,
                    seed: int = 0, warm_start: bool = False, target: str = "increment",
                    unroll: bool = False) -> Estimator:
     """LSTM baseline as an :class:`~koopjax.estimators.base.Estimator`.
 
     Args:
       hidden: LSTM hidden units (paper: 20, one layer).
-      num_steps: fixed number of Adam steps per window (static).
+      num_steps: fixed number of Adam steps per window (static). The default 50 keeps a
+        step under 10 ms on a 2-core CPU for ``N_T <= 10``; in the benchmark 25 steps predicted
+        no worse than 100 (with 20 hidden units and <= 10 pairs more steps mostly overfit).
       learning_rate: Adam step size.
       seed: seed of the initial weights (explicit; the same for every window on a cold start).
       warm_start: start training from ``params_prev.net`` instead of the seed's weights.

@@ -37,7 +37,7 @@ coefficients, i.e. standardised ones under ``"scale"``) sparsifies the result fu
 Convergence. Windows of ``N_T <= 10`` pairs and ``p = 45`` strongly collinear features
 (``z, z², sin z, cos z`` of a coordinate that moves a few millimetres) make the LASSO
 under-determined and ill-conditioned, so a fixed iteration count gives an approximate
-minimiser: at the default 300 iterations the objective is within a few per cent of the optimum
+minimiser: at the default 300 iterations the objective is within about 1 % of the optimum
 on gripper-shaped windows (``experiments/bench_training_time.py`` prints the gap). On
 well-posed problems (more pairs than features) it agrees with scikit-learn's coordinate
 descent to 1e-6 in the coefficients and exactly on the support (``tests/models``).
