@@ -191,7 +191,8 @@ def main():
         rows.append(row)
 
     print("Training time per step: wall time of one jitted fit+predict call on one window "
-          "(median) / vmapped wall time per window / process CPU time per call (median)")
+          "(median) / vmapped wall time per window / process CPU time per call (median); "
+          "pysindy cells: wall / CPU time per window (median)")
     header = (f"{'N_T':>3} | {'ACD-EDMD':>32} | {'SINDy (ours)':>32} | {'LSTM (ours)':>32} | "
               f"{'pysindy+Lasso':>22} | {'pysindy multi-Lasso':>22}")
     print(header)
