@@ -1,0 +1,256 @@
+"""The online modelling-and-control loop of paper Alg. 1 as one pure controller step.
+
+``step(state, x_t)`` receives the observation ``x_t`` that followed the input applied at the
+previous call and returns the input ``u_t`` to apply now::
+
+    1. window update: push the pair (x_{t-1}, u_{t-1}) -> x_t into the ring buffer
+    2. refit:         params = estimator.fit(params, last N_T pairs)
+    3. input:         t < M  -> a random valid input (explicit RNG; Alg. 1's initial phase)
+                      t >= M -> shooting MPC with the refreshed model toward r_{t+1..t+H_p},
+                                warm-started from the previous plan shifted by one sample
+
+The first call (``t = 0``) has no previous pair; from the M-th call on, the window holds M
+pairs. The same jitted step runs against the simulator, the emulated rig and the real rig.
+
+Bad input never produces a bad input to the plant (every output is finite and in the box):
+
+* an observation with any non-finite entry (an occluded marker) holds the last applied input,
+  skips the refit and raises ``info.held_input`` (the pair it belongs to is stored masked by
+  the buffer, so it never enters a fit);
+* a reference window with a non-finite entry raises ``info.infeasible_reference`` and holds
+  the last input;
+* a model whose predictions or cost are non-finite raises ``info.nonfinite_model`` and holds
+  the last input.
+
+Holding the last input is the safe choice for a grasp: it neither drops a held object nor
+pressurises further. Before any input was applied the hold value is ``safe_input``.
+"""
+
+from __future__ import annotations
+
+from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+from koopjax.control.interface import Controller
+from koopjax.control.mpc import ShootingMPC, shift_plan
+from koopjax.estimators.base import Estimator
+from koopjax.online.buffer import PairBuffer, buffer_init, buffer_push, buffer_window
+
+Array = jax.Array
+
+
+class OnlineMPCState(NamedTuple):
+    """State carried between controller steps (fixed shapes and dtypes).
+
+    Attributes:
+      t: ``()`` int32, number of steps taken so far.
+      key: PRNG key for the initial random phase.
+      buffer: the :class:`PairBuffer` of the most recent pairs.
+      params: the estimator's current parameters.
+      plan: ``(horizon, m)`` the last MPC plan, duty fractions (the next warm start).
+      u_last: ``(m,)`` the input returned by the last step (finite, in the box).
+      x_last: ``(n,)`` the last observation as received (NaN if it was occluded).
+      reference: ``(T_ref, n)`` desired trajectory sampled at the period; row ``k`` is the
+        target for the observation at step ``k``. Past its end the last row is held.
+    """
+
+    t: Array
+    key: Array
+    buffer: PairBuffer
+    params: Any
+    plan: Array
+    u_last: Array
+    x_last: Array
+    reference: Array
+
+
+class StepInfo(NamedTuple):
+    """What one controller step did (all arrays; the shell logs them).
+
+    Attributes:
+      t: ``()`` int32 step index of this call.
+      initial_phase: ``()`` bool, the input is one of the M random initial inputs.
+      held_input: ``()`` bool, the observation was non-finite and the last input was held.
+      refit_skipped: ``()`` bool, the model was not refitted at this step.
+      nonfinite_model: ``()`` bool, the MPC's predictions or cost were non-finite.
+      infeasible_reference: ``()`` bool, the reference window had non-finite entries.
+      cost: ``()`` MPC cost of the plan (NaN during the initial phase).
+      predicted: ``(horizon + 1, n)`` states the model predicts under the plan.
+      plan: ``(horizon, m)`` the MPC plan (duty fractions).
+      window_count: ``()`` number of valid pairs in the fitting window.
+    """
+
+    t: Array
+    initial_phase: Array
+    held_input: Array
+    refit_skipped: Array
+    nonfinite_model: Array
+    infeasible_reference: Array
+    cost: Array
+    predicted: Array
+    plan: Array
+    window_count: Array
+
+
+def reference_window(reference: Array, t: Array, horizon: int) -> Array:
+    """Targets ``r_{t+1} .. r_{t+H}`` for the states the MPC predicts from ``x_t``.
+
+    Args:
+      reference: ``(T_ref, n)`` desired trajectory, one row per sample.
+      t: ``()`` current step (may be traced).
+      horizon: ``H`` (static).
+
+    Returns:
+      ``(horizon, n)``; indices past the end repeat the last row.
+    """
+    idx = jnp.clip(t + 1 + jnp.arange(horizon), 0, reference.shape[0] - 1)
+    return reference[idx]
+
+
+def online_mpc_controller(
+    estimator: Estimator,
+    mpc: ShootingMPC,
+    reference: Array,
+    *,
+    state_dim: int,
+    n_t: int = 5,
+    initial_steps: int | None = None,
+    capacity: int | None = None,
+    refit: bool = True,
+    initial_params: Any = None,
+    safe_input: Array | float | None = None,
+    dtype=jnp.float32,
+) -> Controller:
+    """Builds the Alg. 1 controller: online refit of ``estimator`` + shooting ``mpc``.
+
+    Args:
+      estimator: any :class:`Estimator` (ACD-EDMD, EDMDc, SINDy, LSTM, a linear model).
+      mpc: a :class:`ShootingMPC` built on ``estimator.predict``.
+      reference: ``(T_ref, n)`` desired trajectory at the sample period (state units); it is
+        stored in the state, so ``state._replace(reference=...)`` swaps it without a recompile.
+      state_dim: ``n``.
+      n_t: window length ``N_T`` of the refit (paper: 5 for control).
+      initial_steps: ``M``, number of random initial inputs (default ``n_t``, so the first
+        MPC step has a full window).
+      capacity: ring-buffer capacity (default ``n_t``); ``n_t <= capacity``.
+      refit: ``False`` keeps ``initial_params`` fixed (the offline-model baseline).
+      initial_params: the estimator's starting parameters (default ``estimator.init`` on an
+        empty window); required when ``refit`` is False.
+      safe_input: ``(m,)`` or scalar duty held when nothing has been applied yet (default:
+        the lower box bound, least pressure).
+      dtype: float dtype of the buffer and the model.
+
+    Returns:
+      A :class:`~koopjax.control.interface.Controller`; ``step`` returns
+      ``(OnlineMPCState, u (m,), StepInfo)``. Nothing is jitted here.
+    """
+    m = int(mpc.u_min.shape[0])
+    n = int(state_dim)
+    horizon = mpc.horizon
+    capacity = int(capacity or n_t)
+    if not 1 <= n_t <= capacity:
+        raise ValueError(f"online_mpc_controller: need 1 <= n_t <= capacity; got n_t={n_t}, capacity={capacity}")
+    M = int(n_t if initial_steps is None else initial_steps)
+    if M < 0:
+        raise ValueError(f"online_mpc_controller: initial_steps must be >= 0, got {M}")
+    if not refit and initial_params is None:
+        raise ValueError("online_mpc_controller: refit=False needs initial_params (the fixed model)")
+    reference = jnp.asarray(reference, dtype)
+    if reference.ndim != 2 or reference.shape[1] != n:
+        raise ValueError(f"online_mpc_controller: reference must have shape (T, {n}); got {reference.shape}")
+    u_lo = mpc.u_min.astype(dtype)
+    u_hi = mpc.u_max.astype(dtype)
+    safe = u_lo if safe_input is None else jnp.broadcast_to(jnp.asarray(safe_input, dtype), (m,))
+    safe = jnp.clip(safe, u_lo, u_hi)
+    if initial_params is None:
+        initial_params = estimator.init(buffer_window(buffer_init(capacity, n, m, dtype), n_t))
+    initial_params = jax.tree_util.tree_map(
+        lambda a: jnp.asarray(a, dtype) if jnp.issubdtype(jnp.asarray(a).dtype, jnp.floating) else a,
+        initial_params)
+
+    def init(key: Array) -> OnlineMPCState:
+        return OnlineMPCState(
+            t=jnp.zeros((), jnp.int32), key=key, buffer=buffer_init(capacity, n, m, dtype),
+            params=initial_params, plan=jnp.broadcast_to(safe, (horizon, m)),
+            u_last=safe, x_last=jnp.full((n,), jnp.nan, dtype), reference=reference)
+
+    def step(state: OnlineMPCState, x_obs: Array):
+        x_obs = jnp.asarray(x_obs, dtype)
+        observed = jnp.all(jnp.isfinite(x_obs))
+        x_safe = jnp.where(observed, x_obs, 0.0)
+
+        # 1. window update (the buffer masks the pair if either end is non-finite).
+        buf = buffer_push(state.buffer, state.x_last, state.u_last, x_obs)
+        window = buffer_window(buf, n_t)
+
+        # 2. refit, skipped when the observation is occluded or refit is disabled.
+        do_refit = observed & refit & (window.count() > 0)
+        if refit:
+            fitted = estimator.fit(state.params, window)
+            params = jax.tree_util.tree_map(lambda new, old: jnp.where(do_refit, new, old),
+                                            fitted, state.params)
+        else:
+            params = state.params
+
+        # 3a. initial phase: a uniform random input in the box.
+        key, sub = jax.random.split(state.key)
+        u_random = jax.random.uniform(sub, (m,), dtype, u_lo, u_hi)
+
+        # 3b. MPC toward r_{t+1..t+H} with the refreshed model.
+        r = reference_window(state.reference, state.t, horizon)
+        reference_ok = jnp.all(jnp.isfinite(r))
+        r_safe = jnp.where(reference_ok, r, 0.0)
+        sol = mpc.solve(params, x_safe, r_safe, state.u_last, shift_plan(state.plan))
+        model_ok = sol.finite
+
+        initial = state.t < M
+        use_mpc = ~initial & observed & reference_ok & model_ok
+        u = jnp.where(initial & observed, u_random, state.u_last)
+        u = jnp.where(use_mpc, sol.U[0].astype(dtype), u)
+        # Last line of defence: whatever happened above, emit a finite in-box input.
+        u = jnp.clip(jnp.where(jnp.isfinite(u), u, safe), u_lo, u_hi)
+        plan = jnp.where(use_mpc, sol.U.astype(dtype), state.plan)
+
+        mpc_step = ~initial & observed
+        info = StepInfo(
+            t=state.t, initial_phase=initial, held_input=~observed, refit_skipped=~do_refit,
+            nonfinite_model=mpc_step & reference_ok & ~model_ok,
+            infeasible_reference=mpc_step & ~reference_ok,
+            cost=jnp.where(use_mpc, sol.cost, jnp.nan).astype(dtype),
+            predicted=sol.X.astype(dtype), plan=sol.U.astype(dtype),
+            window_count=window.count().astype(jnp.int32))
+        new_state = OnlineMPCState(t=state.t + 1, key=key, buffer=buf, params=params, plan=plan,
+                                   u_last=u, x_last=x_obs, reference=state.reference)
+        return new_state, u, info
+
+    return Controller(init=init, step=step)
+
+
+def run_closed_loop(controller: Controller, dynamics, key: Array, x0: Array, steps: int):
+    """Runs ``controller`` against a pure plant ``dynamics(x, u) -> x_next`` in one scan.
+
+    The batch case of the benchmark and the tests: the observation at step ``k`` is the
+    plant state ``x_k``; the input returned is applied for one period.
+
+    Args:
+      controller: a :class:`Controller`.
+      dynamics: ``dynamics(x (n,), u (m,)) -> (n,)``, pure.
+      key: PRNG key for ``controller.init``.
+      x0: ``(n,)`` initial plant state.
+      steps: number of periods (static).
+
+    Returns:
+      ``(X (steps + 1, n), U (steps, m), infos)`` with ``infos`` a :class:`StepInfo` whose
+      leaves have a leading ``steps`` axis. Pure and jittable.
+    """
+
+    def _step(carry, _):
+        cstate, x = carry
+        cstate, u, info = controller.step(cstate, x)
+        x_next = dynamics(x, u)
+        return (cstate, x_next), (x_next, u, info)
+
+    (_, _), (X, U, infos) = jax.lax.scan(_step, (controller.init(key), x0), None, length=steps)
+    return jnp.concatenate([x0[None], X], axis=0), U, infos

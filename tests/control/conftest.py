@@ -1,0 +1,42 @@
+"""Fixtures for the control tests: float64 mode and a linear model of the common interface."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import pytest
+
+from koopjax.estimators.base import Estimator
+
+
+@pytest.fixture
+def x64():
+    """Runs the test in float64 and restores the previous setting."""
+    previous = jax.config.read("jax_enable_x64")
+    jax.config.update("jax_enable_x64", True)
+    yield
+    jax.config.update("jax_enable_x64", previous)
+
+
+def linear_estimator(ridge: float = 1e-6) -> Estimator:
+    """``x+ = A x + B u + c`` fitted by weighted ridge least squares (a test-only model)."""
+
+    def init(window):
+        n, m = window.X.shape[-1], window.U.shape[-1]
+        return jnp.zeros((n + m + 1, n), window.X.dtype)
+
+    def fit(params, window):
+        Phi = jnp.concatenate([window.X, window.U, jnp.ones_like(window.X[:, :1])], axis=1)
+        w = window.weights[:, None]
+        G = Phi.T @ (w * Phi) + ridge * jnp.eye(Phi.shape[1], dtype=Phi.dtype)
+        return jnp.linalg.solve(G, Phi.T @ (w * window.X_next))
+
+    def predict(params, x, u):
+        return jnp.concatenate([x, u, jnp.ones((1,), x.dtype)]) @ params
+
+    return Estimator(init, fit, predict)
+
+
+@pytest.fixture
+def make_linear_estimator():
+    return linear_estimator
