@@ -151,12 +151,13 @@ def shooting_mpc(
         raise ValueError(f"shooting_mpc: horizon must be >= 1, got {horizon}")
     if iterations < 1:
         raise ValueError(f"shooting_mpc: iterations must be >= 1, got {iterations}")
-    u_lo = jnp.broadcast_to(jnp.asarray(u_min, dtype=float), (input_dim,))
-    u_hi = jnp.broadcast_to(jnp.asarray(u_max, dtype=float), (input_dim,))
+    _float = jnp.result_type(float)  # float64 only when x64 is enabled
+    u_lo = jnp.broadcast_to(jnp.asarray(u_min, dtype=_float), (input_dim,))
+    u_hi = jnp.broadcast_to(jnp.asarray(u_max, dtype=_float), (input_dim,))
     if not bool(jnp.all(u_hi > u_lo)):
         raise ValueError(f"shooting_mpc: need u_max > u_min elementwise, got {u_min} and {u_max}")
     span = u_hi - u_lo
-    v_effort = jnp.broadcast_to(jnp.asarray(effort_reference, dtype=float), (input_dim,))
+    v_effort = jnp.broadcast_to(jnp.asarray(effort_reference, dtype=_float), (input_dim,))
     # Tracking weight per horizon step: 1, ..., 1, terminal_weight.
     step_weights = jnp.ones((horizon,)).at[-1].set(terminal_weight)
     opt = optimizer if optimizer is not None else default_optimizer(learning_rate, iterations)

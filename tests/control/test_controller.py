@@ -1,0 +1,212 @@
+"""The Alg. 1 controller step: closed loop on a linear plant, bad-input handling, traces."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from hypothesis import given, settings, strategies as st
+
+from koopjax.control.controller import online_mpc_controller, reference_window, run_closed_loop
+from koopjax.control.mpc import shooting_mpc
+from koopjax.estimators.base import Estimator
+
+N, M, H = 3, 2, 3
+U_MIN, U_MAX = 0.20, 0.35
+A = np.array([[0.7, 0.1, 0.0], [0.0, 0.6, 0.1], [0.05, 0.0, 0.8]])
+B = np.array([[30.0, 0.0], [10.0, 25.0], [0.0, 15.0]])
+C = np.array([-5.0, -8.0, -3.0])
+
+
+def _plant(x, u):
+    return jnp.asarray(A) @ x + jnp.asarray(B) @ u + jnp.asarray(C)
+
+
+def _steady_state(u):
+    return np.linalg.solve(np.eye(N) - A, B @ u + C)
+
+
+def _controller(make_linear_estimator, reference, dtype=jnp.float64, **kw):
+    est = make_linear_estimator(ridge=1e-8)
+    mpc = shooting_mpc(est.predict, horizon=H, input_dim=M, u_min=U_MIN, u_max=U_MAX, iterations=40,
+                       rate_weight=kw.pop("rate_weight", 0.0))
+    return est, online_mpc_controller(est, mpc, reference, state_dim=N, dtype=dtype, **kw)
+
+
+def test_closed_loop_tracks_reachable_reference(x64, make_linear_estimator):
+    u_ss = np.array([0.31, 0.24])
+    x_target = _steady_state(u_ss)
+    x0 = _steady_state(np.array([U_MIN, U_MIN]))
+    steps = 40
+    reference = np.tile(x_target, (steps + H + 1, 1))
+    _, ctrl = _controller(make_linear_estimator, reference, n_t=8)
+    X, U, infos = jax.jit(run_closed_loop, static_argnums=(0, 1, 4))(
+        ctrl, _plant, jax.random.PRNGKey(0), jnp.asarray(x0), steps)
+    X, U = np.asarray(X), np.asarray(U)
+    assert np.all(U >= U_MIN) and np.all(U <= U_MAX)
+    assert np.all(np.asarray(infos.initial_phase)[:8]) and not np.any(np.asarray(infos.initial_phase)[8:])
+    initial_error = np.linalg.norm(x0 - x_target)
+    final_error = np.max(np.linalg.norm(X[-10:] - x_target, axis=1))
+    assert final_error < 0.01 * initial_error, (final_error, initial_error)
+    # The inputs converge to the unique steady-state input of the target.
+    np.testing.assert_allclose(U[-5:], np.tile(u_ss, (5, 1)), atol=2e-3)
+
+
+def test_initial_phase_is_random_valid_and_reproducible(make_linear_estimator):
+    reference = np.zeros((20, N))
+    _, ctrl = _controller(make_linear_estimator, reference, dtype=jnp.float32, n_t=5)
+    step = jax.jit(ctrl.step)
+
+    def first_inputs(seed):
+        s = ctrl.init(jax.random.PRNGKey(seed))
+        out = []
+        for k in range(5):
+            s, u, info = step(s, jnp.full((N,), float(k)))
+            assert bool(info.initial_phase)
+            out.append(np.asarray(u))
+        return np.array(out)
+
+    a, b, c = first_inputs(0), first_inputs(0), first_inputs(1)
+    np.testing.assert_array_equal(a, b)
+    assert not np.allclose(a, c)
+    assert np.all(a >= U_MIN) and np.all(a <= U_MAX)
+    assert np.std(a) > 0.01  # spread over the box, not a constant
+
+
+def test_occluded_observation_holds_input_and_skips_refit(x64, make_linear_estimator):
+    reference = np.tile(_steady_state(np.array([0.3, 0.3])), (30, 1))
+    _, ctrl = _controller(make_linear_estimator, reference, n_t=5)
+    step = jax.jit(ctrl.step)
+    s = ctrl.init(jax.random.PRNGKey(1))
+    x = jnp.asarray(_steady_state(np.array([U_MIN, U_MIN])))
+    for _ in range(8):
+        s, u, info = step(s, x)
+        x = _plant(x, u)
+    params_before, u_before = s.params, u
+    x_occluded = x.at[4 % N].set(jnp.nan)
+    s, u, info = step(s, x_occluded)
+    assert bool(info.held_input) and bool(info.refit_skipped)
+    np.testing.assert_array_equal(np.asarray(u), np.asarray(u_before))
+    np.testing.assert_array_equal(np.asarray(s.params), np.asarray(params_before))
+    # The pairs touching the occluded sample never enter a fit (weight 0, finite data).
+    s, u, info = step(s, _plant(x, u))
+    assert not bool(info.held_input) and not bool(info.refit_skipped)
+    assert int(info.window_count) == 3  # 5 slots minus the two pairs with the NaN sample at an end
+    assert np.all(np.isfinite(np.asarray(s.buffer.X)))
+
+
+def test_nonfinite_model_gives_safe_input_and_flag():
+    def init(window):
+        return jnp.zeros(())
+
+    est = Estimator(init, lambda p, w: p, lambda p, x, u: x + jnp.inf * u[0])
+    mpc = shooting_mpc(est.predict, horizon=H, input_dim=M, iterations=5)
+    ctrl = online_mpc_controller(est, mpc, np.zeros((10, N)), state_dim=N, n_t=2)
+    step = jax.jit(ctrl.step)
+    s = ctrl.init(jax.random.PRNGKey(0))
+    for _ in range(2):
+        s, u_prev, info = step(s, jnp.ones(N))
+    s, u, info = step(s, jnp.ones(N))
+    assert bool(info.nonfinite_model) and not bool(info.initial_phase)
+    np.testing.assert_array_equal(np.asarray(u), np.asarray(u_prev))
+
+
+def test_infeasible_reference_gives_safe_input_and_flag(make_linear_estimator):
+    reference = np.zeros((10, N))
+    reference[4:] = np.nan
+    _, ctrl = _controller(make_linear_estimator, reference, dtype=jnp.float32, n_t=2)
+    step = jax.jit(ctrl.step)
+    s = ctrl.init(jax.random.PRNGKey(0))
+    flags = []
+    for _ in range(6):
+        s, u, info = step(s, jnp.ones(N))
+        flags.append(bool(info.infeasible_reference))
+        assert np.all(np.asarray(u) >= U_MIN) and np.all(np.asarray(u) <= U_MAX)
+    # r_{t+1..t+3} first touches row 4 at t = 1, but t < 2 is the random phase.
+    assert flags == [False, False, True, True, True, True]
+
+
+def test_reference_window_holds_last_row():
+    ref = jnp.arange(5.0)[:, None] * jnp.ones((1, 2))
+    np.testing.assert_array_equal(reference_window(ref, jnp.asarray(3), 3)[:, 0], [4.0, 4.0, 4.0])
+    np.testing.assert_array_equal(reference_window(ref, jnp.asarray(0), 3)[:, 0], [1.0, 2.0, 3.0])
+
+
+def test_fixed_model_is_never_refit(x64, make_linear_estimator):
+    est = make_linear_estimator()
+    params = jnp.concatenate([jnp.asarray(A).T, jnp.asarray(B).T, jnp.asarray(C)[None]], axis=0)
+    mpc = shooting_mpc(est.predict, horizon=H, input_dim=M, iterations=40)
+    ref = np.tile(_steady_state(np.array([0.3, 0.25])), (30, 1))
+    ctrl = online_mpc_controller(est, mpc, ref, state_dim=N, n_t=3, refit=False, initial_params=params,
+                                 initial_steps=0, dtype=jnp.float64)
+    X, U, infos = run_closed_loop(ctrl, _plant, jax.random.PRNGKey(0), jnp.zeros(N), 25)
+    assert np.all(np.asarray(infos.refit_skipped))
+    # With the exact model from step 0, tracking converges to the target (~17 mm away at t = 0).
+    np.testing.assert_allclose(np.asarray(X[-1]), ref[0], atol=0.05)
+
+
+def test_one_trace_per_shape_in_the_loop(make_linear_estimator):
+    traces = []
+    _, ctrl = _controller(make_linear_estimator, np.zeros((30, N)), dtype=jnp.float32, n_t=3)
+
+    @jax.jit
+    def step(s, x):
+        traces.append(1)
+        return ctrl.step(s, x)
+
+    s = ctrl.init(jax.random.PRNGKey(0))
+    x = jnp.zeros(N, jnp.float32)
+    for k in range(12):
+        obs = x.at[0].set(jnp.nan) if k == 7 else x
+        s, u, _ = step(s, obs)
+        x = _plant(x, u).astype(jnp.float32)
+    assert len(traces) == 1
+
+
+def test_rejects_bad_configuration(make_linear_estimator):
+    est = make_linear_estimator()
+    mpc = shooting_mpc(est.predict, horizon=H, input_dim=M)
+    with pytest.raises(ValueError, match="n_t"):
+        online_mpc_controller(est, mpc, np.zeros((5, N)), state_dim=N, n_t=6, capacity=4)
+    with pytest.raises(ValueError, match="initial_params"):
+        online_mpc_controller(est, mpc, np.zeros((5, N)), state_dim=N, refit=False)
+    with pytest.raises(ValueError, match="reference"):
+        online_mpc_controller(est, mpc, np.zeros((5, N + 1)), state_dim=N)
+
+
+# --- property: whatever arrives, the input stays finite and inside the box --------------------
+
+_LIN_EST = None
+_STEP = None
+
+
+def _property_step():
+    global _STEP, _CTRL
+    if _STEP is None:
+        from conftest import linear_estimator  # the tests' own linear model
+
+        ref = np.zeros((8, N))
+        ref[5] = np.nan
+        est = linear_estimator(ridge=0.0)  # no ridge: singular windows produce NaN/inf models
+        mpc = shooting_mpc(est.predict, horizon=H, input_dim=M, u_min=U_MIN, u_max=U_MAX, iterations=5)
+        _CTRL = online_mpc_controller(est, mpc, ref, state_dim=N, n_t=2, dtype=jnp.float32)
+        _STEP = jax.jit(_CTRL.step)
+    return _CTRL, _STEP
+
+
+_value = st.one_of(st.floats(allow_nan=True, allow_infinity=True, width=32),
+                   st.sampled_from([0.0, 1e30, -1e30, np.nan, np.inf]))
+
+
+@settings(max_examples=40, deadline=None)
+@given(obs=st.lists(st.lists(_value, min_size=N, max_size=N), min_size=1, max_size=8),
+       seed=st.integers(0, 2**31 - 1))
+def test_input_always_finite_and_in_box(obs, seed):
+    ctrl, step = _property_step()
+    s = ctrl.init(jax.random.PRNGKey(seed))
+    for x in obs:
+        s, u, info = step(s, jnp.asarray(x, jnp.float32))
+        u = np.asarray(u)
+        assert u.shape == (M,)
+        assert np.all(np.isfinite(u)) and np.all(u >= np.float32(U_MIN)) and np.all(u <= np.float32(U_MAX))
