@@ -1,0 +1,78 @@
+"""The grasping experiment (paper §V-D, Table III) on the simulator.
+
+Run: ``koopjax grasp --config configs/grasp.py --out runs/grasp`` (``--quick`` for a smoke
+run). Every key can be overridden, e.g. ``--config.trials=3 --config.methods=online_acd_edmd``.
+
+The desired trajectory is the same for every object (as in the paper): the hand-designed PWM
+schedule below, played once on the plate *without an object*, gives each tip's free-space
+path; the MPC tracks the tips' ``z`` (the dictionary's coordinate) along it. With an object in
+the way the fingers cannot reach that path, and the controller decides how hard to press.
+The open-loop baseline plays the schedule itself.
+"""
+
+import importlib.util
+import pathlib
+
+import ml_collections
+
+_spec = importlib.util.spec_from_file_location("koopjax_config_sim", pathlib.Path(__file__).with_name("sim.py"))
+_sim = importlib.util.module_from_spec(_spec)
+_spec.loader.exec_module(_sim)
+
+
+def get_config() -> ml_collections.ConfigDict:
+    c = ml_collections.ConfigDict()
+    c.seed = 0
+    c.threads = 2                      # worker threads (one simulator each)
+    c.objects = (1, 2, 3, 4, 5, 6)
+    c.plates = ("symmetric", "asymmetric")
+    c.trials = 10                      # per object and plate
+    c.steps = 20                       # controller periods before the lift (10 s at 2 Hz)
+    c.hold_s = 3.0                     # hold after the lift (paper: 3 s)
+    c.methods = ("online_acd_edmd", "open_loop", "offline_acd_edmd", "online_sindy")
+    c.dtype = "float32"
+
+    # Desired trajectory: the PWM schedule (waypoints, linear in between) and what is tracked.
+    r = ml_collections.ConfigDict()
+    r.kind = "free_space_schedule"     # or "blend": smooth step from rest by goal_dz_mm
+    r.schedule_times_s = (0.0, 2.5, 6.0)
+    r.schedule_duties = (0.22, 0.22, 0.32)   # both boards alike
+    r.goal_dz_mm = (25.0, 25.0, 25.0)  # blend only: rise of each tip's z, mm
+    r.ramp_s = 5.0                     # blend only
+    r.tracked = (2, 5, 8)              # z1, z2, z3
+    r.weight_mm = 10.0                 # a tracking error of this many mm costs 1 per step
+    c.reference = r
+
+    # Alg. 1 controller and MPC (paper: N_T = 5, H_p = 3; PWM box 20-35 %).
+    m = ml_collections.ConfigDict()
+    m.n_t = 5
+    m.horizon = 3
+    m.initial_steps = 5                # M random valid inputs first
+    m.u_min = 0.20
+    m.u_max = 0.35
+    m.iterations = 40
+    m.learning_rate = 0.1
+    m.effort_weight = 0.01
+    m.rate_weight = 0.1
+    m.terminal_weight = 1.0
+    c.mpc = m
+
+    # Models.
+    e = ml_collections.ConfigDict()
+    e.state_bounds = (-110.0, 110.0)   # mm, fixed normalisation of the dictionary
+    e.rcond = 1e-6
+    e.ridge = 1e-6
+    c.edmd = e
+    s = ml_collections.ConfigDict()
+    s.alpha = 1e-3
+    s.num_iters = 200
+    c.sindy = s
+    o = ml_collections.ConfigDict()   # offline baseline: unloaded constant-PWM sets
+    o.n_sets = 16
+    o.duration_s = 16.0
+    o.filter_window = 5
+    c.offline = o
+
+    c.sim = _sim.sim_block()
+    c.plots = True
+    return c

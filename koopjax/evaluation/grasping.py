@@ -1,0 +1,506 @@
+"""The grasping experiment of paper §V-D on the simulator, and its success table (Table III).
+
+For every method, plate, object and trial: reset the simulator over the object, run the
+controller for ``steps`` periods (Alg. 1: ``M`` random valid inputs, then MPC with the model
+refit at every step), then lift and hold for ``hold_s`` with the last input; the trial
+succeeds if the object stays in the grasp (:meth:`GripperSim.lift_test`).
+
+Methods (same desired trajectory, same trial seeds, so the comparison is paired):
+
+* ``online_acd_edmd``: the paper's controller, ACD-EDMD refit on the last ``N_T`` pairs.
+* ``open_loop``: the desired PWM schedule played without feedback.
+* ``offline_acd_edmd``: the same MPC on an ACD-EDMD model fitted once on unloaded
+  constant-PWM data of the same plate (no refit).
+* ``online_sindy``: the same MPC with discrete-time SINDy refit on every window.
+
+The desired trajectory (the same for every object) comes from the configured PWM schedule
+played once on the plate without an object (:func:`build_reference`), or from a smooth step
+by configured tip rises (``reference.kind = "blend"``).
+
+Not jittable: runs a physics engine, threads and file I/O; the controllers it drives are the
+jitted pure steps of :mod:`koopjax.control.controller`.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import pathlib
+import threading
+import time
+from concurrent.futures import ThreadPoolExecutor
+from typing import Callable, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import ml_collections
+import numpy as np
+
+from koopjax.control.controller import online_mpc_controller
+from koopjax.control.mpc import shooting_mpc
+from koopjax.control.references import blend_reference, duty_schedule, tracking_weights
+from koopjax.data.dataset import Dataset, Trial, default_units, write_dataset
+from koopjax.errors import ConfigError
+from koopjax.plants.interface import INPUT_NAMES, STATE_NAMES, GraspOutcome
+
+METHODS = ("online_acd_edmd", "open_loop", "offline_acd_edmd", "online_sindy")
+METHOD_LABELS = {
+    "online_acd_edmd": "online ACD-EDMD MPC (ours, Alg. 1)",
+    "open_loop": "open loop (desired PWM schedule)",
+    "offline_acd_edmd": "MPC, ACD-EDMD fitted offline on unloaded data",
+    "online_sindy": "online SINDy MPC",
+}
+
+
+class GraspTrialLog(NamedTuple):
+    """Everything one grasp trial produced.
+
+    Attributes:
+      method: method name (see :data:`METHODS`).
+      trial: the logged :class:`Trial` (mocap tips, duties applied), dataset format.
+      tips_true: ``(T+1, 9)`` noise-free tips, mm.
+      reference: ``(T+1, 9)`` desired trajectory, mm.
+      flags: name -> ``(T,)`` bool array per controller step (held_input, nonfinite_model, ...).
+      outcome: :class:`GraspOutcome` of the lift test.
+      step_ms: ``(T,)`` wall time of each controller call from Python, milliseconds.
+    """
+
+    method: str
+    trial: Trial
+    tips_true: np.ndarray
+    reference: np.ndarray
+    flags: dict
+    outcome: GraspOutcome
+    step_ms: np.ndarray
+
+
+# ----------------------------------------------------------------------------- set-up
+
+
+def method_names(config) -> list:
+    """``config.methods`` as a list (a dotted override ``a,b`` arrives as one string)."""
+    names = []
+    for item in (config.methods if isinstance(config.methods, (list, tuple)) else [config.methods]):
+        names += [w.strip() for w in str(item).split(",") if w.strip()]
+    for method in names:
+        if method not in METHODS:
+            raise ConfigError(f"grasp config: unknown method {method!r}; choose from {', '.join(METHODS)}")
+    return names
+
+
+def _dtype(config):
+    name = str(config.get("dtype", "float32"))
+    if name not in ("float32", "float64"):
+        raise ConfigError(f"grasp config: dtype must be 'float32' or 'float64'; got {name!r}")
+    if name == "float64" and not jax.config.read("jax_enable_x64"):
+        raise ConfigError("grasp config: dtype float64 needs JAX_ENABLE_X64=1 in the environment")
+    return jnp.dtype(name)
+
+
+def sim_params(config):
+    """:class:`SimParams` from the config's ``sim`` block."""
+    from koopjax.plants.protocols import sim_params_from_config
+
+    return sim_params_from_config(config)
+
+
+def schedule(config) -> np.ndarray:
+    """The desired PWM schedule ``(steps, 2)`` (duty fractions) of ``config.reference``."""
+    r = config.reference
+    duties = np.asarray(r.schedule_duties, float)
+    if duties.ndim == 1:
+        duties = np.repeat(duties[:, None], len(INPUT_NAMES), axis=1)
+    if len(r.schedule_times_s) != duties.shape[0]:
+        raise ConfigError("grasp config: reference.schedule_times_s and reference.schedule_duties "
+                          f"need the same number of waypoints; got {len(r.schedule_times_s)} and {duties.shape[0]}")
+    lo, hi = config.mpc.u_min, config.mpc.u_max
+    if np.any(duties < lo) or np.any(duties > hi):
+        raise ConfigError(f"grasp config: reference.schedule_duties must lie in [{lo}, {hi}]; got {duties.tolist()}")
+    return np.asarray(duty_schedule(r.schedule_times_s, duties, config.sim.sample_time_s, int(config.steps)))
+
+
+def build_reference(sim, plate: str, config) -> np.ndarray:
+    """The desired tip trajectory ``(steps + 1, 9)`` for ``plate`` (mm, plate frame).
+
+    ``free_space_schedule``: the noise-free tips while the schedule plays with no object.
+    ``blend``: a smooth step from the rest pose, raising each tip's ``z`` by ``goal_dz_mm``.
+
+    Not jittable: runs the simulator.
+    """
+    r = config.reference
+    sim.reset(object_id=None, plate=plate, seed=int(config.seed))
+    rest = sim.true_tips_mm()
+    steps = int(config.steps)
+    if r.kind == "free_space_schedule":
+        rows = [rest]
+        for duty in schedule(config):
+            sim.step(duty)
+            rows.append(sim.true_tips_mm())
+        sim.safe_stop()
+        return np.array(rows)
+    if r.kind == "blend":
+        goal = rest.copy()
+        goal[[2, 5, 8]] += np.asarray(r.goal_dz_mm, float)
+        ramp = max(1, int(round(r.ramp_s / config.sim.sample_time_s)))
+        return np.asarray(blend_reference(rest, goal, ramp, steps + 1))
+    raise ConfigError(f"grasp config: reference.kind must be 'free_space_schedule' or 'blend'; got {r.kind!r}")
+
+
+def gripper_model_dictionary(config):
+    """The paper's 29-term gripper dictionary with the config's fixed normalisation bounds."""
+    from koopjax.dictionaries import gripper_dictionary
+
+    return gripper_dictionary().with_bounds(tuple(config.edmd.state_bounds), (config.mpc.u_min, config.mpc.u_max))
+
+
+def fit_offline_model(config, plate: str, dictionary, *, threads: int = 1):
+    """ACD-EDMD fitted once on unloaded constant-PWM sets of ``plate`` (the offline baseline).
+
+    Runs ``config.offline.n_sets`` sets (half pressurising, half depressurising, as in paper
+    §V-A), filters them with the moving average of ``config.offline.filter_window`` and fits
+    on every pair. Not jittable: runs the simulator.
+
+    Returns:
+      ``EDMDModel``.
+    """
+    from koopjax.data.filters import filter_dataset
+    from koopjax.estimators.edmd import fit_edmd
+    from koopjax.plants.batch import run_trials
+    from koopjax.plants.protocols import build_specs
+
+    o = config.offline
+    pc = ml_collections.ConfigDict(dict(protocol="unloaded_offline", seed=int(config.seed) + 1000,
+                                        plate=plate, n_sets=int(o.n_sets), duration_s=float(o.duration_s),
+                                        duty_design="grid", preinflate_duty=0.35))
+    params = sim_params(config)
+    results = run_trials(build_specs(pc, params), threads=threads, params=params)
+    ds = Dataset([res.trial for res in results], STATE_NAMES, INPUT_NAMES, params.sample_time_s, {}, {})
+    if int(o.filter_window) > 1:
+        ds = filter_dataset(ds, int(o.filter_window))
+    X, U, Xn, Un = [], [], [], []
+    for tr in ds.trials:
+        x, u = tr.pairs()
+        X.append(x[:-1]), U.append(u), Xn.append(x[1:])
+        Un.append(np.concatenate([u[1:], u[-1:]], axis=0))
+    X, U, Xn, Un = (np.concatenate(a) for a in (X, U, Xn, Un))
+    return fit_edmd(dictionary, X, U, Xn, Un, rcond=config.edmd.rcond, ridge=config.edmd.ridge)
+
+
+class MethodRunner(NamedTuple):
+    """A method ready to run: jitted controller ``init``/``step`` (None for open loop)."""
+
+    name: str
+    init: Callable | None
+    step: Callable | None
+    plate_params: dict  # plate -> estimator params replacing the initial ones (offline model)
+
+
+def build_method(config, name: str, reference_len: int, offline_models: dict | None = None) -> MethodRunner:
+    """Builds and compiles one method's controller (once: plates swap arrays, not code).
+
+    Not jittable: compiles.
+    """
+    if name == "open_loop":
+        return MethodRunner(name, None, None, {})
+    from koopjax.estimators.edmd import EDMDParams, edmd_estimator
+
+    dtype = _dtype(config)
+    m = config.mpc
+    n = len(STATE_NAMES)
+    dictionary = gripper_model_dictionary(config)
+    plate_params = {}
+    if name in ("online_acd_edmd", "offline_acd_edmd"):
+        est = edmd_estimator(dictionary, rcond=config.edmd.rcond, ridge=config.edmd.ridge)
+    elif name == "online_sindy":
+        from koopjax.models.sindy import sindy_estimator
+
+        est = sindy_estimator(alpha=config.sindy.alpha, num_iters=int(config.sindy.num_iters))
+    else:
+        raise ConfigError(f"grasp config: unknown method {name!r}; choose from {', '.join(METHODS)}")
+    r = config.reference
+    q = tracking_weights(n, r.tracked, 1.0 / float(r.weight_mm) ** 2)
+    mpc = shooting_mpc(est.predict, horizon=int(m.horizon), input_dim=len(INPUT_NAMES), u_min=m.u_min,
+                       u_max=m.u_max, state_weights=q, terminal_weight=m.terminal_weight,
+                       effort_weight=m.effort_weight, rate_weight=m.rate_weight,
+                       iterations=int(m.iterations), learning_rate=m.learning_rate)
+    kw = dict(state_dim=n, n_t=int(m.n_t), initial_steps=int(m.initial_steps), dtype=dtype)
+    reference0 = np.zeros((reference_len, n))
+    if name == "offline_acd_edmd":
+        cast = lambda a: jnp.asarray(a, dtype) if jnp.issubdtype(jnp.asarray(a).dtype, jnp.floating) else a  # noqa: E731
+        for plate, model in (offline_models or {}).items():
+            model = model._replace(K=None)
+            plate_params[plate] = jax.tree_util.tree_map(cast, EDMDParams(model, model.readout))
+        if not plate_params:
+            raise ConfigError("offline_acd_edmd needs the offline models (fit_offline_model)")
+        first = next(iter(plate_params.values()))
+        ctrl = online_mpc_controller(est, mpc, reference0, refit=False, initial_params=first, **kw)
+    else:
+        ctrl = online_mpc_controller(est, mpc, reference0, **kw)
+    init, step = jax.jit(ctrl.init), jax.jit(ctrl.step)
+    # Compile and warm up before any trial (no compilation inside the loop).
+    s = init(jax.random.PRNGKey(0))
+    s, u, _ = step(s, jnp.full((n,), -90.0, dtype))
+    jax.block_until_ready(u)
+    return MethodRunner(name, init, step, plate_params)
+
+
+# ----------------------------------------------------------------------------- one trial
+
+
+def trial_seed(config, plate: str, object_id: int, repeat: int) -> int:
+    """The seed of one (plate, object, repeat), shared by every method (paired trials)."""
+    plate_idx = list(config.plates).index(plate)
+    return int(np.random.SeedSequence([int(config.seed), plate_idx, int(object_id), int(repeat)]).generate_state(1)[0])
+
+
+def run_grasp_trial(sim, runner: MethodRunner, config, plate: str, object_id: int, repeat: int,
+                    reference: np.ndarray) -> GraspTrialLog:
+    """Runs one trial of ``runner`` on ``sim`` and the lift test. Not jittable: physics."""
+    seed = trial_seed(config, plate, object_id, repeat)
+    steps = int(config.steps)
+    obs = sim.reset(object_id=object_id, plate=plate, seed=seed)
+    T = steps
+    t = np.empty(T + 1)
+    X = np.empty((T + 1, 9))
+    truth = np.empty((T + 1, 9))
+    U = np.full((T + 1, 2), np.nan)
+    flag_names = ("initial_phase", "held_input", "refit_skipped", "nonfinite_model", "infeasible_reference")
+    flags = {k: np.zeros(T, bool) for k in flag_names}
+    step_ms = np.zeros(T)
+    cost = np.full(T, np.nan)
+    t[0], X[0], truth[0] = obs.t, obs.tips, obs.info["tips_true"]
+    if runner.step is not None:
+        dtype = _dtype(config)
+        state = runner.init(jax.random.PRNGKey(seed))
+        state = state._replace(reference=jnp.asarray(reference, dtype))
+        if plate in runner.plate_params:
+            state = state._replace(params=runner.plate_params[plate])
+    else:
+        duties = schedule(config)
+    u = None
+    for k in range(T):
+        if runner.step is not None:
+            t0 = time.perf_counter()
+            state, u_j, info = runner.step(state, jnp.asarray(obs.tips, dtype))
+            u = np.asarray(u_j, dtype=float)  # blocks until the step is done
+            step_ms[k] = 1e3 * (time.perf_counter() - t0)
+            for name in flag_names:
+                flags[name][k] = bool(getattr(info, name))
+            cost[k] = float(info.cost)
+        else:
+            u = duties[k]
+        obs = sim.step(u)
+        U[k] = obs.duty
+        t[k + 1], X[k + 1], truth[k + 1] = obs.t, obs.tips, obs.info["tips_true"]
+    outcome = sim.lift_test(U[T - 1], hold_s=float(config.hold_s))
+    sim.safe_stop()
+    obj = sim.objects[object_id]
+    meta = {"object": int(object_id), "object_name": obj.name, "plate": plate, "loaded": True,
+            "source": "simulator", "seed": seed, "repeat": int(repeat), "method": runner.name,
+            "grasp": outcome._asdict(), "flag_counts": {k: int(v.sum()) for k, v in flags.items()},
+            "mpc_cost": [None if not math.isfinite(c) else float(c) for c in cost]}
+    name = f"{plate[:4]}_obj{object_id}_trial{repeat:02d}"
+    return GraspTrialLog(runner.name, Trial(name, t, X, U, meta), truth, np.asarray(reference), flags, outcome,
+                         step_ms)
+
+
+# ----------------------------------------------------------------------------- experiment
+
+
+def find_paper_reference(config=None) -> pathlib.Path | None:
+    """``paper_reference.json``: ``config.paper_reference`` if set, else ``../shared`` of the repo root."""
+    explicit = str(config.get("paper_reference", "") or "") if config is not None else ""
+    if explicit:
+        return pathlib.Path(explicit)
+    root = pathlib.Path(__file__).resolve().parents[2]
+    for base in (root.parent / "shared", root / "shared", root.parent.parent / "shared"):
+        if (base / "paper_reference.json").is_file():
+            return base / "paper_reference.json"
+    return None
+
+
+def success_table(logs, config) -> dict:
+    """Success rates per method, plate and object, with the paper's Table III beside them.
+
+    Returns:
+      ``{"objects": [...], "plates": [...], "trials": int, "methods": {method: {plate: [rate
+      or None per object]}}, "paper": {plate: [...]} or None, "paper_source": str}``.
+    """
+    objects, plates = [int(o) for o in config.objects], list(config.plates)
+    out = {"objects": objects, "plates": plates, "trials": int(config.trials), "methods": {}}
+    for method in method_names(config):
+        rows = {}
+        for plate in plates:
+            rates = []
+            for obj in objects:
+                hits = [lg.outcome.success for lg in logs
+                        if lg.method == method and lg.trial.metadata["plate"] == plate
+                        and lg.trial.metadata["object"] == obj]
+                rates.append(float(np.mean(hits)) if hits else None)
+            rows[plate] = rates
+        out["methods"][method] = rows
+    path = find_paper_reference(config)
+    out["paper"], out["paper_source"] = None, "not found (set --config.paper_reference)"
+    if path is not None and path.is_file():
+        ref = json.loads(path.read_text())["table_III_grasp_success_rate"]
+        paper = {}
+        for plate in plates:
+            by_obj = dict(zip(ref["objects"], ref[plate]))
+            paper[plate] = [by_obj.get(o) for o in objects]
+        out["paper"], out["paper_source"] = paper, str(path)
+    return out
+
+
+def _pct(v) -> str:
+    return "n/a" if v is None else f"{100 * v:.0f} %"
+
+
+def table_markdown(table: dict, not_run: dict | None = None) -> str:
+    """The success table as Markdown: one block per plate, methods as rows, paper first."""
+    lines = ["# Grasp success rate (paper Table III) on the simulator", "",
+             f"{table['trials']} trials per object and plate; N_T and H_p as in the config. "
+             f"Paper numbers from `{table['paper_source']}` are the real rig's, ours the simulator's.", ""]
+    objects = table["objects"]
+    for plate in table["plates"]:
+        lines += [f"## {plate} plate", "", "| method | " + " | ".join(f"obj {o}" for o in objects) + " |",
+                  "|---|" + "---|" * len(objects)]
+        if table["paper"] is not None:
+            lines.append("| paper (online ACD-EDMD, real rig) | "
+                         + " | ".join(_pct(v) for v in table["paper"][plate]) + " |")
+        for method, rows in table["methods"].items():
+            lines.append(f"| {METHOD_LABELS.get(method, method)} | " + " | ".join(_pct(v) for v in rows[plate]) + " |")
+        for method, why in (not_run or {}).items():
+            lines.append(f"| {METHOD_LABELS.get(method, method)} | " + " | ".join("not run" for _ in objects)
+                         + f" |  <!-- {why} -->")
+        lines.append("")
+    for method, why in (not_run or {}).items():
+        lines.append(f"- {METHOD_LABELS.get(method, method)}: not run ({why}).")
+    return "\n".join(lines) + "\n"
+
+
+def plot_tracking(log: GraspTrialLog, path) -> pathlib.Path:
+    """Tip ``z`` of each finger against the desired trajectory, and the duties. Not jittable: writes a PNG."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    tr = log.trial
+    fig, (ax1, ax2) = plt.subplots(2, 1, figsize=(7, 5.5), sharex=True)
+    for i, col in enumerate((2, 5, 8)):
+        line, = ax1.plot(tr.t, tr.X[:, col], ".", ms=4, label=f"z{i + 1} observed")
+        ax1.plot(tr.t, log.tips_true[:, col], "-", color=line.get_color(), lw=1)
+        ax1.plot(tr.t, log.reference[:len(tr.t), col], "--", color=line.get_color(), lw=1, label=f"z{i + 1} desired")
+    ax1.set_ylabel("tip z, mm (plate frame)")
+    ax1.legend(fontsize=7, ncol=3)
+    ax2.step(tr.t[:-1], tr.U[:-1, 0], where="post", label="u1 (fingers 1, 3)")
+    ax2.step(tr.t[:-1], tr.U[:-1, 1], where="post", label="u2 (finger 2)")
+    held = log.flags["held_input"]
+    if held.any():
+        ax2.plot(tr.t[:-1][held], tr.U[:-1, 0][held], "kx", label="held (occluded)")
+    ax2.set_ylabel("PWM duty")
+    ax2.set_xlabel("t, s")
+    ax2.legend(fontsize=7)
+    md = tr.metadata
+    fig.suptitle(f"{METHOD_LABELS.get(log.method, log.method)}: {md['plate']} plate, object {md['object']} "
+                 f"({md['object_name']}), {log.outcome.reason}", fontsize=9)
+    fig.tight_layout()
+    path = pathlib.Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def run_grasp_experiment(config, out_dir, *, progress_fn: Callable[[str, int, int], None] | None = None,
+                         not_run: dict | None = None) -> dict:
+    """Runs every method × plate × object × trial and writes the results under ``out_dir``.
+
+    Writes ``table.md`` / ``table.json`` (success rates, paper beside ours), ``trials.json``
+    (per-trial outcome, flags, controller latency), ``trials/<method>/`` datasets in the
+    logged-dataset format, and ``plots/`` tracking figures (the first trial per object).
+
+    Args:
+      config: a grasp config (``configs/grasp.py``).
+      out_dir: output directory (created).
+      progress_fn: called as ``progress_fn(method, done, total)`` after each trial.
+      not_run: method -> reason, for methods deliberately skipped (listed in the table).
+
+    Returns:
+      ``{"table": dict, "paths": {...}, "seconds": float}``.
+
+    Not jittable: runs physics on threads and writes files.
+    """
+    from koopjax.plants.sim import GripperSim
+
+    t_start = time.perf_counter()
+    out = pathlib.Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    methods = method_names(config)
+    params = sim_params(config)
+    threads = max(1, int(config.threads))
+    setup_sim = GripperSim(params)
+    references = {plate: build_reference(setup_sim, plate, config) for plate in config.plates}
+    offline = {}
+    if "offline_acd_edmd" in methods:
+        dictionary = gripper_model_dictionary(config)
+        offline = {plate: fit_offline_model(config, plate, dictionary, threads=threads) for plate in config.plates}
+    setup_sim.close()
+    ref_len = int(config.steps) + 1
+    runners = {m: build_method(config, m, ref_len, offline) for m in methods}
+
+    jobs = [(m, plate, int(obj), r) for m in methods for plate in config.plates
+            for obj in config.objects for r in range(int(config.trials))]
+    local = threading.local()
+    lock = threading.Lock()
+    done = {m: 0 for m in methods}
+    per_method = {m: sum(1 for j in jobs if j[0] == m) for m in methods}
+
+    def work(job):
+        method, plate, obj, r = job
+        if not hasattr(local, "sim"):
+            local.sim = GripperSim(params)
+        log = run_grasp_trial(local.sim, runners[method], config, plate, obj, r, references[plate])
+        if progress_fn is not None:
+            with lock:
+                done[method] += 1
+                progress_fn(method, done[method], per_method[method])
+        return log
+
+    if threads == 1:
+        logs = [work(j) for j in jobs]
+    else:
+        with ThreadPoolExecutor(max_workers=threads) as pool:
+            logs = list(pool.map(work, jobs))
+
+    table = success_table(logs, config)
+    paths = {"table_md": out / "table.md", "table_json": out / "table.json", "trials_json": out / "trials.json"}
+    paths["table_md"].write_text(table_markdown(table, not_run))
+    table_out = dict(table, not_run=dict(not_run or {}), config=config.to_dict())
+    paths["table_json"].write_text(json.dumps(table_out, indent=1, default=str))
+    summary = []
+    for lg in logs:
+        md = lg.trial.metadata
+        ctrl_ms = lg.step_ms[~lg.flags["initial_phase"]] if lg.step_ms.any() else np.zeros(0)
+        summary.append({"method": lg.method, "plate": md["plate"], "object": md["object"], "repeat": md["repeat"],
+                        "seed": md["seed"], "success": bool(lg.outcome.success), "reason": lg.outcome.reason,
+                        "lifted_mm": float(lg.outcome.lifted_mm), "final_duty": lg.trial.U[-2].tolist(),
+                        "flags": md["flag_counts"],
+                        "controller_ms_median": float(np.median(ctrl_ms)) if ctrl_ms.size else None})
+    paths["trials_json"].write_text(json.dumps(summary, indent=1))
+    for method in methods:
+        mlogs = [lg for lg in logs if lg.method == method]
+        ds = Dataset([lg.trial for lg in mlogs], STATE_NAMES, INPUT_NAMES, params.sample_time_s,
+                     default_units(STATE_NAMES, INPUT_NAMES),
+                     {"source": "simulator", "protocol": "grasp", "method": method,
+                      "label": METHOD_LABELS[method], "seed": int(config.seed)})
+        paths[f"trials_{method}"] = write_dataset(out / "trials" / method, ds, overwrite=True)
+    if bool(config.get("plots", True)):
+        plot_dir = out / "plots"
+        for lg in logs:
+            md = lg.trial.metadata
+            if md["repeat"] == 0:
+                plot_tracking(lg, plot_dir / f"{lg.method}_{lg.trial.name}.png")
+        paths["plots"] = plot_dir
+    seconds = time.perf_counter() - t_start
+    return {"table": table, "paths": paths, "seconds": seconds, "logs": logs}
