@@ -1,0 +1,121 @@
+"""Closed loop on the MuJoCo simulator (one short trial) and the grasp table writer."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from koopjax.config import load_config
+from koopjax.data.dataset import Dataset, read_dataset, write_dataset
+from koopjax.evaluation import grasping
+from koopjax.plants.interface import INPUT_NAMES, STATE_NAMES, GraspOutcome
+
+mujoco = pytest.importorskip("mujoco")
+
+
+@pytest.fixture(scope="module")
+def small_config():
+    c = load_config("grasp")
+    c.steps = 8
+    c.mpc.initial_steps = 5
+    c.mpc.iterations = 20
+    c.objects = (1,)
+    c.plates = ("symmetric",)
+    c.trials = 1
+    return c
+
+
+def test_one_short_trial_on_the_simulator(small_config, tmp_path):
+    from koopjax.plants.sim import GripperSim
+
+    c = small_config
+    sim = GripperSim(grasping.sim_params(c))
+    reference = grasping.build_reference(sim, "symmetric", c)
+    assert reference.shape == (c.steps + 1, 9) and np.all(np.isfinite(reference))
+    # Free space: the schedule raises every tip (pressurised fingers bend up toward the plate).
+    assert np.all(reference[-1, [2, 5, 8]] > reference[0, [2, 5, 8]] + 1.0)
+    runner = grasping.build_method(c, "online_acd_edmd", c.steps + 1)
+    log = grasping.run_grasp_trial(sim, runner, c, "symmetric", 1, 0, reference)
+    sim.close()
+    U = log.trial.U[:-1]
+    assert U.shape == (c.steps, 2)
+    assert np.all(np.isfinite(U)) and np.all(U >= c.mpc.u_min - 1e-6) and np.all(U <= c.mpc.u_max + 1e-6)
+    assert log.flags["initial_phase"].tolist() == [True] * 5 + [False] * (c.steps - 5)
+    # After the random phase the MPC ran on a finite refit model (no safe-input fallbacks).
+    assert not log.flags["nonfinite_model"].any()
+    assert isinstance(log.outcome, GraspOutcome)
+    assert log.tips_true.shape == (c.steps + 1, 9)
+    # The trial round-trips through the dataset format.
+    ds = Dataset([log.trial], STATE_NAMES, INPUT_NAMES, 0.5, {}, {"source": "test"})
+    back = read_dataset(write_dataset(tmp_path / "ds", ds)).trials[0]
+    np.testing.assert_allclose(back.U[:-1], U, rtol=1e-6)
+    assert back.metadata["grasp"]["reason"] == log.outcome.reason
+
+
+def test_open_loop_plays_the_schedule(small_config):
+    from koopjax.plants.sim import GripperSim
+
+    c = small_config
+    sim = GripperSim(grasping.sim_params(c))
+    runner = grasping.build_method(c, "open_loop", c.steps + 1)
+    log = grasping.run_grasp_trial(sim, runner, c, "symmetric", 1, 0, np.zeros((c.steps + 1, 9)))
+    sim.close()
+    np.testing.assert_allclose(log.trial.U[:-1], grasping.schedule(c), atol=1e-12)
+
+
+def _fake_log(method, plate, obj, success):
+    from koopjax.data.dataset import Trial
+
+    trial = Trial("x", np.zeros(2), np.zeros((2, 9)), np.zeros((2, 2)),
+                  {"plate": plate, "object": obj})
+    return grasping.GraspTrialLog(method, trial, None, None, {}, GraspOutcome(success, 0.0, 0.0, ""), None)
+
+
+def test_success_table_counts_and_places_paper_numbers(small_config, tmp_path):
+    c = small_config.copy_and_resolve_references()
+    c.objects, c.plates, c.trials = (1, 2), ("symmetric", "asymmetric"), 2
+    c.methods = ("online_acd_edmd",)
+    ref = {"table_III_grasp_success_rate": {"objects": [1, 2], "symmetric": [1.0, 0.5], "asymmetric": [0.9, 0.8]}}
+    (tmp_path / "paper.json").write_text(json.dumps(ref))
+    c.paper_reference = str(tmp_path / "paper.json")
+    logs = [_fake_log("online_acd_edmd", "symmetric", 1, True), _fake_log("online_acd_edmd", "symmetric", 1, False),
+            _fake_log("online_acd_edmd", "symmetric", 2, True), _fake_log("online_acd_edmd", "symmetric", 2, True),
+            _fake_log("online_acd_edmd", "asymmetric", 1, False), _fake_log("online_acd_edmd", "asymmetric", 1, False)]
+    table = grasping.success_table(logs, c)
+    assert table["methods"]["online_acd_edmd"]["symmetric"] == [0.5, 1.0]
+    assert table["methods"]["online_acd_edmd"]["asymmetric"] == [0.0, None]
+    assert table["paper"] == {"symmetric": [1.0, 0.5], "asymmetric": [0.9, 0.8]}
+    md = grasping.table_markdown(table, {"online_sindy": "not merged"})
+    assert "| 50 % | 100 % |" in md and "n/a" in md and "not run" in md
+
+
+def test_paper_reference_is_found_from_the_repo():
+    path = grasping.find_paper_reference(None)
+    if path is None:
+        pytest.skip("no ../shared/paper_reference.json beside this checkout")
+    ref = json.loads(path.read_text())["table_III_grasp_success_rate"]
+    assert ref["objects"] == [1, 2, 3, 4, 5, 6]
+
+
+def test_unknown_method_is_a_config_error(small_config):
+    from koopjax.errors import ConfigError
+
+    c = small_config.copy_and_resolve_references()
+    c.methods = ("online_acd_edmd,magic",)
+    with pytest.raises(ConfigError, match="magic"):
+        grasping.method_names(c)
+
+
+@pytest.mark.slow
+def test_grasp_cli_quick(tmp_path):
+    from koopjax.cli.main import main
+
+    rc = main(["grasp", "--out", str(tmp_path), "--quick", "--config.objects=1", "--config.plates=symmetric"])
+    assert rc == 0
+    table = json.loads((tmp_path / "table.json").read_text())
+    assert set(table["methods"]) == set(grasping.METHODS)
+    for method in grasping.METHODS:
+        assert read_dataset(tmp_path / "trials" / method).trials
+    assert any((tmp_path / "plots").glob("*.png"))
