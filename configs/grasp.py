@@ -52,16 +52,20 @@ def get_config() -> ml_collections.ConfigDict:
     m.u_max = 0.35
     m.iterations = 40
     m.learning_rate = 0.1
-    m.effort_weight = 0.01
+    m.effort_weight = 0.0              # no pull toward low duty: pressing is the point of a grasp
     m.rate_weight = 0.1
     m.terminal_weight = 1.0
     c.mpc = m
 
     # Models.
     e = ml_collections.ConfigDict()
-    e.state_bounds = (-110.0, 110.0)   # mm, fixed normalisation of the dictionary
+    # Fixed normalisation of the dictionary: the tips' workspace, mm, plate frame (tips hang
+    # at z ~ -100 mm and rise toward the plate when pressurised; x, y within the plate's reach).
+    e.xy_bounds_mm = (-80.0, 80.0)
+    e.z_bounds_mm = (-110.0, -50.0)
     e.rcond = 1e-6
     e.ridge = 1e-6
+    e.prior = "none"                   # "previous": ridge toward the last window's model
     c.edmd = e
     s = ml_collections.ConfigDict()
     s.alpha = 1e-3

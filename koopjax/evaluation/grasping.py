@@ -147,10 +147,20 @@ def build_reference(sim, plate: str, config) -> np.ndarray:
 
 
 def gripper_model_dictionary(config):
-    """The paper's 29-term gripper dictionary with the config's fixed normalisation bounds."""
+    """The paper's 29-term gripper dictionary with the config's fixed normalisation bounds.
+
+    Each tip coordinate is mapped affinely from its workspace bounds (``edmd.xy_bounds_mm``
+    for x and y, ``edmd.z_bounds_mm`` for z, plate frame) to ``[-1, 1]``, and the duties
+    from the PWM box, so products of coordinates stay O(1) in float32.
+    """
     from koopjax.dictionaries import gripper_dictionary
 
-    return gripper_dictionary().with_bounds(tuple(config.edmd.state_bounds), (config.mpc.u_min, config.mpc.u_max))
+    e = config.edmd
+    lo = np.empty(len(STATE_NAMES))
+    hi = np.empty(len(STATE_NAMES))
+    for i, name in enumerate(STATE_NAMES):
+        lo[i], hi[i] = e.z_bounds_mm if name.startswith("z") else e.xy_bounds_mm
+    return gripper_dictionary().with_bounds((lo, hi), (config.mpc.u_min, config.mpc.u_max))
 
 
 def fit_offline_model(config, plate: str, dictionary, *, threads: int = 1):
@@ -210,7 +220,11 @@ def build_method(config, name: str, reference_len: int, offline_models: dict | N
     dictionary = gripper_model_dictionary(config)
     plate_params = {}
     if name in ("online_acd_edmd", "offline_acd_edmd"):
-        est = edmd_estimator(dictionary, rcond=config.edmd.rcond, ridge=config.edmd.ridge)
+        prior = str(config.edmd.get("prior", "none"))
+        if prior not in ("none", "previous"):
+            raise ConfigError(f"grasp config: edmd.prior must be 'none' or 'previous'; got {prior!r}")
+        est = edmd_estimator(dictionary, rcond=config.edmd.rcond, ridge=config.edmd.ridge,
+                             prior="previous" if (prior == "previous" and name == "online_acd_edmd") else None)
     elif name == "online_sindy":
         from koopjax.models.sindy import sindy_estimator
 
