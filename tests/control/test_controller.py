@@ -20,7 +20,7 @@ C = np.array([-5.0, -8.0, -3.0])
 
 
 def _plant(x, u):
-    return jnp.asarray(A) @ x + jnp.asarray(B) @ u + jnp.asarray(C)
+    return jnp.asarray(A, x.dtype) @ x + jnp.asarray(B, x.dtype) @ u + jnp.asarray(C, x.dtype)
 
 
 def _steady_state(u):

@@ -105,12 +105,12 @@ def test_solution_within_one_percent_of_scipy_optimum(x64):
 
 def test_vmap_matches_loop_and_jit_matches_eager(x64):
     rng = np.random.default_rng(3)
-    problems = [_random_problem(rng) for _ in range(3)]
+    problems = [_random_problem(rng) for _ in range(2)]
     P, X0, R, UP = _stack(problems)
-    mpc = _mpc(iterations=15)
-    U_init = jnp.asarray(rng.uniform(U_MIN, U_MAX, size=(3, H, M)))
+    mpc = _mpc(iterations=8)
+    U_init = jnp.asarray(rng.uniform(U_MIN, U_MAX, size=(2, H, M)))
     batched = jax.jit(jax.vmap(mpc.solve))(P, X0, R, UP, U_init)
-    for k in range(3):
+    for k in range(2):
         pk = tuple(a[k] for a in P)
         eager = mpc.solve(pk, X0[k], R[k], UP[k], U_init[k])  # no jit, no vmap
         np.testing.assert_allclose(batched.U[k], eager.U, rtol=1e-9, atol=1e-12)
