@@ -47,7 +47,7 @@ import math
 import os
 import pathlib
 import re
-from typing import Any, NamedTuple, Sequence
+from typing import NamedTuple, Sequence
 
 import numpy as np
 

@@ -37,9 +37,8 @@ import numpy as np
 
 from koopjax.errors import ConfigError, ShapeError
 from koopjax.plants.interface import INPUT_NAMES, STATE_NAMES, GraspOutcome, Observation
-from koopjax.plants.mjcf import ARM_ACTUATOR, build_mjcf, grasp_height_mm
-from koopjax.plants.params import (BOARD_OF_FINGER, OBJECTS, PLATES, ObjectSpec, SimParams, board_fingers,
-                                   board_time_constants)
+from koopjax.plants.mjcf import ARM_ACTUATOR, build_mjcf
+from koopjax.plants.params import OBJECTS, PLATES, SimParams, board_fingers, board_time_constants
 
 MODES = ("pressurise", "depressurise", "hold", "vent")
 _CHUNK_STEPS = 5  # physics steps between arm set-point updates while the arm moves (10 ms)
