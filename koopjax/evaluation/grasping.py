@@ -28,6 +28,7 @@ import math
 import pathlib
 import threading
 import time
+import zlib
 from concurrent.futures import ThreadPoolExecutor
 from typing import Callable, NamedTuple
 
@@ -263,8 +264,9 @@ def build_method(config, name: str, reference_len: int, offline_models: dict | N
 
 def trial_seed(config, plate: str, object_id: int, repeat: int) -> int:
     """The seed of one (plate, object, repeat), shared by every method (paired trials)."""
-    plate_idx = list(config.plates).index(plate)
-    return int(np.random.SeedSequence([int(config.seed), plate_idx, int(object_id), int(repeat)]).generate_state(1)[0])
+    # By plate name, not position, so a run over one plate reproduces that plate's trials.
+    plate_key = zlib.crc32(plate.encode())
+    return int(np.random.SeedSequence([int(config.seed), plate_key, int(object_id), int(repeat)]).generate_state(1)[0])
 
 
 def run_grasp_trial(sim, runner: MethodRunner, config, plate: str, object_id: int, repeat: int,

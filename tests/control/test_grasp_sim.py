@@ -38,6 +38,10 @@ def test_one_short_trial_on_the_simulator(small_config, tmp_path):
     assert np.all(reference[-1, [2, 5, 8]] > reference[0, [2, 5, 8]] + 1.0)
     runner = grasping.build_method(c, "online_acd_edmd", c.steps + 1)
     log = grasping.run_grasp_trial(sim, runner, c, "symmetric", 1, 0, reference)
+    # Another plate swaps the reference array only: the compiled step is reused (one trace).
+    other = grasping.build_reference(sim, "asymmetric", c)
+    grasping.run_grasp_trial(sim, runner, c, "asymmetric", 2, 0, other)
+    assert runner.step._cache_size() == 1
     sim.close()
     U = log.trial.U[:-1]
     assert U.shape == (c.steps, 2)
