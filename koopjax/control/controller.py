@@ -17,6 +17,8 @@ Bad input never produces a bad input to the plant (every output is finite and in
 * an observation with any non-finite entry (an occluded marker) holds the last applied input,
   skips the refit and raises ``info.held_input`` (the pair it belongs to is stored masked by
   the buffer, so it never enters a fit);
+* a refit whose parameters come out non-finite is discarded (``info.refit_skipped``), the
+  previous model is kept;
 * a reference window with a non-finite entry raises ``info.infeasible_reference`` and holds
   the last input;
 * a model whose predictions or cost are non-finite raises ``info.nonfinite_model`` and holds
@@ -73,7 +75,8 @@ class StepInfo(NamedTuple):
       t: ``()`` int32 step index of this call.
       initial_phase: ``()`` bool, the input is one of the M random initial inputs.
       held_input: ``()`` bool, the observation was non-finite and the last input was held.
-      refit_skipped: ``()`` bool, the model was not refitted at this step.
+      refit_skipped: ``()`` bool, the model was not refitted at this step (occluded sample,
+        empty window, refit disabled, or a non-finite fit that was discarded).
       nonfinite_model: ``()`` bool, the MPC's predictions or cost were non-finite.
       infeasible_reference: ``()`` bool, the reference window had non-finite entries.
       cost: ``()`` MPC cost of the plan (NaN during the initial phase).
@@ -92,6 +95,12 @@ class StepInfo(NamedTuple):
     predicted: Array
     plan: Array
     window_count: Array
+
+
+def _all_finite(tree) -> Array:
+    leaves = [jnp.all(jnp.isfinite(a)) for a in jax.tree_util.tree_leaves(tree)
+              if jnp.issubdtype(jnp.asarray(a).dtype, jnp.inexact)]
+    return jnp.all(jnp.stack(leaves)) if leaves else jnp.asarray(True)
 
 
 def reference_window(reference: Array, t: Array, horizon: int) -> Array:
@@ -189,6 +198,9 @@ def online_mpc_controller(
         do_refit = observed & refit & (window.count() > 0)
         if refit:
             fitted = estimator.fit(state.params, window)
+            # A fit that came out non-finite (a degenerate window) is discarded rather than kept:
+            # estimators that start from their previous parameters would never recover from it.
+            do_refit = do_refit & _all_finite(fitted)
             params = jax.tree_util.tree_map(lambda new, old: jnp.where(do_refit, new, old),
                                             fitted, state.params)
         else:

@@ -343,7 +343,8 @@ def success_table(logs, config) -> dict:
       or None per object]}}, "paper": {plate: [...]} or None, "paper_source": str}``.
     """
     objects, plates = [int(o) for o in config.objects], list(config.plates)
-    out = {"objects": objects, "plates": plates, "trials": int(config.trials), "methods": {}}
+    out = {"objects": objects, "plates": plates, "trials": int(config.trials), "n_t": int(config.mpc.n_t),
+           "horizon": int(config.mpc.horizon), "methods": {}}
     for method in method_names(config):
         rows = {}
         for plate in plates:
@@ -374,7 +375,8 @@ def _pct(v) -> str:
 def table_markdown(table: dict, not_run: dict | None = None) -> str:
     """The success table as Markdown: one block per plate, methods as rows, paper first."""
     lines = ["# Grasp success rate (paper Table III) on the simulator", "",
-             f"{table['trials']} trials per object and plate; N_T and H_p as in the config. "
+             f"{table['trials']} trials per object and plate; N_T = {table.get('n_t', '?')}, "
+             f"H_p = {table.get('horizon', '?')}. "
              f"Paper numbers from `{table['paper_source']}` are the real rig's, ours the simulator's.", ""]
     objects = table["objects"]
     for plate in table["plates"]:

@@ -210,3 +210,26 @@ def test_input_always_finite_and_in_box(obs, seed):
         u = np.asarray(u)
         assert u.shape == (M,)
         assert np.all(np.isfinite(u)) and np.all(u >= np.float32(U_MIN)) and np.all(u <= np.float32(U_MAX))
+
+
+def test_nonfinite_fit_is_discarded_and_previous_model_kept(x64, make_linear_estimator):
+    good = make_linear_estimator()
+
+    def fit(params, window):  # a degenerate fit every other call
+        new = good.fit(params, window)
+        return jnp.where(window.count() % 2 == 0, new * jnp.nan, new)
+
+    est = Estimator(good.init, fit, good.predict)
+    mpc = shooting_mpc(est.predict, horizon=H, input_dim=M, iterations=5)
+    ctrl = online_mpc_controller(est, mpc, np.zeros((20, N)), state_dim=N, n_t=6, capacity=6)
+    step = jax.jit(ctrl.step)
+    s = ctrl.init(jax.random.PRNGKey(0))
+    x = jnp.zeros(N)
+    for k in range(6):
+        before = s.params
+        s, u, info = step(s, x)
+        x = _plant(x, u)
+        assert np.all(np.isfinite(np.asarray(s.params)))
+        if int(info.window_count) % 2 == 0 and int(info.window_count) > 0:
+            assert bool(info.refit_skipped)
+            np.testing.assert_array_equal(np.asarray(s.params), np.asarray(before))
