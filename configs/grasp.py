@@ -34,11 +34,13 @@ def get_config() -> ml_collections.ConfigDict:
 
     # Desired trajectory: the PWM schedule (waypoints, linear in between) and what is tracked.
     r = ml_collections.ConfigDict()
-    r.kind = "free_space_schedule"     # or "blend": smooth step from rest by goal_dz_mm
+    r.kind = "free_space_schedule"     # or "blend" (smooth step from rest by goal_dz_mm) or "waypoints"
     r.schedule_times_s = (0.0, 2.5, 6.0)
     r.schedule_duties = (0.22, 0.22, 0.32)   # both boards alike
     r.goal_dz_mm = (25.0, 25.0, 25.0)  # blend only: rise of each tip's z, mm
     r.ramp_s = 5.0                     # blend only
+    r.waypoint_times_s = (0.0,)        # waypoints only: times, s
+    r.waypoints_mm = ((0.0,) * 9,)     # waypoints only: (W, 9) tip positions, mm (measure on the rig)
     r.tracked = (2, 5, 8)              # z1, z2, z3
     r.weight_mm = 10.0                 # a tracking error of this many mm costs 1 per step
     c.reference = r

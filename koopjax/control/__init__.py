@@ -7,10 +7,11 @@
 
 from koopjax.control.controller import (OnlineMPCState, StepInfo, online_mpc_controller, reference_window,
                                         run_closed_loop)
+from koopjax.control.factory import controller_from_config, make_controller
 from koopjax.control.interface import Controller
 from koopjax.control.mpc import MPCSolution, ShootingMPC, default_optimizer, shift_plan, shooting_mpc
 from koopjax.control.references import blend_reference, duty_schedule, tracking_weights, waypoint_reference
 
-__all__ = ["Controller", "MPCSolution", "OnlineMPCState", "ShootingMPC", "StepInfo", "blend_reference",
+__all__ = ["Controller", "MPCSolution", "controller_from_config", "make_controller", "OnlineMPCState", "ShootingMPC", "StepInfo", "blend_reference",
            "default_optimizer", "duty_schedule", "online_mpc_controller", "reference_window",
            "run_closed_loop", "shift_plan", "shooting_mpc", "tracking_weights", "waypoint_reference"]

@@ -37,9 +37,8 @@ import jax.numpy as jnp
 import ml_collections
 import numpy as np
 
-from koopjax.control.controller import online_mpc_controller
-from koopjax.control.mpc import shooting_mpc
-from koopjax.control.references import blend_reference, duty_schedule, tracking_weights
+from koopjax.control.factory import config_dtype, controller_from_config, gripper_model_dictionary
+from koopjax.control.references import blend_reference, duty_schedule
 from koopjax.data.dataset import Dataset, Trial, default_units, write_dataset
 from koopjax.errors import ConfigError
 from koopjax.plants.interface import INPUT_NAMES, STATE_NAMES, GraspOutcome
@@ -90,12 +89,7 @@ def method_names(config) -> list:
 
 
 def _dtype(config):
-    name = str(config.get("dtype", "float32"))
-    if name not in ("float32", "float64"):
-        raise ConfigError(f"grasp config: dtype must be 'float32' or 'float64'; got {name!r}")
-    if name == "float64" and not jax.config.read("jax_enable_x64"):
-        raise ConfigError("grasp config: dtype float64 needs JAX_ENABLE_X64=1 in the environment")
-    return jnp.dtype(name)
+    return config_dtype(config)
 
 
 def sim_params(config):
@@ -147,23 +141,6 @@ def build_reference(sim, plate: str, config) -> np.ndarray:
     raise ConfigError(f"grasp config: reference.kind must be 'free_space_schedule' or 'blend'; got {r.kind!r}")
 
 
-def gripper_model_dictionary(config):
-    """The paper's 29-term gripper dictionary with the config's fixed normalisation bounds.
-
-    Each tip coordinate is mapped affinely from its workspace bounds (``edmd.xy_bounds_mm``
-    for x and y, ``edmd.z_bounds_mm`` for z, plate frame) to ``[-1, 1]``, and the duties
-    from the PWM box, so products of coordinates stay O(1) in float32.
-    """
-    from koopjax.dictionaries import gripper_dictionary
-
-    e = config.edmd
-    lo = np.empty(len(STATE_NAMES))
-    hi = np.empty(len(STATE_NAMES))
-    for i, name in enumerate(STATE_NAMES):
-        lo[i], hi[i] = e.z_bounds_mm if name.startswith("z") else e.xy_bounds_mm
-    return gripper_dictionary().with_bounds((lo, hi), (config.mpc.u_min, config.mpc.u_max))
-
-
 def fit_offline_model(config, plate: str, dictionary, *, threads: int = 1):
     """ACD-EDMD fitted once on unloaded constant-PWM sets of ``plate`` (the offline baseline).
 
@@ -213,32 +190,11 @@ def build_method(config, name: str, reference_len: int, offline_models: dict | N
     """
     if name == "open_loop":
         return MethodRunner(name, None, None, {})
-    from koopjax.estimators.edmd import EDMDParams, edmd_estimator
+    from koopjax.estimators.edmd import EDMDParams
 
     dtype = _dtype(config)
-    m = config.mpc
     n = len(STATE_NAMES)
-    dictionary = gripper_model_dictionary(config)
     plate_params = {}
-    if name in ("online_acd_edmd", "offline_acd_edmd"):
-        prior = str(config.edmd.get("prior", "none"))
-        if prior not in ("none", "previous"):
-            raise ConfigError(f"grasp config: edmd.prior must be 'none' or 'previous'; got {prior!r}")
-        est = edmd_estimator(dictionary, rcond=config.edmd.rcond, ridge=config.edmd.ridge,
-                             prior="previous" if (prior == "previous" and name == "online_acd_edmd") else None)
-    elif name == "online_sindy":
-        from koopjax.models.sindy import sindy_estimator
-
-        est = sindy_estimator(alpha=config.sindy.alpha, num_iters=int(config.sindy.num_iters))
-    else:
-        raise ConfigError(f"grasp config: unknown method {name!r}; choose from {', '.join(METHODS)}")
-    r = config.reference
-    q = tracking_weights(n, r.tracked, 1.0 / float(r.weight_mm) ** 2)
-    mpc = shooting_mpc(est.predict, horizon=int(m.horizon), input_dim=len(INPUT_NAMES), u_min=m.u_min,
-                       u_max=m.u_max, state_weights=q, terminal_weight=m.terminal_weight,
-                       effort_weight=m.effort_weight, rate_weight=m.rate_weight,
-                       iterations=int(m.iterations), learning_rate=m.learning_rate)
-    kw = dict(state_dim=n, n_t=int(m.n_t), initial_steps=int(m.initial_steps), dtype=dtype)
     reference0 = np.zeros((reference_len, n))
     if name == "offline_acd_edmd":
         cast = lambda a: jnp.asarray(a, dtype) if jnp.issubdtype(jnp.asarray(a).dtype, jnp.floating) else a  # noqa: E731
@@ -247,10 +203,11 @@ def build_method(config, name: str, reference_len: int, offline_models: dict | N
             plate_params[plate] = jax.tree_util.tree_map(cast, EDMDParams(model, model.readout))
         if not plate_params:
             raise ConfigError("offline_acd_edmd needs the offline models (fit_offline_model)")
-        first = next(iter(plate_params.values()))
-        ctrl = online_mpc_controller(est, mpc, reference0, refit=False, initial_params=first, **kw)
+        ctrl = controller_from_config(config, name, reference0, initial_params=next(iter(plate_params.values())))
+    elif name in METHODS:
+        ctrl = controller_from_config(config, name, reference0)
     else:
-        ctrl = online_mpc_controller(est, mpc, reference0, **kw)
+        raise ConfigError(f"grasp config: unknown method {name!r}; choose from {', '.join(METHODS)}")
     init, step = jax.jit(ctrl.init), jax.jit(ctrl.step)
     # Compile and warm up before any trial (no compilation inside the loop).
     s = init(jax.random.PRNGKey(0))
