@@ -1,0 +1,164 @@
+"""A NatNet 3.1 stream emulator on loopback UDP, fed by whatever runs the physics.
+
+Not jittable: runs a thread and a UDP socket on 127.0.0.1.
+
+It answers CONNECT with SERVERINFO, keeps the sender as a unicast subscriber (refreshed by
+KEEPALIVE) and streams FRAMEOFDATA at ``rate_hz`` built from the current :class:`Scene`: the
+fingertips as labeled markers (and as the marker set ``"gripper"``), the plate and the object
+as rigid bodies, all in world coordinates, metres, as Motive streams them.
+
+Faults for tests: ``drop_probability`` (packet loss, seeded), :meth:`occlude` (markers flagged
+occluded, e.g. a burst), :meth:`stall` / :meth:`resume` (no frames at all).
+"""
+
+from __future__ import annotations
+
+import socket
+import threading
+import time
+from typing import NamedTuple
+
+import numpy as np
+
+from koopjax.hardware import natnet as N
+
+TIP_MODEL_ID = 1
+PLATE_BODY_ID = 1
+OBJECT_BODY_ID = 2
+
+
+def default_tip_ids(n_fingers: int = 3) -> list[int]:
+    """Labeled-marker ids the emulator uses: model 1, markers 1..n."""
+    return [(TIP_MODEL_ID << 16) | (i + 1) for i in range(n_fingers)]
+
+
+class Scene(NamedTuple):
+    """What the cameras would see.
+
+    Attributes:
+      tips_mm: ``(n_fingers, 3)`` tip positions in the plate frame, mm (NaN: not visible).
+      plate_pos: ``(3,)`` plate-frame origin in the world, metres.
+      plate_quat: ``(4,)`` plate orientation ``(qx, qy, qz, qw)``.
+      object_pos: ``(3,)`` object position in the world, metres, or ``None``.
+    """
+
+    tips_mm: np.ndarray
+    plate_pos: np.ndarray
+    plate_quat: np.ndarray
+    object_pos: np.ndarray | None = None
+
+
+class NatNetEmulator:
+    """Streams :class:`Scene` snapshots as NatNet 3.1 frames to unicast subscribers.
+
+    Args:
+      rate_hz: frame rate (Motive runs 100-240 Hz; tests use less to spare the CPU).
+      seed: RNG seed of the packet-loss draw.
+
+    Attributes:
+      address: ``("127.0.0.1", command_port)`` to give the client.
+      scene: the current :class:`Scene` (assign a new one to move things).
+      sent, dropped: frames sent and dropped.
+    """
+
+    def __init__(self, *, rate_hz: float = 60.0, seed: int = 0, n_fingers: int = 3):
+        self.rate_hz = float(rate_hz)
+        self.tip_ids = np.array(default_tip_ids(n_fingers))
+        self.scene = Scene(np.zeros((n_fingers, 3)), np.array([0.0, 0.0, 0.3]), np.array([0.0, 0.0, 0.0, 1.0]))
+        self.drop_probability = 0.0
+        self.sent = self.dropped = 0
+        self._occluded: dict[int, float] = {}  # finger -> monotonic time the occlusion ends
+        self._stalled = False
+        self._rng = np.random.default_rng(seed)
+        self._subscribers: dict[tuple, float] = {}
+        self._frame = 0
+        self._t0 = time.monotonic()
+        self._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self._sock.bind(("127.0.0.1", 0))
+        self._sock.settimeout(0.002)
+        self.address = self._sock.getsockname()
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._serve, name="natnet-emulator", daemon=True)
+        self._thread.start()
+
+    # -- faults -----------------------------------------------------------------------------
+    def occlude(self, fingers, duration: float = float("inf")) -> None:
+        """Marks the markers of ``fingers`` (0-based) occluded for ``duration`` seconds."""
+        end = time.monotonic() + duration
+        for f in np.atleast_1d(fingers):
+            self._occluded[int(f)] = end
+
+    def stall(self) -> None:
+        """Stops sending frames (the stream stalls)."""
+        self._stalled = True
+
+    def resume(self) -> None:
+        self._stalled = False
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join(timeout=2.0)
+        self._sock.close()
+
+    # -- frames -----------------------------------------------------------------------------
+    def build_frame(self) -> N.Frame:
+        """The frame for the current scene (world coordinates, metres)."""
+        scene = self.scene
+        now = time.monotonic()
+        T = N.pose_matrix(scene.plate_pos, scene.plate_quat)
+        tips_m = np.asarray(scene.tips_mm, dtype=float) / 1000.0
+        world = tips_m @ T[:3, :3].T + T[:3, 3]
+        n = len(world)
+        params = np.zeros(n, dtype=np.int64)
+        visible = np.all(np.isfinite(world), axis=1)
+        for f, end in list(self._occluded.items()):
+            if now < end:
+                visible[f] = False
+            else:
+                del self._occluded[f]
+        params[~visible] |= N.OCCLUDED
+        pos = np.where(visible[:, None], world, 0.0)  # Motive keeps an occluded label at 0,0,0
+        labeled = N.LabeledMarkers(self.tip_ids, pos, np.full(n, 0.012), params, np.zeros(n))
+        bodies = [N.RigidBody(PLATE_BODY_ID, np.asarray(scene.plate_pos, float),
+                              np.asarray(scene.plate_quat, float), 0.0002, True)]
+        if scene.object_pos is not None:
+            bodies.append(N.RigidBody(OBJECT_BODY_ID, np.asarray(scene.object_pos, float),
+                                      np.array([0.0, 0.0, 0.0, 1.0]), 0.0002, True))
+        self._frame += 1
+        return N.Frame(self._frame, {"gripper": pos}, np.zeros((0, 3)), bodies, [], labeled,
+                       timestamp=now - self._t0)
+
+    def _serve(self) -> None:
+        period = 1.0 / self.rate_hz
+        next_frame = time.monotonic()
+        while not self._stop.is_set():
+            try:
+                packet, addr = self._sock.recvfrom(65536)
+                mid, _ = N.split_packet(packet)
+                if mid == N.NAT_CONNECT:
+                    self._subscribers[addr] = time.monotonic()
+                    self._sock.sendto(N.encode_server_info(), addr)
+                elif mid == N.NAT_KEEPALIVE:
+                    self._subscribers[addr] = time.monotonic()
+                elif mid == N.NAT_DISCONNECT:
+                    self._subscribers.pop(addr, None)
+            except (socket.timeout, BlockingIOError):
+                pass
+            except Exception:  # noqa: BLE001 - a bad request must not kill the stream
+                pass
+            now = time.monotonic()
+            if now < next_frame:
+                continue
+            next_frame = max(next_frame + period, now)
+            if self._stalled or not self._subscribers:
+                continue
+            packet = N.encode_frame(self.build_frame())
+            if self.drop_probability and self._rng.random() < self.drop_probability:
+                self.dropped += 1
+                continue
+            for addr in list(self._subscribers):
+                try:
+                    self._sock.sendto(packet, addr)
+                except OSError:
+                    self._subscribers.pop(addr, None)
+            self.sent += 1
