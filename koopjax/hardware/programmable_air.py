@@ -69,6 +69,7 @@ class ProgrammableAirBoard:
         self.events: list[P.Reply] = []
         self.firmware_version = None
         self.armed = False
+        self.watchdog_tripped = False
         self._seq = 0
         self._port = None
         self._rx = b""
@@ -213,6 +214,7 @@ class ProgrammableAirBoard:
             if reply.kind == "EVT":
                 self.events.append(reply)
                 if reply.fields[:1] in (("WDOG",), ("BOOT",)):
+                    self.watchdog_tripped |= self.armed or reply.fields[:1] == ("WDOG",)
                     self.armed = False
                 continue
             if reply.seq != seq:
@@ -252,6 +254,7 @@ class ProgrammableAirBoard:
         """Enables the pumps (the watchdog starts counting)."""
         self.command("ARM")
         self.armed = True
+        self.watchdog_tripped = False
 
     def encode_duty(self, duty: float) -> int:
         """Clamps ``duty`` (fraction) into the safe window; returns the permille sent."""
@@ -346,7 +349,14 @@ class PneumaticBank:
             except _NoReply:
                 pressures[i] = board.set_duty(duty[self.input_map[i]])  # retry once the slow way
             except _Rejected as err:
+                if board.watchdog_tripped or err.code == str(int(P.ErrorCode.NOT_ARMED)):
+                    break
                 raise HardwareError(str(err)) from None
+        for board in self.boards:
+            if board.watchdog_tripped or not board.armed:
+                raise SafetyError(f"{board.name}: the board is no longer armed: its firmware watchdog "
+                                  f"({board.watchdog_ms} ms without a command) or a reset stopped the "
+                                  "pump; the loop was too slow or the link stalled")
         return duty, pressures
 
     def safe_stop(self, log: Callable[[str], None] | None = None) -> list[str]:

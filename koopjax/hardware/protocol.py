@@ -198,7 +198,8 @@ def duty_to_permille(duty: float, lo: float, hi: float) -> int:
     if not math.isfinite(duty):
         raise SafetyError(f"duty {duty!r} is not finite; refusing to send it to a pump")
     lo_pm, hi_pm = permille_window(lo, hi)
-    return int(min(max(round(duty * 1000.0), lo_pm), hi_pm))
+    # Clamp in float first: a huge duty must not overflow the rounding.
+    return int(min(max(round(min(max(duty, -1.0), 2.0) * 1000.0), lo_pm), hi_pm))
 
 
 def permille_window(lo: float, hi: float) -> tuple[int, int]:

@@ -1,0 +1,144 @@
+"""The ReactorX 150 arm behind a four-move interface, with an Interbotix and a simulated backend.
+
+Not jittable: moves a robot (or pretends to).
+
+The rig only needs four moves (``DESIGN.md`` §3): ``home``, ``pre_grasp`` (plate lowered around
+the object), ``lift`` (straight up by a given height) and ``sleep`` (folded, torque safe).
+:class:`InterbotixArm` imports Interbotix's Python API only when constructed, so koopjax
+installs and tests without ROS; :class:`SimulatedArm` stands in for it on the emulated rig.
+"""
+
+from __future__ import annotations
+
+import time
+from typing import Callable, NamedTuple, Protocol, runtime_checkable
+
+from koopjax.errors import HardwareError
+
+
+class Pose(NamedTuple):
+    """End-effector pose target: position in metres (arm base frame), pitch in radians."""
+
+    x: float
+    y: float
+    z: float
+    pitch: float = 0.0
+
+
+@runtime_checkable
+class Arm(Protocol):
+    """What the rig plant needs from the arm. Every move blocks until it is done."""
+
+    def home(self) -> None: ...
+
+    def pre_grasp(self) -> None: ...
+
+    def lift(self, height_mm: float) -> None: ...
+
+    def sleep(self) -> None: ...
+
+    def close(self) -> None: ...
+
+
+class InterbotixArm:
+    """ReactorX 150 through ``interbotix_xs_modules`` (ROS 1 or ROS 2 layout).
+
+    Args:
+      pre_grasp_pose: the pose that puts the plate around the object.
+      robot_model: Interbotix model name (``"rx150"``).
+      moving_time: seconds per move (slow and smooth: the plate carries a grasp).
+
+    Raises:
+      HardwareError: the Interbotix packages are not importable (not a ROS machine).
+    """
+
+    def __init__(self, pre_grasp_pose: Pose, *, robot_model: str = "rx150", moving_time: float = 2.0):
+        self.pre_grasp_pose = Pose(*pre_grasp_pose)
+        self.moving_time = float(moving_time)
+        self._shutdown = None
+        try:  # ROS 2 layout first, then ROS 1
+            from interbotix_xs_modules.xs_robot.arm import InterbotixManipulatorXS
+            from interbotix_common_modules.common_robot.robot import robot_shutdown, robot_startup
+        except ImportError:
+            robot_startup = robot_shutdown = None
+            try:
+                from interbotix_xs_modules.arm import InterbotixManipulatorXS
+            except ImportError as err:
+                raise HardwareError("the ReactorX 150 needs Interbotix's Python API (interbotix_xs_modules) "
+                                    "and a running xs_sdk; install the Interbotix ROS packages, or use "
+                                    "--plant emulated / arm.backend='simulated'") from err
+        self._bot = InterbotixManipulatorXS(robot_model=robot_model, group_name="arm", gripper_name=None)
+        if robot_startup is not None:
+            robot_startup()
+            self._shutdown = robot_shutdown
+
+    def home(self) -> None:
+        self._bot.arm.go_to_home_pose(moving_time=self.moving_time)
+
+    def pre_grasp(self) -> None:
+        p = self.pre_grasp_pose
+        _, ok = self._bot.arm.set_ee_pose_components(x=p.x, y=p.y, z=p.z, pitch=p.pitch,
+                                                     moving_time=self.moving_time)
+        if not ok:
+            raise HardwareError(f"arm: no inverse-kinematics solution for the pre-grasp pose {p}; "
+                                "adjust arm.pre_grasp in the rig config")
+
+    def lift(self, height_mm: float) -> None:
+        ok = self._bot.arm.set_ee_cartesian_trajectory(z=height_mm / 1000.0, moving_time=self.moving_time)
+        if ok is False:
+            raise HardwareError(f"arm: the straight lift of {height_mm} mm is not reachable from here")
+
+    def sleep(self) -> None:
+        self._bot.arm.go_to_sleep_pose(moving_time=self.moving_time)
+
+    def close(self) -> None:
+        if self._shutdown is not None:
+            self._shutdown()
+            self._shutdown = None
+
+
+class SimulatedArm:
+    """An arm that only keeps track of where it is, and tells a listener.
+
+    Args:
+      on_move: called as ``on_move(phase, lift_mm)`` after every move (the emulated rig moves
+        the plate in the mocap scene and the simulator accordingly).
+      moving_time: seconds each move takes (wall clock; 0 in tests).
+
+    Attributes:
+      phase: ``"sleep"``, ``"home"``, ``"pre_grasp"`` or ``"lifted"``.
+      lift_mm: height above the pre-grasp pose, mm.
+      moves: the history of phases.
+    """
+
+    def __init__(self, on_move: Callable[[str, float], None] | None = None, moving_time: float = 0.0):
+        self.on_move = on_move
+        self.moving_time = float(moving_time)
+        self.phase = "sleep"
+        self.lift_mm = 0.0
+        self.moves: list[str] = []
+
+    def _move(self, phase: str, lift_mm: float) -> None:
+        if self.moving_time:
+            time.sleep(self.moving_time)
+        self.phase, self.lift_mm = phase, lift_mm
+        self.moves.append(phase)
+        if self.on_move is not None:
+            self.on_move(phase, lift_mm)
+
+    def home(self) -> None:
+        self._move("home", 0.0)
+
+    def pre_grasp(self) -> None:
+        self._move("pre_grasp", 0.0)
+
+    def lift(self, height_mm: float) -> None:
+        if self.phase not in ("pre_grasp", "lifted"):
+            raise HardwareError(f"arm: lift requested from phase {self.phase!r}; move to pre-grasp first")
+        self._move("lifted", self.lift_mm + float(height_mm))
+
+    def sleep(self) -> None:
+        self._move("sleep", 0.0)
+
+    def close(self) -> None:
+        pass

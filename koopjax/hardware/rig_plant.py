@@ -1,0 +1,212 @@
+"""The real (or emulated) rig as a :class:`koopjax.plants.interface.Plant`.
+
+Not jittable: serial, UDP and arm I/O, and it sleeps to hold the sample rate.
+
+:class:`RigPlant` composes the pneumatic bank (two Programmable-Air boards), the NatNet client
+with its :class:`~koopjax.hardware.natnet.TipTracker`, and an arm. It keeps the sample clock:
+:meth:`RigPlant.step` sends the duty at once, sleeps until the next tick of a fixed schedule
+(``t_k = t_0 + k T``, so controller time never accumulates as drift), then reads the newest
+mocap frame. A step that starts after its tick has passed is a deadline miss; it is counted
+and the schedule re-anchors instead of bursting to catch up.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from typing import Callable
+
+import numpy as np
+
+from koopjax.errors import HardwareError, SafetyError
+from koopjax.hardware.natnet import NatNetClient, TipTracker
+from koopjax.hardware.programmable_air import PneumaticBank
+from koopjax.plants.interface import INPUT_NAMES, STATE_NAMES, GraspOutcome, Observation
+
+
+class Ticker:
+    """A fixed-rate schedule with deadline-miss accounting.
+
+    Args:
+      period: seconds between ticks.
+      clock, sleep: injectable for tests (``time.monotonic``, ``time.sleep``).
+
+    Attributes:
+      misses: ticks whose time had already passed when :meth:`wait` was called.
+      worst_late: the largest such lateness, seconds.
+    """
+
+    def __init__(self, period: float, *, clock: Callable[[], float] = time.monotonic,
+                 sleep: Callable[[float], None] = time.sleep):
+        self.period = float(period)
+        self.clock, self._sleep = clock, sleep
+        self.start()
+
+    def start(self) -> None:
+        self.t0 = self.clock()
+        self.k = 0
+        self.misses = 0
+        self.worst_late = 0.0
+
+    def wait(self) -> tuple[float, bool]:
+        """Sleeps until the next tick; returns ``(time since start of the tick, missed)``."""
+        self.k += 1
+        target = self.t0 + self.k * self.period
+        now = self.clock()
+        if now > target:
+            self.misses += 1
+            self.worst_late = max(self.worst_late, now - target)
+            self.t0 = now - self.k * self.period  # re-anchor: the next tick is one period from now
+            return self.k * self.period, True
+        self._sleep(target - now)
+        return self.k * self.period, False
+
+
+class RigPlant:
+    """Boards + mocap + arm as a plant.
+
+    Args:
+      bank: the pneumatic bank (already opened and identified).
+      mocap: a connected NatNet client.
+      tracker: frame -> tips mapping.
+      arm: anything with the :class:`~koopjax.hardware.arm.Arm` moves.
+      sample_time: seconds (0.5 on the rig).
+      max_occluded_steps: a tip missing for more consecutive samples than this is a fault.
+      lift_mm: lift height of the lift test, mm.
+      lift_tolerance_mm: how far below the arm's rise the object may end and still be held.
+      settle_s: wait after the pre-grasp move before the first sample.
+
+    Attributes:
+      io_time: seconds spent in board and mocap I/O during the last :meth:`step` (no sleep).
+      ticker: the sample clock.
+    """
+
+    state_names = STATE_NAMES
+    input_names = INPUT_NAMES
+
+    def __init__(self, bank: PneumaticBank, mocap: NatNetClient, tracker: TipTracker, arm, *,
+                 sample_time: float = 0.5, max_occluded_steps: int = 6, lift_mm: float = 100.0,
+                 lift_tolerance_mm: float = 20.0, settle_s: float = 0.0,
+                 on_close: Callable[[], None] | None = None):
+        self.bank, self.mocap, self.tracker, self.arm = bank, mocap, tracker, arm
+        self.sample_time = float(sample_time)
+        self.max_occluded_steps = int(max_occluded_steps)
+        self.lift_mm, self.lift_tolerance_mm = float(lift_mm), float(lift_tolerance_mm)
+        self.settle_s = float(settle_s)
+        self.ticker = Ticker(self.sample_time)
+        self.io_time = 0.0
+        self._armed = False
+        self._occluded_run = np.zeros(len(tracker.tip_ids), dtype=int)
+        self._on_close = on_close
+        self._closed = False
+
+    # -- helpers ----------------------------------------------------------------------------
+    def _observe(self, t: float, duty: np.ndarray, pressures: np.ndarray, missed: bool) -> Observation:
+        frame = self.mocap.latest()
+        tips = self.tracker.tips(frame)
+        hidden = np.isnan(tips.reshape(-1, 3)).any(axis=1)
+        self._occluded_run = np.where(hidden, self._occluded_run + 1, 0)
+        worst = int(self._occluded_run.argmax())
+        if self._occluded_run[worst] > self.max_occluded_steps:
+            raise SafetyError(f"mocap: tip {worst + 1} occluded for {self._occluded_run[worst]} consecutive "
+                              f"samples (limit {self.max_occluded_steps}); check the markers and camera view")
+        stats = self.mocap.stats
+        info = {"deadline_missed": missed, "frame": frame.frame_number, "frames_lost": stats.lost,
+                "object_height_mm": self.tracker.object_height(frame),
+                "arm": getattr(self.arm, "phase", "")}
+        return Observation(t, tips, pressures, duty, info)
+
+    # -- Plant ------------------------------------------------------------------------------
+    def reset(self, *, object_id: int | None = None, plate: str = "symmetric", seed: int = 0) -> Observation:
+        """Vents, puts the arm at pre-grasp, starts the sample clock and reads the first sample.
+
+        ``object_id``/``plate``/``seed`` are for the log only: on the rig the operator places
+        the object and mounts the plate.
+        """
+        self.bank.safe_stop()
+        self._armed = False
+        self.arm.pre_grasp()
+        if self.settle_s:
+            time.sleep(self.settle_s)
+        pressures = np.array([b.read_pressure() for b in self.bank.boards])
+        self._occluded_run[:] = 0
+        self.ticker.start()
+        self.meta = {"object": object_id, "plate": plate, "seed": seed}
+        return self._observe(0.0, np.zeros(self.bank.input_dim), pressures, False)
+
+    def step(self, duty) -> Observation:
+        """Applies ``duty (2,)`` (clamped) now, waits for the next tick, returns that sample.
+
+        Raises:
+          SafetyError / HardwareError: non-finite duty, a board fault, watchdog expiry, a
+            stalled stream or a long occlusion (the caller must :meth:`safe_stop`).
+        """
+        t_start = time.perf_counter()
+        if not self._armed:
+            self.bank.arm()
+            self._armed = True
+        applied, pressures = self.bank.apply(duty)
+        t_sent = time.perf_counter()
+        t, missed = self.ticker.wait()
+        t_woke = time.perf_counter()
+        obs = self._observe(t, applied, pressures, missed)
+        self.io_time = (t_sent - t_start) + (time.perf_counter() - t_woke)
+        return obs
+
+    def lift_test(self, duty, hold_s: float = 3.0) -> GraspOutcome:
+        """Lifts by ``lift_mm`` while holding ``duty`` (boards fed every period), then holds.
+
+        Success: the object's tracked height rose with the arm (within ``lift_tolerance_mm``)
+        and stayed there for every sample of the hold. Without an object rigid body in the
+        tracker the outcome cannot be judged and ``success`` is False with that reason.
+        """
+        h0 = self.tracker.object_height(self.mocap.latest())
+        done = threading.Event()
+        failure: list[BaseException] = []
+
+        def move():
+            try:
+                self.arm.lift(self.lift_mm)
+            except BaseException as err:  # noqa: BLE001 - reported below
+                failure.append(err)
+            finally:
+                done.set()
+
+        mover = threading.Thread(target=move, name="arm-lift", daemon=True)
+        mover.start()
+        while not done.is_set():  # keep the pumps commanded (and the watchdog fed) during the move
+            self.step(duty)
+        mover.join()
+        if failure:
+            raise HardwareError(f"arm: lift failed ({failure[0]})") from failure[0]
+        if not np.isfinite(h0):
+            return GraspOutcome(False, float("nan"), 0.0, "object not tracked (no object rigid body "
+                                                           "configured or visible): judge by eye")
+        held, lifted = 0.0, float("nan")
+        need = self.lift_mm - self.lift_tolerance_mm
+        while True:
+            obs = self.step(duty)
+            lifted = obs.info["object_height_mm"] - h0
+            if not np.isfinite(lifted) or lifted < need:
+                reason = "slipped during lift" if held == 0.0 else f"slipped after {held:.1f} s of hold"
+                return GraspOutcome(False, float(lifted), held, reason)
+            if held >= hold_s:
+                return GraspOutcome(True, float(lifted), held, "held")
+            held += self.sample_time
+
+    def safe_stop(self) -> list[str]:
+        """Pumps off and vent on every board; never raises. Returns unconfirmed-stop messages."""
+        self._armed = False
+        return self.bank.safe_stop()
+
+    def close(self) -> None:
+        """Stops the boards, then releases serial ports, the mocap socket and the arm."""
+        if self._closed:
+            return
+        self._closed = True
+        self.safe_stop()
+        self.bank.close()
+        self.mocap.close()
+        self.arm.close()
+        if self._on_close is not None:
+            self._on_close()

@@ -1,0 +1,284 @@
+"""The safe run loop: a jitted controller driving any plant at its sample rate.
+
+Not jittable: this is the impure shell around the pure controller step.
+
+Order of events in :func:`run_trial`:
+
+1. the controller step is jitted, traced and run twice on a dummy observation of the real
+   shape and dtype (compile + warm-up) *before the plant is reset*, so no pump is enabled
+   until the control step is ready (and a retrace later would show in ``RunResult.traces``);
+2. ``plant.reset()``; a :class:`~koopjax.data.dataset.TrialWriter` opens the trial;
+3. every sample: controller step -> the row ``(t_k, x_k, u_k)`` is written and flushed
+   *before* ``u_k`` is sent -> ``plant.step(u_k)`` (on the rig this holds the 2 Hz clock);
+   a per-step shell record (pressures, timings, deadline flag, controller info) goes to
+   ``<log_dir>/shell/<trial>.jsonl``, flushed too;
+4. optionally the lift test;
+5. always, whatever happened (exception, SIGINT/SIGTERM, watchdog expiry, stale mocap,
+   serial loss, a controller that raised or returned a non-finite input):
+   ``plant.safe_stop()`` (pumps off, vent), the logs are closed, and a fault is re-raised as
+   :class:`RunAborted` naming the step, the cause and where the log is.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import pathlib
+import signal
+import threading
+import time
+from typing import Any, Callable, NamedTuple
+
+import numpy as np
+
+from koopjax.errors import SafetyError
+from koopjax.plants.interface import GraspOutcome
+
+
+class RunResult(NamedTuple):
+    """What a trial did.
+
+    Attributes:
+      trial: trial name; log_dir: dataset directory it was written to.
+      steps: inputs applied; rows: rows in the trial CSV.
+      deadline_misses: samples whose tick had passed before the step started.
+      warmup_s: compile + warm-up time of the controller, seconds.
+      warmup_end: ``time.monotonic()`` when the warm-up finished (before any pump).
+      traces: how many times the controller step was traced (1 when nothing recompiled).
+      controller_ms, shell_ms: ``(mean, max)`` per-step times, milliseconds (shell = plant
+        I/O + logging, without the sample-clock sleep).
+      outcome: the lift-test outcome, if one ran.
+      fault: message of the fault that ended the trial, or ``None``.
+      unconfirmed_stops: boards whose STOP could not be confirmed (watchdog covers them).
+    """
+
+    trial: str
+    log_dir: pathlib.Path
+    steps: int
+    rows: int
+    deadline_misses: int
+    warmup_s: float
+    warmup_end: float
+    traces: int
+    controller_ms: tuple
+    shell_ms: tuple
+    outcome: GraspOutcome | None
+    fault: str | None
+    unconfirmed_stops: list
+
+
+class RunAborted(SafetyError):
+    """The run loop stopped on a fault; the plant was driven to the safe state first.
+
+    Attributes:
+      result: the :class:`RunResult` up to the fault.
+    """
+
+    def __init__(self, message: str, result: RunResult):
+        super().__init__(message)
+        self.result = result
+
+
+class WarmController(NamedTuple):
+    """A compiled controller ready to run: ``step`` jitted, ``state`` after the warm-up."""
+
+    step: Callable
+    state: Any
+    dtype: Any
+    warmup_s: float
+    traces: Callable[[], int]
+
+
+def warm_up(controller, key, state_dim: int, *, jit: bool = True) -> WarmController:
+    """Compiles the controller step and runs it twice on a zero observation.
+
+    Args:
+      controller: a :class:`koopjax.control.interface.Controller`.
+      key: ``jax.random`` key for ``controller.init``.
+      state_dim: length of the observation ``x_obs``.
+      jit: jit the step (False only to debug a controller).
+
+    Returns:
+      The warmed controller; ``state`` is a fresh ``init(key)`` (the warm-up calls do not leak
+      into the trial).
+
+    Raises:
+      SafetyError: the step fails, or returns a non-finite input, on the dummy observation.
+    """
+    import jax
+    import jax.numpy as jnp
+
+    count = [0]
+
+    def counted(state, x):
+        count[0] += 1
+        return controller.step(state, x)
+
+    step = jax.jit(counted) if jit else counted
+    dtype = jnp.zeros(()).dtype  # float32 unless x64 is on: the dtype every real sample gets
+    t0 = time.perf_counter()
+    try:
+        state = controller.init(key)
+        x = jnp.zeros((state_dim,), dtype)
+        for _ in range(2):
+            s, u, _ = step(state, x)
+            jax.block_until_ready(u)
+    except Exception as err:
+        raise SafetyError(f"controller failed during compile/warm-up, before any pump was enabled: {err!r}") from err
+    if not np.all(np.isfinite(np.asarray(u))):
+        raise SafetyError(f"controller returned a non-finite input {np.asarray(u)} on the warm-up "
+                          "observation; fix the controller before running a plant")
+    return WarmController(step, controller.init(key), dtype, time.perf_counter() - t0, lambda: count[0])
+
+
+def _jsonable(value):
+    if isinstance(value, dict):
+        return {k: _jsonable(v) for k, v in value.items()}
+    if hasattr(value, "_asdict"):
+        return {k: _jsonable(v) for k, v in value._asdict().items()}
+    arr = np.asarray(value)
+    if arr.dtype.kind in "biuf":
+        out = arr.tolist()
+        if isinstance(out, float) and not math.isfinite(out):
+            return None
+        return out
+    return str(value)
+
+
+class _Signals:
+    """SIGINT/SIGTERM -> KeyboardInterrupt while a trial runs (main thread only)."""
+
+    def __enter__(self):
+        self._old = {}
+        if threading.current_thread() is threading.main_thread():
+            for sig in (signal.SIGINT, signal.SIGTERM):
+                self._old[sig] = signal.getsignal(sig)
+                signal.signal(sig, self._raise)
+        return self
+
+    @staticmethod
+    def _raise(signum, _frame):
+        raise KeyboardInterrupt(signal.Signals(signum).name)
+
+    def __exit__(self, *exc):
+        for sig, old in self._old.items():
+            signal.signal(sig, old)
+
+
+def run_trial(plant, controller, *, steps: int, log_dir, trial: str, key=None, metadata: dict | None = None,
+              lift: bool = False, hold_s: float = 3.0, jit: bool = True, object_id: int | None = None,
+              plate: str = "symmetric", seed: int = 0,
+              progress: Callable[[int, Any], None] | None = None) -> RunResult:
+    """Runs one closed-loop trial on ``plant``, safely.
+
+    Args:
+      plant: any :class:`koopjax.plants.interface.Plant`.
+      controller: a :class:`koopjax.control.interface.Controller`.
+      steps: number of inputs to apply (the trial logs ``steps + 1`` samples).
+      log_dir: dataset directory (created; may already hold other trials).
+      trial: trial name (CSV stem).
+      key: ``jax.random`` key for the controller (default ``PRNGKey(seed)``).
+      metadata: extra per-trial metadata for ``dataset.json``.
+      lift: run the lift test after the last step, holding the last input.
+      hold_s: hold time of the lift test, seconds.
+      jit: jit the controller step.
+      object_id, plate, seed: passed to ``plant.reset``.
+      progress: called as ``progress(k, observation)`` after every step.
+
+    Returns:
+      The :class:`RunResult` of a trial that ended normally.
+
+    Raises:
+      RunAborted: any fault (the plant is stopped and vented first; ``err.result`` has the
+        counts up to the fault and the log holds every sample measured before it).
+      SafetyError: the controller failed its warm-up (nothing was enabled).
+    """
+    import jax
+
+    from koopjax.data.dataset import TrialWriter
+
+    log_dir = pathlib.Path(log_dir)
+    key = jax.random.PRNGKey(seed) if key is None else key
+    n = len(plant.state_names)
+    warm = warm_up(controller, key, n, jit=jit)
+    warmup_end = time.monotonic()
+    state = warm.state
+    writer = shell = None
+    k = rows = misses = 0
+    ctrl_ms: list[float] = []
+    shell_ms: list[float] = []
+    outcome = None
+    fault = None
+    unconfirmed: list = []
+    phase = "reset"
+    try:
+        with _Signals():
+            obs = plant.reset(object_id=object_id, plate=plate, seed=seed)
+            meta = {"object": object_id, "plate": plate, "loaded": object_id is not None,
+                    "source": type(plant).__name__, "controller_warmup_s": warm.warmup_s, **(metadata or {})}
+            writer = TrialWriter(log_dir, trial, state_names=plant.state_names, input_names=plant.input_names,
+                                 sample_time=plant.sample_time, trial_metadata=meta,
+                                 dataset_metadata={"source": "koopjax run"})
+            (log_dir / "shell").mkdir(exist_ok=True)
+            shell = open(log_dir / "shell" / f"{trial}.jsonl", "w", encoding="utf-8")
+            for k in range(steps):
+                phase = f"step {k}"
+                t_c = time.perf_counter()
+                x = np.asarray(obs.tips, dtype=warm.dtype)
+                try:
+                    state, u, info = warm.step(state, x)
+                    u = np.asarray(u, dtype=float)
+                except Exception as err:
+                    raise SafetyError(f"controller raised {err!r}") from err
+                t_l = time.perf_counter()
+                ctrl_ms.append((t_l - t_c) * 1e3)
+                if u.shape != (len(plant.input_names),) or not np.all(np.isfinite(u)):
+                    raise SafetyError(f"controller returned input {u} (must be finite, shape "
+                                      f"({len(plant.input_names)},))")
+                writer.append(obs.t, obs.tips, u)
+                rows += 1
+                log_s = time.perf_counter() - t_l
+                obs = plant.step(u)
+                missed = bool(obs.info.get("deadline_missed", False))
+                misses += missed
+                io_s = getattr(plant, "io_time", 0.0)
+                shell_ms.append((log_s + io_s) * 1e3)
+                record = {"k": k, "t": obs.t, "u": u.tolist(), "duty": _jsonable(obs.duty),
+                          "pressures": _jsonable(obs.pressures), "deadline_missed": missed,
+                          "controller_ms": ctrl_ms[-1], "shell_ms": shell_ms[-1],
+                          "info": _jsonable(info), "plant": _jsonable({a: b for a, b in obs.info.items()
+                                                                       if a != "deadline_missed"})}
+                shell.write(json.dumps(record) + "\n")
+                shell.flush()
+                if progress is not None:
+                    progress(k, obs)
+            k = steps
+            phase = "final sample"
+            writer.append(obs.t, obs.tips, None)
+            rows += 1
+            if lift:
+                phase = "lift test"
+                outcome = plant.lift_test(np.asarray(u), hold_s=hold_s)
+    except KeyboardInterrupt as err:
+        fault = f"interrupted ({err.args[0] if err.args else 'SIGINT'}) at {phase}"
+    except Exception as err:  # noqa: BLE001 - every fault ends in the safe state
+        fault = f"{type(err).__name__} at {phase}: {err}"
+    finally:
+        unconfirmed = plant.safe_stop() or []
+        if writer is not None:
+            writer.close()
+        if shell is not None:
+            if fault is not None:
+                shell.write(json.dumps({"fault": fault}) + "\n")
+            shell.close()
+
+    def _stats(v):
+        return (float(np.mean(v)), float(np.max(v))) if v else (float("nan"), float("nan"))
+
+    result = RunResult(trial, log_dir, k, rows, misses, warm.warmup_s, warmup_end, warm.traces(),
+                       _stats(ctrl_ms), _stats(shell_ms), outcome, fault, list(unconfirmed))
+    if fault is not None:
+        stopped = "pumps stopped and vented" if not unconfirmed else "STOP NOT CONFIRMED on: " + "; ".join(unconfirmed)
+        raise RunAborted(f"run stopped: {fault}. {stopped}; {rows} samples logged in "
+                         f"{log_dir / (trial + '.csv')}", result)
+    return result
