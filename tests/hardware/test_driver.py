@@ -1,0 +1,146 @@
+"""The host driver against the firmware emulator over socket:// and a pty."""
+
+import time
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from koopjax.errors import HardwareError, SafetyError
+from koopjax.hardware import protocol as P
+from koopjax.hardware.emulators.firmware import FirmwareEmulator
+from koopjax.hardware.programmable_air import PneumaticBank, ProgrammableAirBoard
+
+LO, HI = 0.20, 0.35
+
+
+def _board(emu, board_id, **kw):
+    kw.setdefault("reply_timeout", 0.1)
+    return ProgrammableAirBoard(emu.url, board_id, duty_min=LO, duty_max=HI, boot_timeout=0.5, **kw)
+
+
+@pytest.fixture(params=["socket", "pty"])
+def emu(request):
+    e = FirmwareEmulator(1, transport=request.param)
+    yield e
+    e.close()
+
+
+def test_handshake_sets_limits_and_watchdog(emu):
+    b = _board(emu, 1, watchdog_ms=700)
+    assert b.firmware_version == "0.1.0"
+    assert (emu.core.lo_pm, emu.core.hi_pm, emu.core.wdog_ms) == (200, 350, 700)
+    b.arm()
+    emu.core.pressure_kpa = 7.25
+    assert b.set_duty(0.3) == pytest.approx(7.2, abs=0.051)
+    assert emu.core.duty == 0.3 and emu.core.valve == "BLOW"
+    b.stop()
+    assert emu.core.is_safe
+    b.close()
+
+
+def test_wrong_identity_is_refused_with_advice(emu):
+    with pytest.raises(HardwareError, match=r"wrong board identity: .* answered board id 1, expected 2.*swap"):
+        _board(emu, 2)
+    assert emu.core.is_safe and emu.core.set_log == []
+
+
+def test_garbage_and_partial_lines_are_survived(emu):
+    b = _board(emu, 1)
+    b.arm()
+    emu.garbage_every, emu.partial_every = 2, 3
+    for _ in range(10):
+        b.set_duty(0.25)
+    assert b.stats["garbage"] > 0 and b.stats["retries"] > 0
+    assert emu.core.set_log[-1] == 250
+    emu.garbage_every = emu.partial_every = 0
+    b.stop()
+    assert emu.core.is_safe
+    b.close()
+
+
+def test_reply_that_never_comes_is_a_clear_error_and_watchdog_vents(emu):
+    b = _board(emu, 1, watchdog_ms=200)
+    b.arm()
+    b.set_duty(0.3)
+    emu.mute = True
+    t0 = time.monotonic()
+    with pytest.raises(HardwareError, match=r"no reply to SET within 0.100 s .*after 3 attempts"):
+        b.set_duty(0.3)
+    assert time.monotonic() - t0 < 1.0
+    time.sleep(0.35)  # the host is silent now: the firmware watchdog must act
+    assert emu.core.is_safe and emu.core.watchdog_trips == 1
+    b.close()
+
+
+def test_unplug_then_reconnect():
+    emu = FirmwareEmulator(2)
+    try:
+        b = _board(emu, 2, watchdog_ms=200)
+        b.arm()
+        b.set_duty(0.3)
+        emu.unplug()
+        with pytest.raises(HardwareError, match="lost|no reply"):
+            for _ in range(5):
+                b.set_duty(0.3)
+        time.sleep(0.3)
+        assert emu.core.is_safe  # watchdog on the board side
+        emu._unplugged = False   # plugged back in
+        b.reconnect()
+        assert emu.connections == 2 and b.read_pressure() == 0.0
+        b.close()
+    finally:
+        emu.close()
+
+
+def test_stale_replies_are_dropped():
+    emu = FirmwareEmulator(1)
+    try:
+        b = _board(emu, 1)
+        seq = b.send("PING")       # never read: its reply is stale for the next command
+        assert b.command("READ").seq == seq + 1
+        assert b.stats["stale"] == 1
+        b.close()
+    finally:
+        emu.close()
+
+
+@pytest.fixture(scope="module")
+def bank_pair():
+    e1, e2 = FirmwareEmulator(1), FirmwareEmulator(2)
+    bank = PneumaticBank([_board(e1, 1), _board(e2, 2)], (0, 1), LO, HI)
+    bank.arm()
+    yield bank, e1, e2
+    bank.close()
+    e1.close()
+    e2.close()
+
+
+@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(u=st.lists(st.floats(allow_nan=True, allow_infinity=True, width=64), min_size=2, max_size=2))
+def test_no_out_of_range_duty_ever_reaches_the_wire(bank_pair, u):
+    bank, e1, e2 = bank_pair
+    n1 = len(e1.core.wire_log)
+    if not np.all(np.isfinite(u)):
+        with pytest.raises(SafetyError, match="not finite"):
+            bank.apply(u)
+        assert len(e1.core.wire_log) == n1  # nothing was sent at all
+    else:
+        duty, _ = bank.apply(u)
+        np.testing.assert_allclose(duty, np.clip(u, LO, HI), atol=1e-3)
+    for emu in (e1, e2):
+        for line in emu.core.wire_log:
+            cmd, err = P.parse_command(line)
+            assert err is None
+            if cmd.verb == "SET":
+                assert 200 <= int(cmd.args[0]) <= 350, line
+
+
+def test_bank_maps_inputs_to_boards(bank_pair):
+    bank, e1, e2 = bank_pair
+    bank.apply([0.21, 0.34])
+    assert (e1.core.set_log[-1], e2.core.set_log[-1]) == (210, 340)
+    assert bank.safe_stop() == []
+    assert e1.core.is_safe and e2.core.is_safe
+    bank.arm()
