@@ -1,67 +1,9 @@
-"""Fixtures of the hardware-shell tests: a tiny first-order finger model, an emulated rig,
-and trivial controllers (constant, proportional) standing in for the MPC."""
+"""Fixtures of the hardware-shell tests: an emulated rig over the first-order finger model."""
 
-from __future__ import annotations
-
-import numpy as np
 import pytest
 
-from koopjax.control.interface import Controller
-from koopjax.hardware.emulators.rig import EmulatedRig, PhysicsSample
-
-TIME_SCALE = 10.0  # 0.5 s sample period -> 0.05 s of wall clock
-
-
-class FirstOrderFingers:
-    """Test-only physics: each finger's bend angle relaxes to ``gain * duty`` (pumping) or to
-    0 (vented) with time constant ``tau``; tips on a circle of radius ``r`` at 120 degrees.
-    Board 1 drives fingers 1 and 3, board 2 finger 2."""
-
-    sample_time = 0.5
-
-    def __init__(self, tau: float = 1.0, gain: float = 3.0, length: float = 90.0, radius: float = 40.0):
-        self.tau, self.gain, self.length, self.radius = tau, gain, length, radius
-        self.theta = np.zeros(3)
-        self.history: list[np.ndarray] = []
-        self.moves: list[tuple[str, float]] = []
-
-    def tips(self) -> np.ndarray:
-        ang = np.deg2rad([90.0, 210.0, 330.0])
-        radial = self.radius - self.length * np.sin(self.theta)
-        return np.stack([radial * np.cos(ang), radial * np.sin(ang), -self.length * np.cos(self.theta)], 1).reshape(-1)
-
-    def advance(self, duty, vented) -> PhysicsSample:
-        d = np.asarray(duty, float)[[0, 1, 0]]
-        target = np.where(d > 0, self.gain * d, 0.0)
-        a = np.exp(-self.sample_time / self.tau)
-        self.theta = a * self.theta + (1 - a) * target
-        self.history.append(np.asarray(duty, float).copy())
-        return PhysicsSample(self.tips(), 40.0 * self.theta[[0, 1]], 0.0)
-
-    def arm_moved(self, phase, lift_mm):
-        self.moves.append((phase, lift_mm))
-
-
-def constant_controller(u=(0.27, 0.30)) -> Controller:
-    import jax.numpy as jnp
-
-    u = jnp.asarray(u)
-    return Controller(init=lambda key: jnp.zeros(()),
-                      step=lambda s, x: (s + 1, u.astype(x.dtype), {"k": s}))
-
-
-def proportional_controller(z_ref: float = -80.0, gain: float = 0.01) -> Controller:
-    """u = clip(0.275 + gain * (z_mean - z_ref)); occluded (NaN) tips are ignored."""
-    import jax.numpy as jnp
-
-    def step(state, x):
-        z = x.reshape(3, 3)[:, 2]
-        ok = jnp.isfinite(z)
-        zm = jnp.where(ok.any(), jnp.sum(jnp.where(ok, z, 0.0)) / jnp.maximum(ok.sum(), 1), z_ref)
-        u = jnp.clip(0.275 + gain * (zm - z_ref), 0.20, 0.35)
-        return state, jnp.stack([u, u]).astype(x.dtype), {"z_mean": zm}
-
-    return Controller(init=lambda key: jnp.zeros(()), step=step)
+from hw_fakes import TIME_SCALE, FirstOrderFingers
+from koopjax.hardware.emulators.rig import EmulatedRig
 
 
 @pytest.fixture

@@ -86,7 +86,7 @@ def test_unplug_then_reconnect():
                 b.set_duty(0.3)
         time.sleep(0.3)
         assert emu.core.is_safe  # watchdog on the board side
-        emu._unplugged = False   # plugged back in
+        emu.replug()
         b.reconnect()
         assert emu.connections == 2 and b.read_pressure() == 0.0
         b.close()

@@ -230,13 +230,26 @@ class FirmwareEmulator:
 
     # -- faults -----------------------------------------------------------------------------
     def unplug(self) -> None:
-        """Cuts the link for good: the connection closes and no new one is accepted."""
+        """Cuts the link: the connection closes and opening the port fails until :meth:`replug`."""
         self._unplugged = True
         if self._conn is not None:
             try:
                 self._conn.shutdown(socket.SHUT_RDWR)
             except OSError:
                 pass
+        if self.transport == "socket":
+            self._listener.close()  # the device is gone: connecting is refused
+
+    def replug(self) -> None:
+        """Plugs the board back in (same port)."""
+        if self.transport == "socket":
+            port = int(self.url.rsplit(":", 1)[1])
+            self._listener = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+            self._listener.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+            self._listener.bind(("127.0.0.1", port))
+            self._listener.listen(1)
+            self._listener.settimeout(0.02)
+        self._unplugged = False
 
     def close(self) -> None:
         """Stops the thread and releases the transport."""

@@ -8,8 +8,7 @@ board is stopped, vented or disarmed), and publishes the result: tip positions a
 to the NatNet emulator, chamber pressures to the firmware emulators. The real host driver,
 NatNet client and run loop then talk to it exactly as to the rig (:meth:`EmulatedRig.make_plant`).
 
-Physics is anything with :class:`Physics`'s two methods; :class:`PlantPhysics` adapts a
-:class:`koopjax.plants.interface.Plant` such as the MuJoCo ``GripperSim``.
+Physics is anything with :class:`Physics`'s two methods; :class:`SimPhysics` adapts the MuJoCo ``GripperSim``.
 """
 
 from __future__ import annotations
@@ -25,73 +24,94 @@ from koopjax.hardware.emulators.firmware import FirmwareEmulator
 from koopjax.hardware.emulators.natnet_server import (OBJECT_BODY_ID, PLATE_BODY_ID, NatNetEmulator, Scene,
                                                       default_tip_ids)
 
-PLATE_HOME_M = np.array([0.0, 0.0, 0.30])  # plate origin in the world at pre-grasp, metres
-OBJECT_REST_M = np.array([0.0, 0.0, 0.20])  # object position at rest, metres
+PLATE_HOME_MM = 300.0  # plate height used when the physics has no arm, mm
 
 
 class PhysicsSample(NamedTuple):
-    """One physics output: ``tips_mm (9,)`` plate frame, ``pressures_kpa (2,)``, ``object_lift_mm``
-    (object height above its rest position, NaN when there is no object)."""
+    """One physics output.
+
+    Attributes:
+      tips_mm: ``(9,)`` tip positions, plate frame, mm; NaN where the cameras cannot see.
+      pressures_kpa: ``(2,)`` board sensor readings.
+      plate_height_mm: plate height above the table (world z), mm.
+      object_pos_mm: ``(3,)`` object centre in the world, mm, or ``None`` without an object.
+    """
 
     tips_mm: np.ndarray
     pressures_kpa: np.ndarray
-    object_lift_mm: float
+    plate_height_mm: float = PLATE_HOME_MM
+    object_pos_mm: np.ndarray | None = None
 
 
 class Physics(Protocol):
     sample_time: float  # simulated seconds per advance
 
-    def advance(self, duty: np.ndarray, vented: np.ndarray) -> PhysicsSample: ...
+    def advance(self, duty: np.ndarray, valves: tuple[str, ...]) -> PhysicsSample:
+        """Runs ``sample_time`` with pump duties ``(2,)`` and valve modes (BLOW/HOLD/VENT/SUCK)."""
+        ...
 
     def arm_moved(self, phase: str, lift_mm: float) -> None: ...
 
 
-class PlantPhysics:
-    """Physics from a :class:`~koopjax.plants.interface.Plant` (the MuJoCo simulator).
+_MODE_OF_VALVE = {"BLOW": "pressurise", "HOLD": "hold", "VENT": "vent", "SUCK": "depressurise"}
 
-    A stopped board maps to the plant's own ``safe_stop`` (a plant clamps every duty into
-    its working window, so "pump off" can only be expressed that way); the arm's lift becomes
-    the plant's ``lift_test`` with the duty in force, and its outcome moves the object.
+
+class SimPhysics:
+    """The MuJoCo :class:`~koopjax.plants.sim.GripperSim` as the emulated rig's physics.
+
+    The sim runs in sub-steps of ``sample_time / substeps`` with each board's pump mode taken
+    from its firmware valve state (BLOW -> pressurise at the duty, HOLD -> hold, VENT -> vent,
+    SUCK -> depressurise). Published tips are the sim's noise-free tips plus its mocap noise;
+    markers the sim's occlusion process hides (advanced once per sample period, so bursts keep
+    their length in samples) are hidden from the mocap stream for that period. The arm's
+    pre-grasp move is ``sim.reset`` (approach and settle); its lift is ``sim.lift_test`` with
+    no hold (the rig plant judges the hold from the mocap stream).
 
     Args:
-      plant: the plant; ``reset`` is called with ``reset_kwargs``.
+      sim: a ``GripperSim``.
+      object_id, plate, seed: passed to ``sim.reset``.
+      substeps: physics sub-steps per sample period.
     """
 
-    def __init__(self, plant, **reset_kwargs):
-        self.plant = plant
-        self.sample_time = float(plant.sample_time)
-        self._reset_kwargs = reset_kwargs
-        self._obs = plant.reset(**reset_kwargs)
-        self._stopped = True
-        self._duty = np.zeros(len(plant.input_names))
-        self._lift = 0.0
+    def __init__(self, sim, *, object_id: int | None = 1, plate: str = "symmetric", seed: int = 0,
+                 substeps: int = 5):
+        self.sim = sim
+        self.substeps = int(substeps)
+        self.sample_time = float(sim.sample_time) / self.substeps
+        self.reset_kwargs = {"object_id": object_id, "plate": plate, "seed": seed}
+        self.lift_mm = float(sim.params.arm.lift_mm)
+        self._noise = np.random.default_rng(np.random.SeedSequence([int(seed), 7]))
         self.outcome = None
+        self._duty = np.full(2, sim.params.duty_range[0])
+        self.arm_moved("pre_grasp", 0.0)
 
     def _sample(self) -> PhysicsSample:
-        p = np.asarray(self._obs.pressures, dtype=float).reshape(-1)
-        p = np.resize(p, 2) if p.size else np.full(2, np.nan)
-        return PhysicsSample(np.asarray(self._obs.tips, dtype=float), p, self._lift)
+        sim = self.sim
+        tips = sim.true_tips_mm() + self._noise.normal(0.0, sim.params.mocap.noise_mm, size=9)
+        tips = tips.reshape(3, 3)
+        tips[self._hidden] = np.nan
+        obj = sim.object_position_mm() if sim.object_id is not None else None
+        return PhysicsSample(tips.reshape(-1), sim.true_pressures_kpa(), sim.plate_height_mm(), obj)
 
-    def advance(self, duty, vented) -> PhysicsSample:
+    def advance(self, duty, valves) -> PhysicsSample:
+        self.sim.set_mode([_MODE_OF_VALVE[v] for v in valves])
         duty = np.asarray(duty, dtype=float)
-        if np.all(duty == 0.0):
-            if not self._stopped:
-                self.plant.safe_stop()
-                self._stopped = True
-            return self._sample()
-        # A plant cannot run one board and stop the other; an idle board holds the window floor.
-        self._stopped = False
-        self._duty = duty
-        self._obs = self.plant.step(duty)
+        # A stopped pump shows duty 0; the sim clamps duties into its window, so the mode
+        # (hold/vent) is what stops the flow, not the number.
+        self._duty = np.where(duty > 0, duty, self.sim.params.duty_range[0])
+        self.sim.advance(self.sample_time, self._duty)
+        self._k += 1
+        if self._k % self.substeps == 0:
+            self._hidden = self.sim.observe().info["occluded"]
         return self._sample()
 
     def arm_moved(self, phase: str, lift_mm: float) -> None:
         if phase == "pre_grasp":
-            self._obs = self.plant.reset(**self._reset_kwargs)
-            self._lift = 0.0 if self._reset_kwargs.get("object_id") is not None else float("nan")
+            obs = self.sim.reset(**self.reset_kwargs)
+            self._hidden = obs.info["occluded"]
+            self._k = 0
         elif phase == "lifted" and lift_mm > 0:
-            self.outcome = self.plant.lift_test(self._duty, hold_s=0.0)
-            self._lift = float(self.outcome.lifted_mm) if self.outcome.success else 0.0
+            self.outcome = self.sim.lift_test(self._duty, hold_s=0.0)
 
 
 class EmulatedRig:
@@ -108,13 +128,16 @@ class EmulatedRig:
       boards: the two :class:`FirmwareEmulator` (index 0: board 1).
       natnet: the :class:`NatNetEmulator`.
       arm: the :class:`SimulatedArm` to give the plant.
-      wall_period: seconds of wall clock per physics step.
+      wall_period: seconds of wall clock per physics advance.
+      sample_period: the control sample period in wall seconds (plant's ``sample_time``).
     """
 
     def __init__(self, physics: Physics, *, transport: str = "socket", time_scale: float = 1.0,
                  natnet_rate: float = 60.0, seed: int = 0, boot_delay: float = 0.02):
         self.physics = physics
         self.wall_period = physics.sample_time / float(time_scale)
+        # the rig's sample period in wall seconds (a SimPhysics sub-steps each period)
+        self.sample_period = getattr(physics, "substeps", 1) * self.wall_period
         self.boards = [FirmwareEmulator(1, transport=transport, boot_delay=boot_delay),
                        FirmwareEmulator(2, transport=transport, boot_delay=boot_delay)]
         self.natnet = NatNetEmulator(rate_hz=natnet_rate, seed=seed)
@@ -123,7 +146,7 @@ class EmulatedRig:
         self.steps = 0
         self.error: BaseException | None = None
         self._lock = threading.Lock()
-        self._publish(physics.advance(np.zeros(2), np.ones(2, bool)))
+        self._publish(physics.advance(np.zeros(2), ("VENT", "VENT")))
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="emulated-rig-physics", daemon=True)
         self._thread.start()
@@ -136,10 +159,8 @@ class EmulatedRig:
     def _publish(self, sample: PhysicsSample) -> None:
         for board, p in zip(self.boards, sample.pressures_kpa):
             board.core.pressure_kpa = float(p) if np.isfinite(p) else 0.0
-        plate = PLATE_HOME_M + np.array([0.0, 0.0, self.lift_mm / 1000.0])
-        obj = None
-        if np.isfinite(sample.object_lift_mm):
-            obj = OBJECT_REST_M + np.array([0.0, 0.0, sample.object_lift_mm / 1000.0])
+        plate = np.array([0.0, 0.0, sample.plate_height_mm / 1000.0])
+        obj = None if sample.object_pos_mm is None else np.asarray(sample.object_pos_mm, float) / 1000.0
         self.natnet.scene = Scene(np.asarray(sample.tips_mm, float).reshape(-1, 3), plate,
                                   np.array([0.0, 0.0, 0.0, 1.0]), obj)
 
@@ -152,10 +173,10 @@ class EmulatedRig:
                 continue
             next_t += self.wall_period
             duty = np.array([b.core.duty for b in self.boards])
-            vented = np.array([b.core.valve == "VENT" for b in self.boards])
+            valves = tuple(b.core.valve for b in self.boards)
             try:
                 with self._lock:
-                    sample = self.physics.advance(duty, vented)
+                    sample = self.physics.advance(duty, valves)
                 self._publish(sample)
                 self.steps += 1
             except Exception as err:  # noqa: BLE001 - surfaced by tests through .error
@@ -172,7 +193,7 @@ class EmulatedRig:
 
     def make_plant(self, *, duty_min: float = 0.20, duty_max: float = 0.35, reply_timeout: float = 0.2,
                    watchdog_ms: int = 1000, stall_timeout: float | None = None, max_occluded_steps: int = 6,
-                   lift_mm: float = 100.0, swap_ports: bool = False):
+                   lift_mm: float | None = None, swap_ports: bool = False):
         """A :class:`~koopjax.hardware.rig_plant.RigPlant` over the real driver and client.
 
         ``swap_ports`` connects the port of board 2 where board 1 is expected (the wrong-identity
@@ -199,7 +220,9 @@ class EmulatedRig:
         stall = stall_timeout if stall_timeout is not None else max(0.25, 0.5 * self.wall_period)
         client = NatNetClient(self.natnet.address, stall_timeout=stall)
         tracker = TipTracker(self.tip_ids(), plate_body_id=PLATE_BODY_ID, object_body_id=OBJECT_BODY_ID)
-        return RigPlant(bank, client, tracker, self.arm, sample_time=self.wall_period,
+        if lift_mm is None:
+            lift_mm = getattr(self.physics, "lift_mm", 80.0)
+        return RigPlant(bank, client, tracker, self.arm, sample_time=self.sample_period,
                         max_occluded_steps=max_occluded_steps, lift_mm=lift_mm)
 
     def close(self) -> None:

@@ -1,0 +1,233 @@
+"""The safe run loop on the emulated rig: normal trials and every fault of the issue.
+
+Each fault test checks, on the emulator side, that pumps are off and the boards vented; that
+the log is a valid dataset holding every sample measured before the fault; and the message.
+"""
+
+import os
+import signal
+import threading
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from koopjax.control.interface import Controller
+from koopjax.data.dataset import read_dataset
+from koopjax.errors import HardwareError
+from koopjax.hardware.runloop import RunAborted, run_trial
+from koopjax.hardware.rig_plant import Ticker
+
+from hw_fakes import constant_controller, proportional_controller
+
+STEPS = 12
+
+
+def _rows(log_dir, trial="t0"):
+    tr = read_dataset(log_dir).trial(trial)
+    return tr
+
+
+def _abort(plant, controller, tmp_path, steps=STEPS, **kw):
+    with pytest.raises(RunAborted) as info:
+        run_trial(plant, controller, steps=steps, log_dir=tmp_path, trial="t0", **kw)
+    return info.value
+
+
+def test_normal_trial_logs_every_step_and_ends_safe(rig, plant, tmp_path, fingers):
+    res = run_trial(plant, proportional_controller(), steps=STEPS, log_dir=tmp_path, trial="t0", object_id=1)
+    assert res.fault is None and res.steps == STEPS and res.rows == STEPS + 1 and res.traces == 1
+    tr = _rows(tmp_path)
+    assert tr.num_samples == STEPS + 1 and np.all(np.diff(tr.t) > 0)
+    assert np.all(np.isfinite(tr.U[:-1])) and np.all((tr.U[:-1] >= 0.2) & (tr.U[:-1] <= 0.35))
+    assert np.all(np.isnan(tr.U[-1]))
+    # what the boards received is what was logged (board 1 <- u1, board 2 <- u2)
+    wire = np.array(rig.boards[0].core.set_log[-STEPS:]) / 1000.0
+    np.testing.assert_allclose(wire, tr.U[:-1, 0], atol=1e-3)
+    # fingers bent under pressure: the logged tips moved like the physics (z rises from -90)
+    assert np.nanmean(tr.X[-1, 2::3]) > np.nanmean(tr.X[0, 2::3]) + 5.0
+    assert rig.all_safe
+    # the controller was compiled and warmed up before any pump was armed
+    arm_lines = [i for i, line in enumerate(rig.boards[0].core.wire_log) if b" ARM*" in line]
+    assert arm_lines and res.warmup_s > 0
+    assert (tmp_path / "shell" / "t0.jsonl").read_text().count("\n") == STEPS
+
+
+def test_warmup_happens_before_any_pump(rig, plant, tmp_path):
+    seen = {}
+
+    def step(state, x):
+        # at trace time, record whether any board has already been armed
+        seen.setdefault("armed_at_trace", any(b.core.armed for b in rig.boards))
+        return state, jnp.full((2,), 0.25, x.dtype), ()
+
+    run_trial(plant, Controller(lambda k: jnp.zeros(()), step), steps=3, log_dir=tmp_path, trial="t0")
+    assert seen == {"armed_at_trace": False}
+
+
+def test_controller_that_raises(rig, plant, tmp_path):
+    def boom(x):
+        if float(x) > 0.5:  # only on a real step, once enough have passed
+            raise RuntimeError("model diverged")
+        return np.float32(0.0)
+
+    def step(state, x):
+        flag = jax.pure_callback(boom, jax.ShapeDtypeStruct((), jnp.float32), state)
+        return state + 1.0 + flag, jnp.full((2,), 0.3, x.dtype), ()
+
+    ctrl = Controller(lambda k: jnp.array(-1.0, jnp.float32), step)
+    err = _abort(plant, ctrl, tmp_path)
+    assert "controller raised" in str(err) and "model diverged" in str(err)
+    assert "pumps stopped and vented" in str(err)
+    tr = _rows(tmp_path)
+    assert tr.num_samples == err.result.rows == err.result.steps  # every measured sample is there
+    assert rig.all_safe
+
+
+def test_controller_returning_nan_is_refused(rig, plant, tmp_path):
+    def step(state, x):
+        u = jnp.where(state > 3, jnp.nan, 0.3)
+        return state + 1, jnp.full((2,), u, x.dtype), ()
+
+    err = _abort(plant, Controller(lambda k: jnp.zeros(()), step), tmp_path)
+    assert "must be finite" in str(err)
+    assert err.result.rows == 4 and rig.all_safe
+    assert all(200 <= d <= 350 for b in rig.boards for d in b.core.set_log)
+
+
+def test_serial_unplugged_mid_trial(rig, plant, tmp_path):
+    def progress(k, obs):
+        if k == 4:
+            rig.boards[1].unplug()
+
+    err = _abort(plant, constant_controller(), tmp_path, progress=progress)
+    assert "board 2" in str(err) and ("lost" in str(err) or "no reply" in str(err))
+    assert err.result.rows == 6
+    assert _rows(tmp_path).num_samples == 6
+    time.sleep(0.5)  # board 2 cannot hear STOP any more: its own watchdog (400 ms) must act
+    assert rig.boards[1].core.watchdog_trips == 1
+    assert rig.all_safe
+    assert err.result.unconfirmed_stops and "watchdog" in err.result.unconfirmed_stops[0]
+
+
+def test_garbage_and_partial_lines_mid_trial_are_survived(rig, plant, tmp_path):
+    def progress(k, obs):
+        if k == 2:
+            rig.boards[0].garbage_every, rig.boards[0].partial_every = 2, 5
+
+    res = run_trial(plant, constant_controller(), steps=STEPS, log_dir=tmp_path, trial="t0", progress=progress)
+    assert res.fault is None and plant.bank.boards[0].stats["garbage"] > 0
+    assert _rows(tmp_path).num_samples == STEPS + 1
+    assert rig.all_safe
+
+
+def test_replies_that_never_come(rig, plant, tmp_path):
+    def progress(k, obs):
+        if k == 3:
+            rig.boards[0].mute = True
+
+    err = _abort(plant, constant_controller(), tmp_path, progress=progress)
+    assert "board 1" in str(err) and "no reply to SET" in str(err)
+    assert _rows(tmp_path).num_samples == err.result.rows == 5
+    # STOP reached the board (commands are obeyed, only the replies are lost)
+    assert rig.all_safe
+    assert rig.boards[0].core.watchdog_trips == 0
+
+
+def test_wrong_board_identity_is_refused_before_anything_runs(rig):
+    with pytest.raises(HardwareError, match="wrong board identity"):
+        rig.make_plant(swap_ports=True)
+    assert rig.all_safe and all(b.core.set_log == [] for b in rig.boards)
+
+
+def test_mocap_packet_loss_is_tolerated(rig, plant, tmp_path):
+    rig.natnet.drop_probability = 0.4
+    res = run_trial(plant, constant_controller(), steps=STEPS, log_dir=tmp_path, trial="t0")
+    assert res.fault is None and plant.mocap.stats.lost > 0
+    assert np.all(np.isfinite(_rows(tmp_path).X))
+    assert rig.all_safe
+
+
+def test_short_occlusion_bursts_become_nan_long_ones_abort(rig, plant, tmp_path):
+    def progress(k, obs):
+        if k == 2:
+            rig.natnet.occlude([2], duration=2.5 * plant.sample_time)
+
+    res = run_trial(plant, proportional_controller(), steps=STEPS, log_dir=tmp_path, trial="t0", progress=progress)
+    X = _rows(tmp_path).X.reshape(-1, 3, 3)
+    hidden = np.isnan(X[:, 2]).all(axis=1)
+    assert 1 <= hidden.sum() <= 4 and np.isfinite(X[:, :2]).all()
+    assert res.fault is None and rig.all_safe
+
+    def progress_long(k, obs):
+        if k == 1:
+            rig.natnet.occlude([0])
+
+    plant.max_occluded_steps = 3
+    with pytest.raises(RunAborted, match=r"tip 1 occluded for 4 consecutive samples \(limit 3\)") as info:
+        run_trial(plant, constant_controller(), steps=STEPS, log_dir=tmp_path, trial="t1", progress=progress_long)
+    assert rig.all_safe
+    assert read_dataset(tmp_path).trial("t1").num_samples == info.value.result.rows
+
+
+def test_stalled_stream(rig, plant, tmp_path):
+    def progress(k, obs):
+        if k == 3:
+            rig.natnet.stall()
+
+    err = _abort(plant, constant_controller(), tmp_path, progress=progress)
+    assert "mocap stream stalled" in str(err)
+    # detected within the stall limit (0.25 s = 5 periods here) of the last frame
+    assert _rows(tmp_path).num_samples == err.result.rows
+    assert 5 <= err.result.rows <= 5 + 6
+    assert rig.all_safe
+
+
+def test_watchdog_expiry_when_the_loop_is_too_slow(rig, plant, tmp_path):
+    def slow(x):
+        if float(x) >= 3:
+            time.sleep(0.6)  # longer than the 400 ms firmware watchdog
+        return np.float32(0.0)
+
+    def step(state, x):
+        pad = jax.pure_callback(slow, jax.ShapeDtypeStruct((), jnp.float32), state)
+        return state + 1.0 + pad, jnp.full((2,), 0.3, x.dtype), ()
+
+    err = _abort(plant, Controller(lambda k: jnp.array(-2.0, jnp.float32), step), tmp_path)
+    assert "watchdog" in str(err) and rig.all_safe
+    assert sum(b.core.watchdog_trips for b in rig.boards) >= 1
+
+
+def test_sigint_stops_safely(rig, plant, tmp_path):
+    def progress(k, obs):
+        if k == 3:
+            threading.Timer(0.01, os.kill, (os.getpid(), signal.SIGINT)).start()
+
+    err = _abort(plant, constant_controller(), tmp_path, progress=progress)
+    assert "interrupted (SIGINT)" in str(err) and rig.all_safe
+    assert _rows(tmp_path).num_samples == err.result.rows
+
+
+def test_lift_test_judged_from_mocap(rig, plant, tmp_path):
+    res = run_trial(plant, constant_controller((0.33, 0.33)), steps=STEPS, log_dir=tmp_path, trial="t0",
+                    lift=True, hold_s=0.3)
+    assert res.outcome.success and res.outcome.lifted_mm == pytest.approx(80.0, abs=1.0)
+    assert rig.all_safe
+    res = run_trial(plant, constant_controller((0.20, 0.20)), steps=2, log_dir=tmp_path, trial="t1",
+                    lift=True, hold_s=0.3)
+    assert not res.outcome.success and "slipped" in res.outcome.reason
+
+
+def test_ticker_counts_misses_and_reanchors():
+    now = [0.0]
+    slept = []
+    t = Ticker(0.5, clock=lambda: now[0], sleep=lambda s: (slept.append(s), now.__setitem__(0, now[0] + s)))
+    now[0] = 0.1
+    assert t.wait() == (0.5, False) and slept[-1] == pytest.approx(0.4)
+    now[0] = 1.3  # tick 2 was due at 1.0
+    assert t.wait() == (1.0, True) and t.misses == 1 and t.worst_late == pytest.approx(0.3)
+    now[0] = 1.4
+    t.wait()
+    assert now[0] == pytest.approx(1.8)  # next tick one period after the late one
