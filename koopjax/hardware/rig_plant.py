@@ -210,3 +210,60 @@ class RigPlant:
         self.arm.close()
         if self._on_close is not None:
             self._on_close()
+
+
+def build_rig_plant(config) -> RigPlant:
+    """Opens the real rig from a config (``configs/rig.py``): boards, mocap, arm.
+
+    Args:
+      config: the run config; uses ``sample_time`` and the ``hardware``, ``mocap`` and ``arm``
+        sections.
+
+    Returns:
+      A :class:`RigPlant` with every board identified and the mocap stream connected.
+
+    Raises:
+      HardwareError / ConfigError: a device cannot be reached or misidentifies itself (what
+        was already opened is closed again first).
+
+    Not jittable: opens serial ports, a UDP socket and the arm.
+    """
+    from koopjax.errors import ConfigError
+    from koopjax.hardware.arm import InterbotixArm, Pose, SimulatedArm
+    from koopjax.hardware.programmable_air import ProgrammableAirBoard
+
+    hw, mc, ac = config.hardware, config.mocap, config.arm
+    if len(hw.ports) != len(hw.board_ids) or len(hw.ports) != len(hw.input_map):
+        raise ConfigError("hardware.ports, hardware.board_ids and hardware.input_map must have the same length")
+    opened, client = [], None
+    try:
+        for url, bid, j in zip(hw.ports, hw.board_ids, hw.input_map):
+            opened.append(ProgrammableAirBoard(
+                url, bid, duty_min=hw.duty_min, duty_max=hw.duty_max, baudrate=hw.baudrate,
+                reply_timeout=hw.reply_timeout, retries=hw.retries, boot_timeout=hw.boot_timeout,
+                watchdog_ms=hw.watchdog_ms, name=f"board {bid} (u{j + 1})"))
+        bank = PneumaticBank(opened, hw.input_map, hw.duty_min, hw.duty_max)
+        client = NatNetClient((mc.server_host, mc.command_port), local=(mc.local_host, 0),
+                              stall_timeout=mc.stall_timeout)
+        calibration = np.asarray(mc.calibration, dtype=float).reshape(4, 4)
+        tracker = TipTracker(list(mc.tip_ids), plate_body_id=mc.plate_body_id, calibration=calibration,
+                             length_scale=mc.length_scale, object_body_id=mc.object_body_id)
+        if ac.backend == "interbotix":
+            arm = InterbotixArm(Pose(*ac.pre_grasp), robot_model=ac.robot_model, moving_time=ac.moving_time)
+        elif ac.backend == "simulated":
+            arm = SimulatedArm()
+        else:
+            raise ConfigError(f"arm.backend {ac.backend!r}: choose 'interbotix' or 'simulated'")
+    except BaseException:
+        if client is not None:
+            client.close()
+        for b in opened:
+            try:
+                b.stop()
+            except Exception:  # noqa: BLE001
+                pass
+            b.close()
+        raise
+    return RigPlant(bank, client, tracker, arm, sample_time=config.sample_time,
+                    max_occluded_steps=mc.max_occluded_steps, lift_mm=ac.lift_mm,
+                    lift_tolerance_mm=ac.lift_tolerance_mm, settle_s=ac.settle_s)

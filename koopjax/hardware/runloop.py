@@ -282,3 +282,24 @@ def run_trial(plant, controller, *, steps: int, log_dir, trial: str, key=None, m
         raise RunAborted(f"run stopped: {fault}. {stopped}; {rows} samples logged in "
                          f"{log_dir / (trial + '.csv')}", result)
     return result
+
+
+def hold_duty_controller(duty) -> "Controller":
+    """A controller that applies the same duty at every step (rig bring-up, constant-PWM sets).
+
+    Args:
+      duty: ``(m,)`` duties, fractions.
+
+    Returns:
+      A pure :class:`koopjax.control.interface.Controller`; its state counts steps.
+    """
+    import jax.numpy as jnp
+
+    from koopjax.control.interface import Controller
+
+    u = jnp.asarray(duty)
+
+    def step(state, x_obs):
+        return state + 1, u.astype(x_obs.dtype), ()
+
+    return Controller(init=lambda key: jnp.zeros((), jnp.int32), step=step)

@@ -1,0 +1,23 @@
+"""The emulated rig: firmware and NatNet emulators fed by the MuJoCo simulator.
+
+    koopjax run --plant emulated --config configs/emulated.py --config.steps=10
+
+Same keys as ``configs/rig.py``; the driver, mocap client and run loop are the real ones.
+"""
+
+import importlib.util
+import pathlib
+
+
+def get_config():
+    spec = importlib.util.spec_from_file_location("koopjax_config_rig", pathlib.Path(__file__).with_name("rig.py"))
+    rig = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(rig)
+    c = rig.get_config()
+    c.plant = "emulated"
+    c.arm.backend = "simulated"
+    c.arm.settle_s = 0.0
+    c.hardware.boot_timeout = 0.5
+    c.controller.duty = (0.32, 0.32)
+    c.out_dir = "runs/emulated"
+    return c

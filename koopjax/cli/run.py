@@ -1,0 +1,123 @@
+"""``koopjax run``: a controller on the simulator, the emulated rig or the real rig.
+
+    koopjax run --plant emulated --config configs/emulated.py --config.steps=10
+    koopjax run --plant hardware --config configs/rig.py --config.object_id=2
+
+Every trial is written (flushed per sample) to ``<out_dir>/run_<UTC time>/`` in the dataset
+format, with a per-step shell log beside it; the directory is printed first. Any fault,
+SIGINT or SIGTERM stops the pumps and vents before the command exits non-zero.
+"""
+
+from __future__ import annotations
+
+import argparse
+
+ACCEPTS_OVERRIDES = True
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--plant", choices=("sim", "emulated", "hardware"), default=None,
+                        help="where to run (default: the config's 'plant')")
+    parser.add_argument("--config", default="configs/emulated.py",
+                        help="config file with get_config() (default: configs/emulated.py)")
+
+
+def build_controller(config, state_dim: int, input_dim: int):
+    """The controller named by ``config.controller.name``.
+
+    Raises:
+      ConfigError: unknown name, or ``mpc`` while ``koopjax.control`` offers no factory yet.
+    """
+    from koopjax.errors import ConfigError
+    from koopjax.hardware.runloop import hold_duty_controller
+
+    name = config.controller.name
+    if name == "hold":
+        duty = tuple(config.controller.duty)
+        if len(duty) != input_dim:
+            raise ConfigError(f"controller.duty has {len(duty)} entries, the plant takes {input_dim}")
+        return hold_duty_controller(duty)
+    if name == "mpc":
+        try:
+            from koopjax.control import make_controller
+        except ImportError as err:
+            raise ConfigError("controller.name='mpc' needs koopjax.control.make_controller, not in this "
+                              "build; use controller.name='hold'") from err
+        return make_controller(config.controller, state_dim=state_dim, input_dim=input_dim)
+    raise ConfigError(f"controller.name {name!r}: choose 'hold' or 'mpc'")
+
+
+def _open_plant(kind: str, config):
+    """Returns ``(plant, cleanup)``."""
+    if kind == "sim":
+        from koopjax.plants.sim import GripperSim
+
+        sim = GripperSim(occlusion_rate=config.emulator.occlusion_rate)
+        return sim, lambda: None
+    if kind == "emulated":
+        from koopjax.hardware.emulators.rig import EmulatedRig, SimPhysics
+        from koopjax.plants.sim import GripperSim
+
+        sim = GripperSim(occlusion_rate=config.emulator.occlusion_rate)
+        rig = EmulatedRig(SimPhysics(sim, object_id=config.object_id, plate=config.plate, seed=config.seed),
+                          time_scale=config.emulator.time_scale, transport=config.emulator.transport,
+                          natnet_rate=config.emulator.natnet_rate, seed=config.seed)
+        hw = config.hardware
+        try:
+            plant = rig.make_plant(duty_min=hw.duty_min, duty_max=hw.duty_max, reply_timeout=hw.reply_timeout,
+                                   watchdog_ms=hw.watchdog_ms, max_occluded_steps=config.mocap.max_occluded_steps)
+        except BaseException:
+            rig.close()
+            raise
+        return plant, rig.close
+    from koopjax.hardware.rig_plant import build_rig_plant
+
+    return build_rig_plant(config), lambda: None
+
+
+def run(args) -> int:
+    import datetime
+    import pathlib
+
+    from koopjax.config import load_config
+    from koopjax.hardware.runloop import RunAborted, run_trial
+
+    config = load_config(args.config, args.overrides)
+    kind = args.plant or config.plant
+    stamp = datetime.datetime.now(datetime.timezone.utc).strftime("%Y%m%d-%H%M%S")
+    out = pathlib.Path(config.out_dir) / f"run_{stamp}"
+    print(f"koopjax run: plant={kind}, writing to {out}", flush=True)
+    plant, cleanup = _open_plant(kind, config)
+    code = 0
+    try:
+        controller = build_controller(config, len(plant.state_names), len(plant.input_names))
+        hold_s = config.hold_s / (config.emulator.time_scale if kind == "emulated" else 1.0)
+        for i in range(config.trials):
+            trial = f"{config.trial_prefix}_{i:02d}"
+
+            def progress(k, obs):
+                print(f"\r  {trial}: step {k + 1}/{config.steps}", end="", flush=True)
+
+            try:
+                res = run_trial(plant, controller, steps=config.steps, log_dir=out, trial=trial,
+                                object_id=config.object_id, plate=config.plate, seed=config.seed + i,
+                                lift=config.lift, hold_s=hold_s, progress=progress,
+                                metadata={"plant": kind, "controller": config.controller.name})
+            except RunAborted as err:
+                print(f"\nkoopjax run: {err}")
+                code = 1
+                break
+            grasp = ""
+            if res.outcome is not None:
+                o = res.outcome
+                grasp = f", lift: {'held' if o.success else 'FAILED'} ({o.reason}, {o.lifted_mm:.1f} mm)"
+            print(f"\r  {trial}: {res.steps} steps, {res.deadline_misses} deadline misses, controller "
+                  f"{res.controller_ms[0]:.2f} ms (max {res.controller_ms[1]:.2f}), shell "
+                  f"{res.shell_ms[0]:.2f} ms (max {res.shell_ms[1]:.2f}){grasp}")
+    finally:
+        try:
+            plant.close()
+        finally:
+            cleanup()
+    print(f"koopjax run: dataset in {out}")
+    return code
