@@ -86,11 +86,14 @@ def run(args) -> int:
     kind = args.plant or config.plant
     stamp = datetime.datetime.now(datetime.timezone.utc).strftime("%Y%m%d-%H%M%S")
     out = pathlib.Path(config.out_dir) / f"run_{stamp}"
+    from koopjax.plants.interface import INPUT_NAMES, STATE_NAMES
+
+    # the controller is built (and, in run_trial, compiled) before any device is touched
+    controller = build_controller(config, len(STATE_NAMES), len(INPUT_NAMES))
     print(f"koopjax run: plant={kind}, writing to {out}", flush=True)
     plant, cleanup = _open_plant(kind, config)
     code = 0
     try:
-        controller = build_controller(config, len(plant.state_names), len(plant.input_names))
         hold_s = config.hold_s / (config.emulator.time_scale if kind == "emulated" else 1.0)
         for i in range(config.trials):
             trial = f"{config.trial_prefix}_{i:02d}"

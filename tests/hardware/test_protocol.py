@@ -122,3 +122,15 @@ def test_watchdog_stops_pumps_after_timeout_only_when_armed():
     events = core.tick()
     assert [P.parse_reply(e).fields for e in events] == [("WDOG",)]
     assert core.is_safe and core.watchdog_trips == 1
+
+
+def test_readme_example_lines_carry_correct_checksums():
+    import pathlib
+    import re
+
+    text = (pathlib.Path(__file__).resolve().parents[2] / "firmware" / "README.md").read_text()
+    lines = re.findall(r"^(\d+ [A-Z]+[^*\n]*\*[0-9A-F]{2})", text, flags=re.M)
+    assert len(lines) >= 3
+    for line in lines:
+        cmd, err = P.parse_command(line.encode() + b"\n")
+        assert err is None, line

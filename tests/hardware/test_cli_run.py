@@ -1,0 +1,33 @@
+"""`koopjax run` end to end on the emulated rig and on the simulator (tiny configs)."""
+
+import pytest
+
+from koopjax.cli.main import main
+from koopjax.data.dataset import read_dataset
+
+pytest.importorskip("koopjax.plants.sim")
+
+
+@pytest.mark.parametrize("plant", ["emulated", "sim"])
+def test_run_writes_a_dataset_and_reports(plant, tmp_path, capsys):
+    code = main(["run", "--plant", plant, "--config", "configs/emulated.py", "--config.steps=4",
+                 "--config.emulator.time_scale=10", f"--config.out_dir={tmp_path}", "--config.hold_s=1.0"])
+    out = capsys.readouterr().out
+    assert code == 0, out
+    run_dir = next(tmp_path.glob("run_*"))
+    trial = read_dataset(run_dir).trial("trial_00")
+    assert trial.num_samples == 5 and trial.metadata["plant"] == plant
+    assert "4 steps" in out and "deadline misses" in out and "lift:" in out
+
+
+def test_run_rejects_unknown_controller(tmp_path, capsys):
+    code = main(["run", "--plant", "sim", "--config", "configs/emulated.py", "--config.controller.name=pid",
+                 f"--config.out_dir={tmp_path}"])
+    assert code == 1 and "controller.name 'pid'" in capsys.readouterr().err
+
+
+def test_run_on_hardware_without_devices_is_a_clear_error(tmp_path, capsys):
+    code = main(["run", "--plant", "hardware", "--config", "configs/rig.py",
+                 "--config.hardware.ports=('/nonexistent/kjpa1', '/nonexistent/kjpa2')", f"--config.out_dir={tmp_path}"])
+    err = capsys.readouterr().err
+    assert code == 1 and "cannot open serial port '/nonexistent/kjpa1'" in err
