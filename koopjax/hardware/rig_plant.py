@@ -43,13 +43,18 @@ class Ticker:
         self.start()
 
     def start(self) -> None:
-        self.t0 = self.clock()
+        self.t0 = self.t_start = self.clock()
         self.k = 0
         self.misses = 0
         self.worst_late = 0.0
 
     def wait(self) -> tuple[float, bool]:
-        """Sleeps until the next tick; returns ``(time since start of the tick, missed)``."""
+        """Sleeps until the next tick.
+
+        Returns:
+          ``(t, missed)``: the time of this sample since :meth:`start` as measured (seconds;
+          after a miss it is later than the nominal ``k * period``), and whether it was late.
+        """
         self.k += 1
         target = self.t0 + self.k * self.period
         now = self.clock()
@@ -57,9 +62,9 @@ class Ticker:
             self.misses += 1
             self.worst_late = max(self.worst_late, now - target)
             self.t0 = now - self.k * self.period  # re-anchor: the next tick is one period from now
-            return self.k * self.period, True
+            return now - self.t_start, True
         self._sleep(target - now)
-        return self.k * self.period, False
+        return max(self.clock(), target) - self.t_start, False
 
 
 class RigPlant:
@@ -115,6 +120,10 @@ class RigPlant:
                 "object_height_mm": self.tracker.object_height(frame),
                 "arm": getattr(self.arm, "phase", "")}
         return Observation(t, tips, pressures, duty, info)
+
+    def clamp_duty(self, duty) -> np.ndarray:
+        """The duties that :meth:`step` would put on the wire for ``duty`` (clamped, rounded)."""
+        return self.bank.clamp(duty)
 
     # -- Plant ------------------------------------------------------------------------------
     def reset(self, *, object_id: int | None = None, plate: str = "symmetric", seed: int = 0) -> Observation:

@@ -8,7 +8,8 @@ Order of events in :func:`run_trial`:
    shape and dtype (compile + warm-up) *before the plant is reset*, so no pump is enabled
    until the control step is ready (and a retrace later would show in ``RunResult.traces``);
 2. ``plant.reset()``; a :class:`~koopjax.data.dataset.TrialWriter` opens the trial;
-3. every sample: controller step -> the row ``(t_k, x_k, u_k)`` is written and flushed
+3. every sample: controller step -> ``u_k`` clamped by the plant (``plant.clamp_duty``, the
+   duty that will actually be applied) -> the row ``(t_k, x_k, u_k)`` is written and flushed
    *before* ``u_k`` is sent -> ``plant.step(u_k)`` (on the rig this holds the 2 Hz clock);
    a per-step shell record (pressures, timings, deadline flag, controller info) goes to
    ``<log_dir>/shell/<trial>.jsonl``, flushed too;
@@ -235,6 +236,10 @@ def run_trial(plant, controller, *, steps: int, log_dir, trial: str, key=None, m
                 if u.shape != (len(plant.input_names),) or not np.all(np.isfinite(u)):
                     raise SafetyError(f"controller returned input {u} (must be finite, shape "
                                       f"({len(plant.input_names)},))")
+                u_raw = u
+                clamp = getattr(plant, "clamp_duty", None)
+                if clamp is not None:
+                    u = np.asarray(clamp(u), dtype=float)
                 writer.append(obs.t, obs.tips, u)
                 rows += 1
                 log_s = time.perf_counter() - t_l
@@ -243,7 +248,7 @@ def run_trial(plant, controller, *, steps: int, log_dir, trial: str, key=None, m
                 misses += missed
                 io_s = getattr(plant, "io_time", 0.0)
                 shell_ms.append((log_s + io_s) * 1e3)
-                record = {"k": k, "t": obs.t, "u": u.tolist(), "duty": _jsonable(obs.duty),
+                record = {"k": k, "t": obs.t, "u_controller": u_raw.tolist(), "duty": _jsonable(obs.duty),
                           "pressures": _jsonable(obs.pressures), "deadline_missed": missed,
                           "controller_ms": ctrl_ms[-1], "shell_ms": shell_ms[-1],
                           "info": _jsonable(info), "plant": _jsonable({a: b for a, b in obs.info.items()

@@ -103,6 +103,15 @@ def test_tracker_markerset_form():
     assert np.all(np.isnan(tips[1]))
 
 
+def _until(cond, timeout=2.0):
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        if cond():
+            return True
+        time.sleep(0.005)
+    return False
+
+
 def test_client_stream_loss_occlusion_and_stall():
     emu = NatNetEmulator(rate_hz=200.0, seed=1)
     emu.scene = Scene(np.array([[10.0, 0, -50], [0, 10, -50], [-10, 0, -50]]), np.array([0.1, 0, 0.3]),
@@ -110,25 +119,27 @@ def test_client_stream_loss_occlusion_and_stall():
     client = N.NatNetClient(emu.address, stall_timeout=0.1)
     tracker = N.TipTracker(default_tip_ids(), plate_body_id=1)
     try:
-        time.sleep(0.05)
+        assert _until(lambda: client.poll() is not None)
         np.testing.assert_allclose(tracker.tips(client.latest()).reshape(3, 3), emu.scene.tips_mm, atol=1e-3)
         emu.drop_probability = 0.5
-        time.sleep(0.2)
-        client.latest()
-        assert client.stats.lost > 0 and client.stats.lost == pytest.approx(emu.dropped, abs=2)
+        assert _until(lambda: emu.dropped >= 5)
         emu.drop_probability = 0.0
-        emu.occlude([1], duration=0.1)
-        time.sleep(0.03)
+        sent = emu.sent
+        assert _until(lambda: emu.sent > sent + 2)  # a frame after the losses closes the last gap
+        time.sleep(0.02)
+        client.latest()
+        assert client.stats.lost > 0 and client.stats.lost == pytest.approx(emu.dropped, abs=1)
+        emu.occlude([1], duration=0.3)
+        assert _until(lambda: np.isnan(tracker.tips(client.latest())).any())
         tips = tracker.tips(client.latest()).reshape(3, 3)
         assert np.isnan(tips[1]).all() and np.isfinite(tips[[0, 2]]).all()
-        time.sleep(0.15)
-        assert np.isfinite(tracker.tips(client.latest())).all()  # the burst is over
+        assert _until(lambda: np.isfinite(tracker.tips(client.latest())).all())  # the burst ends
         emu.stall()
         time.sleep(0.15)  # frames already queued do not hide the stall
         with pytest.raises(SafetyError, match="mocap stream stalled"):
             client.latest()
         emu.resume()
-        time.sleep(0.05)
+        assert _until(lambda: client.poll() is not None and client._last_rx > time.monotonic() - 0.05)
         client.latest()
     finally:
         client.close()

@@ -177,7 +177,7 @@ def test_stalled_stream(rig, plant, tmp_path):
         if k == 3:
             rig.natnet.stall()
 
-    err = _abort(plant, constant_controller(), tmp_path, progress=progress)
+    err = _abort(plant, constant_controller(), tmp_path, progress=progress, steps=30)
     assert "mocap stream stalled" in str(err)
     # detected within the stall limit (0.25 s = 5 periods here) of the last frame
     assert _rows(tmp_path).num_samples == err.result.rows
@@ -220,14 +220,58 @@ def test_lift_test_judged_from_mocap(rig, plant, tmp_path):
     assert not res.outcome.success and "slipped" in res.outcome.reason
 
 
+def test_out_of_box_controller_outputs_are_clamped_and_logged_as_applied(rig, plant, tmp_path):
+    def step(state, x):
+        u = jnp.stack([jnp.where(state % 2 == 0, 7.0, -3.0), 0.31 + 0.0 * state])
+        return state + 1, u.astype(x.dtype), ()
+
+    run_trial(plant, Controller(lambda k: jnp.zeros(()), step), steps=6, log_dir=tmp_path, trial="t0")
+    tr = _rows(tmp_path)
+    np.testing.assert_allclose(tr.U[:-1, 0], [0.35, 0.20] * 3)
+    np.testing.assert_allclose(tr.U[:-1, 1], 0.31)
+    assert rig.boards[0].core.set_log[-6:] == [350, 200] * 3 and rig.all_safe
+
+
+def test_deadline_misses_are_counted(rig, plant, tmp_path):
+    def slow(x):
+        if float(x) in (2.0, 5.0):
+            time.sleep(2.0 * plant.sample_time)  # late, yet inside the 400 ms watchdog
+        return np.float32(0.0)
+
+    def step(state, x):
+        pad = jax.pure_callback(slow, jax.ShapeDtypeStruct((), jnp.float32), state)
+        return state + 1.0 + pad, jnp.full((2,), 0.3, x.dtype), ()
+
+    res = run_trial(plant, Controller(lambda k: jnp.array(-2.0, jnp.float32), step), steps=10,
+                    log_dir=tmp_path, trial="t0")
+    assert res.deadline_misses >= 2 and res.fault is None and rig.all_safe
+    t = _rows(tmp_path).t
+    assert np.all(np.diff(t) > 0) and np.max(np.diff(t)) > 1.5 * plant.sample_time
+
+
+def test_pty_transport_runs_a_trial(fingers, tmp_path):
+    from koopjax.hardware.emulators.rig import EmulatedRig
+
+    rig = EmulatedRig(fingers, transport="pty", time_scale=10.0, natnet_rate=100.0)
+    try:
+        plant = rig.make_plant(watchdog_ms=400)
+        assert plant.bank.boards[0].url.startswith("/dev/")
+        res = run_trial(plant, constant_controller(), steps=6, log_dir=tmp_path, trial="t0")
+        assert res.rows == 7 and rig.boards[1].core.set_log[-1] == 300
+        plant.close()
+        assert rig.all_safe
+    finally:
+        rig.close()
+
+
 def test_ticker_counts_misses_and_reanchors():
     now = [0.0]
     slept = []
     t = Ticker(0.5, clock=lambda: now[0], sleep=lambda s: (slept.append(s), now.__setitem__(0, now[0] + s)))
     now[0] = 0.1
-    assert t.wait() == (0.5, False) and slept[-1] == pytest.approx(0.4)
+    assert t.wait() == (pytest.approx(0.5), False) and slept[-1] == pytest.approx(0.4)
     now[0] = 1.3  # tick 2 was due at 1.0
-    assert t.wait() == (1.0, True) and t.misses == 1 and t.worst_late == pytest.approx(0.3)
+    assert t.wait() == (pytest.approx(1.3), True) and t.misses == 1 and t.worst_late == pytest.approx(0.3)
     now[0] = 1.4
-    t.wait()
-    assert now[0] == pytest.approx(1.8)  # next tick one period after the late one
+    assert t.wait() == (pytest.approx(1.8), False)  # next tick one period after the late one
+    assert now[0] == pytest.approx(1.8)
