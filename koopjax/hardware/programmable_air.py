@@ -24,6 +24,9 @@ from koopjax.errors import HardwareError, SafetyError
 from koopjax.hardware import protocol as P
 
 
+_READ_SLICE = 0.005  # seconds a single read may block; bounds the overshoot of a reply deadline
+
+
 def _serial():
     import serial  # pyserial; imported here so the protocol/core never depends on it
 
@@ -85,7 +88,10 @@ class ProgrammableAirBoard:
         """
         serial = _serial()
         try:
-            self._port = serial.serial_for_url(self.url, baudrate=self.baudrate, timeout=0.0,
+            # A short fixed read timeout: read(1) returns as soon as a byte is there, and the
+            # loop in _readline enforces the real deadline (changing the timeout per call
+            # would re-program the tty every time).
+            self._port = serial.serial_for_url(self.url, baudrate=self.baudrate, timeout=_READ_SLICE,
                                                write_timeout=self.reply_timeout)
         except (serial.SerialException, OSError, ValueError) as err:
             raise HardwareError(f"{self.name}: cannot open serial port {self.url!r} ({err}); check the "
@@ -170,7 +176,6 @@ class ProgrammableAirBoard:
             if self._port is None:
                 raise HardwareError(f"{self.name}: serial port {self.url} is closed")
             try:
-                self._port.timeout = min(remaining, 0.05)
                 chunk = self._port.read(max(1, self._port.in_waiting))
             except (serial.SerialException, OSError) as err:
                 raise self._lost(err) from err
