@@ -270,6 +270,12 @@ class ProgrammableAirBoard:
         pm = self.encode_duty(duty)
         return float(self.command("SET", pm).fields[0])
 
+    def set_valve(self, mode: str) -> None:
+        """Valve mode ``BLOW``, ``HOLD``, ``VENT`` or ``SUCK`` (all but VENT need :meth:`arm`)."""
+        if mode not in P.VALVE_MODES:
+            raise HardwareError(f"{self.name}: valve mode {mode!r} is not one of {P.VALVE_MODES}")
+        self.command("VALVE", mode)
+
     def read_pressure(self) -> float:
         """Gauge pressure, kPa."""
         return float(self.command("READ").fields[0])

@@ -212,6 +212,7 @@ def run_trial(plant, controller, *, steps: int, log_dir, trial: str, key=None, m
     fault = None
     unconfirmed: list = []
     phase = "reset"
+    u = np.full(len(plant.input_names), np.nan)
     try:
         with _Signals():
             obs = plant.reset(object_id=object_id, plate=plate, seed=seed)
@@ -263,13 +264,18 @@ def run_trial(plant, controller, *, steps: int, log_dir, trial: str, key=None, m
             rows += 1
             if lift:
                 phase = "lift test"
+                if not np.all(np.isfinite(u)):
+                    raise SafetyError("the lift test holds the last input: run at least one step first")
                 outcome = plant.lift_test(np.asarray(u), hold_s=hold_s)
     except KeyboardInterrupt as err:
         fault = f"interrupted ({err.args[0] if err.args else 'SIGINT'}) at {phase}"
     except Exception as err:  # noqa: BLE001 - every fault ends in the safe state
         fault = f"{type(err).__name__} at {phase}: {err}"
     finally:
-        unconfirmed = plant.safe_stop() or []
+        try:
+            unconfirmed = plant.safe_stop() or []
+        except Exception as err:  # noqa: BLE001 - a plant's safe_stop should never raise; report it
+            unconfirmed = [f"safe_stop raised {err!r}"]
         if writer is not None:
             writer.close()
         if shell is not None:

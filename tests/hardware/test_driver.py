@@ -40,6 +40,22 @@ def test_handshake_sets_limits_and_watchdog(emu):
     b.close()
 
 
+def test_valve_modes(emu):
+    b = _board(emu, 1)
+    with pytest.raises(HardwareError, match="NOT_ARMED"):
+        b.set_valve("BLOW")
+    b.set_valve("VENT")  # venting is always allowed
+    b.arm()
+    for mode in ("SUCK", "HOLD", "BLOW"):
+        b.set_valve(mode)
+        assert emu.core.valve == mode
+    with pytest.raises(HardwareError, match="not one of"):
+        b.set_valve("OPEN")
+    b.stop()
+    assert emu.core.is_safe
+    b.close()
+
+
 def test_wrong_identity_is_refused_with_advice(emu):
     with pytest.raises(HardwareError, match=r"wrong board identity: .* answered board id 1, expected 2.*swap"):
         _board(emu, 2)
