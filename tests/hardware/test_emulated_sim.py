@@ -43,5 +43,7 @@ def test_grasp_and_lift_a_simulated_object_over_the_wire(sim_rig, tmp_path):
     # the mocap-based judgement agrees with the simulator's own lift check
     assert rig.physics.outcome is not None
     assert res.outcome.success and rig.physics.outcome.success, (res.outcome, rig.physics.outcome)
-    assert res.outcome.lifted_mm == pytest.approx(rig.physics.outcome.lifted_mm, abs=5.0)
+    # ... and the lift measured through the mocap stream is the simulator's true rise
+    z_now = sim.object_position_mm()[2]
+    assert res.outcome.lifted_mm == pytest.approx(z_now - rig.physics.object_z_before_lift_mm, abs=2.0)
     assert rig.all_safe

@@ -82,6 +82,7 @@ class SimPhysics:
         self.lift_mm = float(sim.params.arm.lift_mm)
         self._noise = np.random.default_rng(np.random.SeedSequence([int(seed), 7]))
         self.outcome = None
+        self.object_z_before_lift_mm = float("nan")
         self._duty = np.full(2, sim.params.duty_range[0])
         self.arm_moved("pre_grasp", 0.0)
 
@@ -111,6 +112,8 @@ class SimPhysics:
             self._hidden = obs.info["occluded"]
             self._k = 0
         elif phase == "lifted" and lift_mm > 0:
+            if self.sim.object_id is not None:
+                self.object_z_before_lift_mm = float(self.sim.object_position_mm()[2])
             self.outcome = self.sim.lift_test(self._duty, hold_s=0.0)
 
 
