@@ -47,6 +47,8 @@ class FirstOrderFingers:
 
     def arm_moved(self, phase, lift_mm):
         self.moves.append((phase, lift_mm))
+        if phase == "pre_grasp":
+            self.theta = np.zeros(3)  # a new trial starts with the fingers at rest
         self.lift = lift_mm
         self.object_lift = lift_mm if self.theta.min() >= self.grip_theta else 0.0
 
