@@ -6,8 +6,9 @@ turns a decoded frame into the 9 tip coordinates of the plant interface.
 
 Why not the ``natnet`` PyPI package: version 0.3.0 (MIT) decodes the same frames but reads
 64-bit stamps with the native ``"L"`` format (8 bytes on Linux, 4 on Windows), prints warnings
-instead of raising on bad packets, runs its own threads with callbacks, and has no notion of a
-stalled stream. The layout below is implemented here instead; the tests use that package,
+instead of raising on inconsistent packets, delivers frames through callbacks (from its own
+threads or a sync poll that sends a keep-alive on every call), and has no notion of a stalled
+stream or of frame loss. The layout below is implemented here instead; the tests use that package,
 when installed, as an independent decoder of the frames :func:`encode_frame` writes.
 
 Packet layout implemented (NatNet bitstream 3.0/3.1, little-endian; written from the layout of

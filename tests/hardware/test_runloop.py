@@ -17,6 +17,7 @@ import pytest
 from koopjax.control.interface import Controller
 from koopjax.data.dataset import read_dataset
 from koopjax.errors import HardwareError
+from koopjax.plants.interface import Plant
 from koopjax.hardware.runloop import RunAborted, run_trial
 from koopjax.hardware.rig_plant import Ticker
 
@@ -37,6 +38,7 @@ def _abort(plant, controller, tmp_path, steps=STEPS, **kw):
 
 
 def test_normal_trial_logs_every_step_and_ends_safe(rig, plant, tmp_path, fingers):
+    assert isinstance(plant, Plant)
     res = run_trial(plant, proportional_controller(), steps=STEPS, log_dir=tmp_path, trial="t0", object_id=1)
     assert res.fault is None and res.steps == STEPS and res.rows == STEPS + 1 and res.traces == 1
     tr = _rows(tmp_path)
