@@ -165,8 +165,8 @@ class RigPlant:
     def lift_test(self, duty, hold_s: float = 3.0) -> GraspOutcome:
         """Lifts by ``lift_mm`` while holding ``duty`` (boards fed every period), then holds.
 
-        Success: the object's tracked height rose with the arm (within ``lift_tolerance_mm``)
-        and stayed there for every sample of the hold. Without an object rigid body in the
+        Success: one settling period after the move, the object's tracked height has risen
+        with the arm (within ``lift_tolerance_mm``) and stays there for every sample of the hold. Without an object rigid body in the
         tracker the outcome cannot be judged and ``success`` is False with that reason.
         """
         h0 = self.tracker.object_height(self.mocap.latest())
@@ -191,6 +191,7 @@ class RigPlant:
         if not np.isfinite(h0):
             return GraspOutcome(False, float("nan"), 0.0, "object not tracked (no object rigid body "
                                                            "configured or visible): judge by eye")
+        self.step(duty)  # one period for the object to settle (and the mocap to show the move)
         held, lifted = 0.0, float("nan")
         need = self.lift_mm - self.lift_tolerance_mm
         while True:

@@ -42,6 +42,9 @@ class FirstOrderFingers:
         if self.theta.min() < self.grip_theta:
             self.object_lift = 0.0  # an open hand drops the object
         self.history.append(np.asarray(duty, float).copy())
+        return self.current()
+
+    def current(self) -> PhysicsSample:
         obj = np.array([0.0, 0.0, 50.0 + self.object_lift]) if self.with_object else None
         return PhysicsSample(self.tips(), 40.0 * self.theta[[0, 1]], 250.0 + self.lift, obj)
 

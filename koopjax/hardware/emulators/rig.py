@@ -52,6 +52,10 @@ class Physics(Protocol):
 
     def arm_moved(self, phase: str, lift_mm: float) -> None: ...
 
+    def current(self) -> PhysicsSample:
+        """The present state, without advancing time."""
+        ...
+
 
 _MODE_OF_VALVE = {"BLOW": "pressurise", "HOLD": "hold", "VENT": "vent", "SUCK": "depressurise"}
 
@@ -86,7 +90,7 @@ class SimPhysics:
         self._duty = np.full(2, sim.params.duty_range[0])
         self.arm_moved("pre_grasp", 0.0)
 
-    def _sample(self) -> PhysicsSample:
+    def current(self) -> PhysicsSample:
         sim = self.sim
         tips = sim.true_tips_mm() + self._noise.normal(0.0, sim.params.mocap.noise_mm, size=9)
         tips = tips.reshape(3, 3)
@@ -104,7 +108,7 @@ class SimPhysics:
         self._k += 1
         if self._k % self.substeps == 0:
             self._hidden = self.sim.observe().info["occluded"]
-        return self._sample()
+        return self.current()
 
     def arm_moved(self, phase: str, lift_mm: float) -> None:
         if phase == "pre_grasp":
@@ -158,6 +162,7 @@ class EmulatedRig:
         with self._lock:
             self.physics.arm_moved(phase, lift_mm)
             self.lift_mm = lift_mm
+            self._publish(self.physics.current())  # the cameras see the move at once
 
     def _publish(self, sample: PhysicsSample) -> None:
         for board, p in zip(self.boards, sample.pressures_kpa):
