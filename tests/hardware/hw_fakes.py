@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 
 from koopjax.control.interface import Controller
-from koopjax.hardware.emulators.rig import EmulatedRig, PhysicsSample
+from koopjax.hardware.emulators.rig import PhysicsSample
 
 TIME_SCALE = 10.0  # 0.5 s sample period -> 0.05 s of wall clock
 

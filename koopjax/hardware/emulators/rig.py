@@ -8,7 +8,10 @@ board is stopped, vented or disarmed), and publishes the result: tip positions a
 to the NatNet emulator, chamber pressures to the firmware emulators. The real host driver,
 NatNet client and run loop then talk to it exactly as to the rig (:meth:`EmulatedRig.make_plant`).
 
-Physics is anything with :class:`Physics`'s two methods; :class:`SimPhysics` adapts the MuJoCo ``GripperSim``.
+Physics is anything with :class:`Physics`'s three methods (``advance``, ``arm_moved``,
+``current``); :class:`SimPhysics` adapts the MuJoCo ``GripperSim``. Time in the emulated rig is
+wall-clock time scaled by ``time_scale``; an arm move is instantaneous (the sim's lift runs at
+once and the cameras see the result on the next frame).
 """
 
 from __future__ import annotations
