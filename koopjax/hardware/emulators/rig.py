@@ -1,0 +1,244 @@
+"""The emulated rig: two firmware emulators and a NatNet stream, driven by a physics model.
+
+Not jittable: threads, sockets, a pty, and a physics engine stepping in wall-clock time.
+
+A physics thread advances the physics by one of its periods every ``period / time_scale``
+wall seconds, with the pump duties the firmware emulators are *actually* applying (0 when a
+board is stopped, vented or disarmed), and publishes the result: tip positions and the object
+to the NatNet emulator, chamber pressures to the firmware emulators. The real host driver,
+NatNet client and run loop then talk to it exactly as to the rig (:meth:`EmulatedRig.make_plant`).
+
+Physics is anything with :class:`Physics`'s three methods (``advance``, ``arm_moved``,
+``current``); :class:`SimPhysics` adapts the MuJoCo ``GripperSim``. Time in the emulated rig is
+wall-clock time scaled by ``time_scale``; an arm move is instantaneous (the sim's lift runs at
+once and the cameras see the result on the next frame).
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from typing import NamedTuple, Protocol
+
+import numpy as np
+
+from koopjax.hardware.arm import SimulatedArm
+from koopjax.hardware.emulators.firmware import FirmwareEmulator
+from koopjax.hardware.emulators.natnet_server import (OBJECT_BODY_ID, PLATE_BODY_ID, NatNetEmulator, Scene,
+                                                      default_tip_ids)
+
+PLATE_HOME_MM = 300.0  # plate height used when the physics has no arm, mm
+
+
+class PhysicsSample(NamedTuple):
+    """One physics output.
+
+    Attributes:
+      tips_mm: ``(9,)`` tip positions, plate frame, mm; NaN where the cameras cannot see.
+      pressures_kpa: ``(2,)`` board sensor readings.
+      plate_height_mm: plate height above the table (world z), mm.
+      object_pos_mm: ``(3,)`` object centre in the world, mm, or ``None`` without an object.
+    """
+
+    tips_mm: np.ndarray
+    pressures_kpa: np.ndarray
+    plate_height_mm: float = PLATE_HOME_MM
+    object_pos_mm: np.ndarray | None = None
+
+
+class Physics(Protocol):
+    sample_time: float  # simulated seconds per advance
+
+    def advance(self, duty: np.ndarray, valves: tuple[str, ...]) -> PhysicsSample:
+        """Runs ``sample_time`` with pump duties ``(2,)`` and valve modes (BLOW/HOLD/VENT/SUCK)."""
+        ...
+
+    def arm_moved(self, phase: str, lift_mm: float) -> None: ...
+
+    def current(self) -> PhysicsSample:
+        """The present state, without advancing time."""
+        ...
+
+
+_MODE_OF_VALVE = {"BLOW": "pressurise", "HOLD": "hold", "VENT": "vent", "SUCK": "depressurise"}
+
+
+class SimPhysics:
+    """The MuJoCo :class:`~koopjax.plants.sim.GripperSim` as the emulated rig's physics.
+
+    The sim runs in sub-steps of ``sample_time / substeps`` with each board's pump mode taken
+    from its firmware valve state (BLOW -> pressurise at the duty, HOLD -> hold, VENT -> vent,
+    SUCK -> depressurise). Published tips are the sim's noise-free tips plus its mocap noise;
+    markers the sim's occlusion process hides (advanced once per sample period, so bursts keep
+    their length in samples) are hidden from the mocap stream for that period. The arm's
+    pre-grasp move is ``sim.reset`` (approach and settle); its lift is ``sim.lift_test`` with
+    no hold (the rig plant judges the hold from the mocap stream).
+
+    Args:
+      sim: a ``GripperSim``.
+      object_id, plate, seed: passed to ``sim.reset``.
+      substeps: physics sub-steps per sample period.
+    """
+
+    def __init__(self, sim, *, object_id: int | None = 1, plate: str = "symmetric", seed: int = 0,
+                 substeps: int = 5):
+        self.sim = sim
+        self.substeps = int(substeps)
+        self.sample_time = float(sim.sample_time) / self.substeps
+        self.reset_kwargs = {"object_id": object_id, "plate": plate, "seed": seed}
+        self.lift_mm = float(sim.params.arm.lift_mm)
+        self._noise = np.random.default_rng(np.random.SeedSequence([int(seed), 7]))
+        self.outcome = None
+        self.object_z_before_lift_mm = float("nan")
+        self._duty = np.full(2, sim.params.duty_range[0])
+        self.arm_moved("pre_grasp", 0.0)
+
+    def current(self) -> PhysicsSample:
+        sim = self.sim
+        tips = sim.true_tips_mm() + self._noise.normal(0.0, sim.params.mocap.noise_mm, size=9)
+        tips = tips.reshape(3, 3)
+        tips[self._hidden] = np.nan
+        obj = sim.object_position_mm() if sim.object_id is not None else None
+        return PhysicsSample(tips.reshape(-1), sim.true_pressures_kpa(), sim.plate_height_mm(), obj)
+
+    def advance(self, duty, valves) -> PhysicsSample:
+        self.sim.set_mode([_MODE_OF_VALVE[v] for v in valves])
+        duty = np.asarray(duty, dtype=float)
+        # A stopped pump shows duty 0; the sim clamps duties into its window, so the mode
+        # (hold/vent) is what stops the flow, not the number.
+        self._duty = np.where(duty > 0, duty, self.sim.params.duty_range[0])
+        self.sim.advance(self.sample_time, self._duty)
+        self._k += 1
+        if self._k % self.substeps == 0:
+            self._hidden = self.sim.observe().info["occluded"]
+        return self.current()
+
+    def arm_moved(self, phase: str, lift_mm: float) -> None:
+        if phase == "pre_grasp":
+            obs = self.sim.reset(**self.reset_kwargs)
+            self._hidden = obs.info["occluded"]
+            self._k = 0
+        elif phase == "lifted" and lift_mm > 0:
+            if self.sim.object_id is not None:
+                self.object_z_before_lift_mm = float(self.sim.object_position_mm()[2])
+            self.outcome = self.sim.lift_test(self._duty, hold_s=0.0)
+
+
+class EmulatedRig:
+    """Firmware emulators (board ids 1 and 2) + NatNet emulator + simulated arm over a physics.
+
+    Args:
+      physics: a :class:`Physics`.
+      transport: ``"socket"`` or ``"pty"`` for the boards.
+      time_scale: simulated seconds per wall second (tests run the 0.5 s period faster).
+      natnet_rate: mocap frame rate, Hz.
+      seed: packet-loss RNG seed.
+
+    Attributes:
+      boards: the two :class:`FirmwareEmulator` (index 0: board 1).
+      natnet: the :class:`NatNetEmulator`.
+      arm: the :class:`SimulatedArm` to give the plant.
+      wall_period: seconds of wall clock per physics advance.
+      sample_period: the control sample period in wall seconds (plant's ``sample_time``).
+    """
+
+    def __init__(self, physics: Physics, *, transport: str = "socket", time_scale: float = 1.0,
+                 natnet_rate: float = 60.0, seed: int = 0, boot_delay: float = 0.02):
+        self.physics = physics
+        self.wall_period = physics.sample_time / float(time_scale)
+        # the rig's sample period in wall seconds (a SimPhysics sub-steps each period)
+        self.sample_period = getattr(physics, "substeps", 1) * self.wall_period
+        self.boards = [FirmwareEmulator(1, transport=transport, boot_delay=boot_delay),
+                       FirmwareEmulator(2, transport=transport, boot_delay=boot_delay)]
+        self.natnet = NatNetEmulator(rate_hz=natnet_rate, seed=seed)
+        self.arm = SimulatedArm(on_move=self._arm_moved)
+        self.lift_mm = 0.0
+        self.steps = 0
+        self.error: BaseException | None = None
+        self._lock = threading.Lock()
+        self._publish(physics.advance(np.zeros(2), ("VENT", "VENT")))
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="emulated-rig-physics", daemon=True)
+        self._thread.start()
+
+    def _arm_moved(self, phase: str, lift_mm: float) -> None:
+        with self._lock:
+            self.physics.arm_moved(phase, lift_mm)
+            self.lift_mm = lift_mm
+            self._publish(self.physics.current())  # the cameras see the move at once
+
+    def _publish(self, sample: PhysicsSample) -> None:
+        for board, p in zip(self.boards, sample.pressures_kpa):
+            board.core.pressure_kpa = float(p) if np.isfinite(p) else 0.0
+        plate = np.array([0.0, 0.0, sample.plate_height_mm / 1000.0])
+        obj = None if sample.object_pos_mm is None else np.asarray(sample.object_pos_mm, float) / 1000.0
+        self.natnet.scene = Scene(np.asarray(sample.tips_mm, float).reshape(-1, 3), plate,
+                                  np.array([0.0, 0.0, 0.0, 1.0]), obj)
+
+    def _run(self) -> None:
+        next_t = time.monotonic() + self.wall_period
+        while not self._stop.is_set():
+            delay = next_t - time.monotonic()
+            if delay > 0:
+                self._stop.wait(delay)
+                continue
+            next_t += self.wall_period
+            duty = np.array([b.core.duty for b in self.boards])
+            valves = tuple(b.core.valve for b in self.boards)
+            try:
+                with self._lock:
+                    sample = self.physics.advance(duty, valves)
+                self._publish(sample)
+                self.steps += 1
+            except Exception as err:  # noqa: BLE001 - surfaced by tests through .error
+                self.error = err
+                return
+
+    @property
+    def all_safe(self) -> bool:
+        """Every board has its pumps off and is vented (checked on the firmware side)."""
+        return all(b.core.is_safe for b in self.boards)
+
+    def tip_ids(self) -> list[int]:
+        return default_tip_ids(len(self.natnet.tip_ids))
+
+    def make_plant(self, *, duty_min: float = 0.20, duty_max: float = 0.35, reply_timeout: float = 0.2,
+                   watchdog_ms: int = 1000, stall_timeout: float | None = None, max_occluded_steps: int = 6,
+                   lift_mm: float | None = None, swap_ports: bool = False):
+        """A :class:`~koopjax.hardware.rig_plant.RigPlant` over the real driver and client.
+
+        ``swap_ports`` connects the port of board 2 where board 1 is expected (the wrong-identity
+        fault).
+        """
+        from koopjax.hardware.natnet import NatNetClient, TipTracker
+        from koopjax.hardware.programmable_air import PneumaticBank, ProgrammableAirBoard
+        from koopjax.hardware.rig_plant import RigPlant
+
+        urls = [b.url for b in self.boards]
+        if swap_ports:
+            urls = urls[::-1]
+        boards = []
+        try:
+            for i, (url, name) in enumerate(zip(urls, ("board 1 (fingers 1, 3)", "board 2 (finger 2)"))):
+                boards.append(ProgrammableAirBoard(url, i + 1, duty_min=duty_min, duty_max=duty_max,
+                                                   reply_timeout=reply_timeout, boot_timeout=0.5,
+                                                   watchdog_ms=watchdog_ms, name=name))
+        except Exception:
+            for b in boards:
+                b.close()
+            raise
+        bank = PneumaticBank(boards, (0, 1), duty_min, duty_max)
+        stall = stall_timeout if stall_timeout is not None else max(0.25, 0.5 * self.wall_period)
+        client = NatNetClient(self.natnet.address, stall_timeout=stall)
+        tracker = TipTracker(self.tip_ids(), plate_body_id=PLATE_BODY_ID, object_body_id=OBJECT_BODY_ID)
+        if lift_mm is None:
+            lift_mm = getattr(self.physics, "lift_mm", 80.0)
+        return RigPlant(bank, client, tracker, self.arm, sample_time=self.sample_period,
+                        max_occluded_steps=max_occluded_steps, lift_mm=lift_mm)
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join(timeout=2.0)
+        for b in self.boards:
+            b.close()
+        self.natnet.close()
