@@ -177,7 +177,7 @@ def test_rejects_bad_configuration(make_linear_estimator):
 
 # --- property: whatever arrives, the input stays finite and inside the box --------------------
 
-_LIN_EST = None
+_CTRL = None
 _STEP = None
 
 
