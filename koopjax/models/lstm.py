@@ -19,6 +19,12 @@ window's weights (``warm_start=True``). After training the network is run once m
 window; its final recurrent state is stored, and ``predict(params, x, u)`` takes one LSTM step
 from it. ``predict`` is therefore a one-step model conditioned on the window (the same
 recurrent state serves every call, e.g. every step of an MPC horizon).
+
+Warm start (beyond the paper) changes what is learnt, not the cost: a step costs the same
+number of Adam iterations either way. In ``experiments/bench_training_time.py`` on the
+synthetic trajectory it roughly halved the one-step online MSE at ``N_T = 10`` and made it
+slightly worse at ``N_T = 5``; the weights then carry information from earlier windows, so the
+model is no longer a pure function of the current window.
 """
 
 from __future__ import annotations
@@ -61,7 +67,7 @@ class _LstmNet(nn.Module):
         b = self.param("b", nn.initializers.zeros, (4 * H,), dtype)
         W_out = self.param("W_out", nn.initializers.lecun_normal(), (H, self.out), dtype)
         b_out = self.param("b_out", nn.initializers.zeros, (self.out,), dtype)
-        P = Z @ W_in + b                                   # (C, 4H)
+        P = Z @ W_in + b[None, :]                                  # (C, 4H)
 
         def _step(carry, inp):
             p, a = inp
@@ -72,7 +78,7 @@ class _LstmNet(nn.Module):
             return (jnp.where(a, c_new, c), jnp.where(a, h_new, h)), h_new
 
         carry, Hs = jax.lax.scan(_step, carry, (P, active), unroll=self.unroll)
-        return carry, Hs @ W_out + b_out
+        return carry, Hs @ W_out + b_out[None, :]
 
 
 class LstmParams(NamedTuple):
@@ -170,11 +176,12 @@ def lstm_estimator(*, hidden: int = 20, num_steps: int = 100, learning_rate: flo
             D = Xn - X
             _, d_std, _ = weighted_moments(D, wn)
             y_scale = jnp.maximum(d_std, 1e-2 * x_scale)
-            Y = D / y_scale
+            Y = D / y_scale[None, :]
         else:
             y_scale = x_scale
-            Y = (Xn - x_mean) / x_scale
-        Z = jnp.concatenate([(X - x_mean) / x_scale, (U - u_mean) / u_scale], axis=-1)
+            Y = (Xn - x_mean[None, :]) / x_scale[None, :]
+        Z = jnp.concatenate([(X - x_mean[None, :]) / x_scale[None, :],
+                             (U - u_mean[None, :]) / u_scale[None, :]], axis=-1)
         Z = jnp.where(active[:, None], Z, 0.0)
         Y = jnp.where(active[:, None], Y, 0.0)
         carry0 = _zero_carry(dtype)

@@ -28,10 +28,24 @@ coefficient, so constant inputs and tiny windows give finite models. Coefficient
 returned on the *raw* library, the intercept folded into the constant's row.
 
 The LASSO is solved by FISTA with step ``1/L`` (``L`` the largest eigenvalue of the weighted
-feature Gram matrix, computed on the smaller of its two sides) and function-value-free
-adaptive restart, for a fixed number of iterations in ``lax.scan``: jittable, vmappable over
-windows, differentiable. A hard threshold (``threshold``, applied to the solver's
+feature Gram matrix, computed on the smaller of its two sides) and Nesterov's momentum
+schedule, for a fixed number of iterations in ``lax.scan``: jittable, vmappable over windows,
+differentiable. (Gradient-based adaptive restart was tried and measured slower per iteration
+and no closer to the optimum on gripper-shaped windows.) A hard threshold (``threshold``, applied to the solver's
 coefficients, i.e. standardised ones under ``"scale"``) sparsifies the result further.
+
+Convergence. Windows of ``N_T <= 10`` pairs and ``p = 45`` strongly collinear features
+(``z, z², sin z, cos z`` of a coordinate that moves a few millimetres) make the LASSO
+under-determined and ill-conditioned, so a fixed iteration count gives an approximate
+minimiser: at the default 300 iterations the objective is within a few per cent of the optimum
+on gripper-shaped windows (``experiments/bench_training_time.py`` prints the gap). On
+well-posed problems (more pairs than features) it agrees with scikit-learn's coordinate
+descent to 1e-6 in the coefficients and exactly on the support (``tests/models``).
+``warm_start=True`` starts from the previous window's coefficients instead of zeros. With few
+iterations that acts as a pull toward the previous model rather than a faster route to the same
+optimum: in the benchmark it lowered the online error at ``N_T = 5`` but diverged at
+``N_T = 3``, where a column that was nearly constant in one window (a huge raw coefficient)
+varies in the next. Off by default.
 """
 
 from __future__ import annotations
@@ -40,6 +54,7 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from koopjax.errors import ConfigError
 from koopjax.estimators.base import Estimator, Window
@@ -88,7 +103,7 @@ def lasso_objective(Theta: Array, Y: Array, wn: Array, Xi: Array, alpha,
 
 def lasso_fista(Theta: Array, Y: Array, wn: Array, alpha, *, num_iters: int = 300,
                 penalized: Array | None = None, init: Array | None = None) -> Array:
-    """Solves the weighted LASSO of :func:`lasso_objective` by FISTA with adaptive restart.
+    """Solves the weighted LASSO of :func:`lasso_objective` by FISTA (Beck & Teboulle).
 
     Args:
       Theta: ``(C, p)`` features (already standardised as wanted).
@@ -121,23 +136,26 @@ def lasso_fista(Theta: Array, Y: Array, wn: Array, alpha, *, num_iters: int = 30
     tau = (alpha * step) * pen[:, None]
     Xi0 = jnp.zeros((p, n), dtype) if init is None else init.astype(dtype)
 
-    def _step(carry, _):
-        Xi, V, t = carry
-        Xi_new = soft_threshold(V - step * grad(V), tau)
-        # gradient-based restart (O'Donoghue & Candès): drop momentum when it points uphill
-        restart = jnp.sum((V - Xi_new) * (Xi_new - Xi)) > 0
-        t = jnp.where(restart, 1.0, t)
-        t_new = 0.5 * (1.0 + jnp.sqrt(1.0 + 4.0 * t * t))
-        V_new = Xi_new + ((t - 1.0) / t_new) * (Xi_new - Xi)
-        return (Xi_new, V_new, t_new), None
+    # Nesterov's schedule t_{k+1} = (1 + sqrt(1 + 4 t_k²)) / 2 does not depend on the data:
+    # precomputing the momentum factors keeps scalar bookkeeping out of the loop body (on a
+    # CPU every tiny op per iteration costs about as much as the products themselves).
+    t = np.ones(num_iters + 1)
+    for k in range(num_iters):
+        t[k + 1] = 0.5 * (1.0 + np.sqrt(1.0 + 4.0 * t[k] ** 2))
+    momentum = jnp.asarray((t[:-1] - 1.0) / t[1:], dtype)
 
-    (Xi, _, _), _ = jax.lax.scan(_step, (Xi0, Xi0, jnp.ones((), dtype)), None,
-                                 length=num_iters)
+    def _step(carry, beta):
+        Xi, V = carry
+        Xi_new = soft_threshold(V - step * grad(V), tau)
+        return (Xi_new, Xi_new + beta * (Xi_new - Xi)), None
+
+    (Xi, _), _ = jax.lax.scan(_step, (Xi0, Xi0), momentum)
     return Xi
 
 
 def fit_sindy(Theta: Array, Y: Array, weights: Array, *, alpha=1e-3, threshold=0.0,
-              standardize: str = "scale", num_iters: int = 300) -> Array:
+              standardize: str = "scale", num_iters: int = 300,
+              init: Array | None = None) -> Array:
     """Fits ``Y ≈ Θ Ξ`` by weighted LASSO on library features (see module docstring).
 
     Args:
@@ -145,10 +163,14 @@ def fit_sindy(Theta: Array, Y: Array, weights: Array, *, alpha=1e-3, threshold=0
         by :func:`~koopjax.models.library.sindy_library`).
       Y: ``(C, n)`` targets (next states or increments).
       weights: ``(C,)`` non-negative pair weights; 0 drops a row (its data must be finite).
-      alpha: LASSO regularisation ``α`` (scikit-learn scaling).
-      threshold: hard threshold on the solver's coefficients after the LASSO (0: none).
+      alpha: LASSO regularisation ``α`` (scikit-learn scaling); a scalar, may be traced
+        (``vmap`` over it for a regularisation sweep).
+      threshold: hard threshold on the solver's coefficients after the LASSO (0: none);
+        may be traced too.
       standardize: ``"none"``, ``"center"`` or ``"scale"`` (static).
       num_iters: FISTA iterations (static).
+      init: ``(p, n)`` raw-feature coefficients to start FISTA from (e.g. the previous
+        window's fit); mapped into the solver's coordinates. Default zeros.
 
     Returns:
       ``(p, n)`` coefficients on the raw features (intercept folded into row 0). Finite for
@@ -161,7 +183,7 @@ def fit_sindy(Theta: Array, Y: Array, weights: Array, *, alpha=1e-3, threshold=0
     wn = normalized_weights(weights.astype(dtype))
     p = Theta.shape[1]
     if standardize == "none":
-        Xi = lasso_fista(Theta, Y, wn, alpha, num_iters=num_iters)
+        Xi = lasso_fista(Theta, Y, wn, alpha, num_iters=num_iters, init=init)
         return jnp.where(jnp.abs(Xi) < threshold, 0.0, Xi)
 
     mu, sd, varies = weighted_moments(Theta, wn)
@@ -169,8 +191,10 @@ def fit_sindy(Theta: Array, Y: Array, weights: Array, *, alpha=1e-3, threshold=0
     y_mean = wn @ Y
     scale = jnp.where(varies, sd, 1.0) if standardize == "scale" else jnp.ones((p,), dtype)
     keep = varies.astype(dtype)
-    Theta_s = (Theta - mu) * (keep / scale)
-    Xi_s = lasso_fista(Theta_s, Y - y_mean, wn, alpha, num_iters=num_iters)
+    Theta_s = (Theta - mu[None, :]) * (keep / scale)[None, :]
+    init_s = None if init is None else init * (scale * keep)[:, None]
+    Xi_s = lasso_fista(Theta_s, Y - y_mean[None, :], wn, alpha, num_iters=num_iters,
+                       init=init_s)
     Xi_s = jnp.where(jnp.abs(Xi_s) < threshold, 0.0, Xi_s) * keep[:, None]
     Xi = Xi_s / scale[:, None]
     intercept = y_mean - mu @ Xi
@@ -178,7 +202,7 @@ def fit_sindy(Theta: Array, Y: Array, weights: Array, *, alpha=1e-3, threshold=0
 
 
 def sindy_estimator(*, alpha=1e-3, threshold=0.0, standardize: str = "scale",
-                    target: str = "state", num_iters: int = 300,
+                    target: str = "state", num_iters: int = 300, warm_start: bool = False,
                     spec: LibrarySpec = LibrarySpec()) -> Estimator:
     """Discrete-time SINDy as an :class:`~koopjax.estimators.base.Estimator`.
 
@@ -189,11 +213,14 @@ def sindy_estimator(*, alpha=1e-3, threshold=0.0, standardize: str = "scale",
       target: ``"state"`` fits ``x_{t+1}`` (paper, pysindy's ``DiscreteSINDy``);
         ``"increment"`` fits ``x_{t+1} - x_t``, which shrinks toward persistence.
       num_iters: fixed FISTA iterations.
+      warm_start: start FISTA from the previous window's coefficients (beyond the paper;
+        consecutive online windows share all but one pair, so fewer iterations suffice).
       spec: library options (pairwise products, frequencies).
 
     Returns:
-      ``Estimator(init, fit, predict)`` with :class:`SindyParams`. ``fit`` ignores the
-      previous parameters (every window is a fresh fit, as in the paper). Pure; jit it.
+      ``Estimator(init, fit, predict)`` with :class:`SindyParams`. Without ``warm_start``,
+      ``fit`` ignores the previous parameters (every window is a fresh fit, as in the paper).
+      Pure; jit it.
 
     Raises:
       ConfigError: on an unknown ``standardize`` or ``target``.
@@ -210,11 +237,11 @@ def sindy_estimator(*, alpha=1e-3, threshold=0.0, standardize: str = "scale",
         return SindyParams(jnp.zeros((p, n), window.X.dtype), jnp.zeros((), jnp.int32))
 
     def fit(params: SindyParams, window: Window) -> SindyParams:
-        del params  # a fresh fit on every window
         Theta = sindy_library(window.X, window.U, spec)
         Y = window.X_next - window.X if target == "increment" else window.X_next
+        init_coef = params.coefficients if warm_start else None
         Xi = fit_sindy(Theta, Y, window.weights, alpha=alpha, threshold=threshold,
-                       standardize=standardize, num_iters=num_iters)
+                       standardize=standardize, num_iters=num_iters, init=init_coef)
         return SindyParams(Xi, window.count().astype(jnp.int32))
 
     def predict(params: SindyParams, x: Array, u: Array) -> Array:

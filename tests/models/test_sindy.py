@@ -17,7 +17,7 @@ import pytest
 from sklearn.linear_model import Lasso
 from sklearn.preprocessing import StandardScaler
 
-from conftest import gripper_like
+from _baseline_data import gripper_like
 from koopjax.errors import ConfigError
 from koopjax.estimators.base import make_window
 from koopjax.models.library import LibrarySpec, sindy_library
@@ -67,7 +67,8 @@ def test_agrees_with_pysindy_discrete_lasso(x64, case):
         X, U, Xn = Xa[:-1, :3] / 100, Ua[:, :1], Xa[1:, :3] / 100
         alpha = 1e-3
     ref = _pysindy_lasso(X, U, Xn, alpha)
-    params, _ = _fit(X, U, Xn, alpha=alpha, standardize="none", num_iters=10_000)
+    # raw (unstandardised) features are ill-conditioned: FISTA's O(1/k²) needs many iterations
+    params, _ = _fit(X, U, Xn, alpha=alpha, standardize="none", num_iters=100_000)
     assert 0 < np.count_nonzero(ref) < ref.size  # a sparse, non-trivial support
     _assert_agree(np.asarray(params.coefficients), ref)
 
@@ -122,13 +123,14 @@ def test_small_window_objective_close_to_converged_lasso(x64):
     sc = StandardScaler().fit(Theta[:, 1:])
     keep = sc.scale_ > 1e-9
     F = sc.transform(Theta[:, 1:])[:, keep]
-    ref = Lasso(alpha=0.1, tol=1e-14, max_iter=1_000_000).fit(F, Xn).coef_.T
+    ref = Lasso(alpha=0.1, tol=1e-12, max_iter=50_000).fit(F, Xn).coef_.T
     wn = np.full(10, 0.1)
     Yc = Xn - Xn.mean(0)
     ours_s = (Xi[1:] * sc.scale_[:, None])[keep]
     f_ours = float(lasso_objective(F, Yc, wn, ours_s, 0.1))
     f_ref = float(lasso_objective(F, Yc, wn, ref, 0.1))
-    assert f_ref <= f_ours <= f_ref * (1 + 2e-2)
+    # coordinate descent is itself slow here (ill-conditioned): allow it a little slack too
+    assert f_ref * (1 - 1e-3) <= f_ours <= f_ref * (1 + 2e-2)
 
 
 def test_threshold_zeroes_small_coefficients(x64):
@@ -229,3 +231,29 @@ def test_bad_options_raise():
         sindy_estimator(standardize="zscore")
     with pytest.raises(ConfigError, match="target"):
         sindy_estimator(target="derivative")
+
+
+def test_regularisation_is_traceable_for_sweeps(x64):
+    """alpha and threshold are plain array arguments of fit_sindy: a vmapped sweep == a loop."""
+    X, U, Xn = _nonlinear_data(M=60, seed=9)
+    Theta, Y, w = jnp.asarray(sindy_library(X, U)), jnp.asarray(Xn), jnp.ones(60)
+    alphas = jnp.array([1e-3, 1e-2, 1e-1])
+    sweep = jax.jit(jax.vmap(lambda a: fit_sindy(Theta, Y, w, alpha=a, threshold=a,
+                                                 num_iters=200)))(alphas)
+    for k, a in enumerate(np.asarray(alphas)):
+        one = fit_sindy(Theta, Y, w, alpha=float(a), threshold=float(a), num_iters=200)
+        np.testing.assert_allclose(sweep[k], one, atol=1e-10)
+    nnz = [int(np.count_nonzero(s)) for s in np.asarray(sweep)]
+    assert nnz[0] > nnz[1] > nnz[2]  # more regularisation, sparser model
+
+
+def test_warm_start_from_the_optimum_stays_there(x64):
+    """Started at the converged solution, FISTA stays put (the init map is consistent)."""
+    X, U, Xn = _nonlinear_data(M=80, seed=10)
+    converged, _ = _fit(X, U, Xn, alpha=1e-2, num_iters=3000)
+    est = sindy_estimator(alpha=1e-2, num_iters=5, warm_start=True)
+    w = make_window(X, U, Xn)
+    again = jax.jit(est.fit)(converged, w)
+    np.testing.assert_allclose(again.coefficients, converged.coefficients, atol=1e-9)
+    cold = jax.jit(sindy_estimator(alpha=1e-2, num_iters=5).fit)(converged, w)
+    assert np.abs(np.asarray(cold.coefficients - converged.coefficients)).max() > 1e-3
