@@ -15,6 +15,8 @@ from koopjax.estimators.edmd import (EDMDModel, edmd_estimator, eigenfunctions, 
                                      koopman_spectrum, predict, rollout)
 from koopjax.estimators.edmdc import EDMDcModel, edmdc_estimator, fit_edmdc
 from koopjax.online import online_predictions, recursive_online_predictions
+from koopjax.models import lstm_estimator, persistence_estimator, sindy_estimator
+from koopjax.control import make_controller, online_mpc_controller, run_closed_loop, shooting_mpc
 
 __version__ = "0.1.0"
 
@@ -22,7 +24,8 @@ __all__ = [
     "ConfigError", "DataError", "DatasetFormatError", "Dictionary", "EDMDModel", "EDMDcModel",
     "Estimator", "HardwareError", "KoopjaxError", "SafetyError", "ShapeError", "Window",
     "acd_dictionary", "edmd_estimator", "edmdc_estimator", "eigenfunctions", "fit_edmd",
-    "fit_edmdc", "gripper_dictionary", "identity_dictionary", "koopman_spectrum", "make_window",
-    "online_predictions", "polynomial_dictionary", "predict", "rbf_dictionary",
-    "recursive_online_predictions", "rollout",
+    "fit_edmdc", "gripper_dictionary", "identity_dictionary", "koopman_spectrum", "lstm_estimator",
+    "make_controller", "make_window", "online_mpc_controller", "online_predictions",
+    "persistence_estimator", "polynomial_dictionary", "predict", "rbf_dictionary",
+    "recursive_online_predictions", "rollout", "run_closed_loop", "shooting_mpc", "sindy_estimator",
 ]
