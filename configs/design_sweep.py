@@ -1,0 +1,38 @@
+"""Design sweep: dictionaries × N_T × regularisation for ACD-EDMD (and EDMDc), online mode,
+with model selection on training trials reported on held-out trials.
+
+Grid: gripper dictionary with Hermite order 1–2, tip coordinate x/y/z, with and without cross
+terms; Hermite-polynomial (degree 2) and thin-plate RBF (10 centres, 2 seeds) dictionaries;
+ridge 0 (exact pseudo-inverse), 1e-4, 1e-2; prior toward zero or toward the previous window;
+N_T from 2 to 20. Designs of equal shape run in one vmapped call.
+
+Run: ``koopjax evaluate --config design_sweep --data runs/online/raw --out runs/sweep``.
+"""
+
+import importlib.util
+import pathlib
+
+_spec = importlib.util.spec_from_file_location("koopjax_eval_base", pathlib.Path(__file__).with_name("_evaluation.py"))
+_base = importlib.util.module_from_spec(_spec)
+_spec.loader.exec_module(_base)
+
+
+def get_config():
+    c = _base.base_config()
+    c.name = "design_sweep"
+    c.mode = "online"
+    c.n_t = tuple(range(2, 21))
+    c.methods = ("acd_edmd", "edmdc", "persistence")
+    c.acd_edmd.dictionary = ("gripper", "polynomial", "rbf")
+    c.acd_edmd.order = (1, 2)
+    c.acd_edmd.coordinate = ("x", "y", "z")
+    c.acd_edmd.cross_terms = (True, False)
+    c.acd_edmd.degree = (2,)
+    c.acd_edmd.n_centers = (10,)
+    c.acd_edmd.seed = (0, 1)
+    c.acd_edmd.ridge = (0.0, 1e-4, 1e-2)
+    c.acd_edmd.prior = ("none", "previous")
+    c.edmdc.dictionary = ("identity", "polynomial")
+    c.selection.enabled = True
+    c.selection.held_out = 0.25
+    return c

@@ -1,0 +1,50 @@
+"""``koopjax evaluate``: evaluate models on a logged dataset from a config.
+
+Examples::
+
+    koopjax evaluate --data runs/online/raw --config configs/errorbars.py --out runs/eval
+    koopjax evaluate --data runs/online/raw --train runs/unloaded/filtered --config table1 \\
+        --out runs/table1 --config.n_t=3,5,10 --config.methods=acd_edmd,persistence
+    koopjax evaluate --data runs/online/raw --config design_sweep --out runs/sweep \\
+        --config.selection.enabled=true
+
+Writes JSON, CSV and Markdown tables, PNG figures and a summary under ``--out`` and prints
+where. Everything is validated before any computation (unknown config keys, methods,
+dictionaries, missing columns, ``N_T`` longer than a trial).
+"""
+
+from __future__ import annotations
+
+import argparse
+
+ACCEPTS_OVERRIDES = True
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--data", default=None, help="dataset directory to evaluate on (else config.data)")
+    parser.add_argument("--train", default=None, help="training dataset of the offline mode (else config.train_data)")
+    parser.add_argument("--config", required=True, help="configs/table1.py, errorbars.py, design_sweep.py or a path")
+    parser.add_argument("--out", required=True, help="output directory (created)")
+    parser.add_argument("--quiet", action="store_true", help="no progress bar")
+
+
+def run(args) -> int:
+    """Not jittable: reads datasets, runs sweeps, writes files."""
+    from koopjax.config import load_config
+    from koopjax.evaluation.runner import evaluate, prepare
+
+    config = load_config(args.config, args.overrides)
+    prepared = prepare(config, args.data, args.train)
+    out = evaluate(prepared, args.out, progress=not args.quiet)
+    for mode in ("offline", "online"):
+        if mode in out:
+            best = min((r for r in out[mode] if r.overall == r.overall), key=lambda r: r.overall, default=None)
+            if best is not None:
+                print(f"koopjax evaluate: {mode}: {len(out[mode])} rows; best {best.design} "
+                      f"(N_T {best.n_t or 'offline'}) MSE {best.overall:.4g} mm²")
+    if out["selection"] is not None:
+        s = out["selection"]
+        print(f"koopjax evaluate: selected {s.chosen.design}, N_T {s.chosen.n_t} on {len(s.train_trials)} "
+              f"training trials; held-out MSE {s.held_out.overall:.4g} mm²")
+    print(f"koopjax evaluate: {len(out['paths'])} files in {out['seconds']:.1f} s under {args.out}")
+    return 0

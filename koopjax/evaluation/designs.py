@@ -1,0 +1,346 @@
+"""Model designs of an evaluation sweep: a method, its dictionary and its hyper-parameters.
+
+A :class:`Design` is a small hashable record. :func:`build_design` turns it into what the
+sweep runs: an :class:`~koopjax.estimators.base.Estimator` (or, for ACD-EDMD with a ridge,
+a dictionary for the sliding-window kernel route), the parameter pytree that varies from
+design to design (normalisation, RBF centres, ridge) and a *group key*: the static part
+(dictionary spec, solver options, closures). Designs with equal group keys have equal
+shapes and one compiled function; the sweep stacks their arrays and ``vmap`` s over them.
+
+Methods (``METHODS``):
+
+* ``acd_edmd`` — EDMD with inputs in the dictionary (paper eq. 2), dictionaries
+  ``gripper`` (paper §III-C, Hermite ``order``, tip ``coordinate``, ``cross_terms`` on/off),
+  ``polynomial`` (total ``degree``, inputs by Kronecker product) or ``rbf`` (thin-plate,
+  ``n_centers`` random centres drawn with ``seed``); ``ridge`` and ``prior``
+  (``"none"`` / ``"previous"``) regularise the fit;
+* ``edmdc`` — Korda–Mezić ``z+ = A z + B u`` on a state-only ``identity``, ``polynomial``
+  or ``rbf`` dictionary;
+* ``sindy`` — discrete-time SINDy (LASSO ``alpha``);
+* ``lstm`` — one-layer LSTM (``hidden`` units, ``num_steps`` Adam steps per window);
+* ``persistence`` — ``x_{t+1} = x_t``, the floor every method must beat.
+
+Not jittable: builds Python objects (the built estimators are pure).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import itertools
+from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from koopjax.dictionaries.base import Dictionary, DictionarySpec, canonical, make_dictionary, unique_terms
+from koopjax.dictionaries.polynomial import identity_dictionary, polynomial_dictionary
+from koopjax.dictionaries.rbf import rbf_dictionary
+from koopjax.errors import ConfigError
+
+METHODS = ("acd_edmd", "edmdc", "sindy", "lstm", "persistence")
+DICTIONARIES = {"acd_edmd": ("gripper", "polynomial", "rbf"),
+                "edmdc": ("identity", "polynomial", "rbf")}
+PRIORS = ("none", "previous")
+COORDINATES = ("x", "y", "z")
+_AXES = COORDINATES
+
+
+@dataclasses.dataclass(frozen=True)
+class Design:
+    """One model design (hashable).
+
+    Attributes:
+      method: one of :data:`METHODS`.
+      dictionary: dictionary family for ``acd_edmd``/``edmdc`` (see :data:`DICTIONARIES`).
+      order: Hermite order per finger coordinate (``gripper``).
+      coordinate: tip coordinate spanning each finger's sub-workspace (``gripper``).
+      cross_terms: keep the products of different fingers' coordinates (``gripper``).
+      degree: total degree (``polynomial``).
+      n_centers: number of thin-plate centres (``rbf``).
+      seed: seed of the RBF centres (uniform in the normalised box ``[-1, 1]^n``).
+      ridge: Tikhonov weight ``λ`` (EDMD/EDMDc).
+      prior: ``"none"`` (ridge toward zero) or ``"previous"`` (toward the previous window).
+      rcond: pseudo-inverse tolerance (None: dtype default).
+      alpha: LASSO weight (SINDy).
+      hidden, num_steps: LSTM size and Adam steps per window.
+    """
+
+    method: str
+    dictionary: str = ""
+    order: int = 1
+    coordinate: str = "z"
+    cross_terms: bool = True
+    degree: int = 2
+    n_centers: int = 10
+    seed: int = 0
+    ridge: float = 0.0
+    prior: str = "none"
+    rcond: float | None = None
+    alpha: float = 1e-3
+    hidden: int = 20
+    num_steps: int = 100
+
+    @property
+    def label(self) -> str:
+        """Short human-readable name used in tables and figures."""
+        if self.method in ("acd_edmd", "edmdc"):
+            if self.dictionary == "gripper":
+                d = f"gripper[{self.coordinate}]^{self.order}" + ("" if self.cross_terms else " no-cross")
+            elif self.dictionary == "polynomial":
+                d = f"poly^{self.degree}"
+            elif self.dictionary == "rbf":
+                d = f"rbf[{self.n_centers}] s{self.seed}"
+            else:
+                d = self.dictionary
+            reg = f" λ={self.ridge:g}" if self.ridge else ""
+            reg += " prior=prev" if self.prior == "previous" else ""
+            name = "ACD-EDMD" if self.method == "acd_edmd" else "EDMDc"
+            return f"{name} {d}{reg}"
+        if self.method == "sindy":
+            return f"SINDy α={self.alpha:g}"
+        if self.method == "lstm":
+            return f"LSTM h={self.hidden}"
+        return "persistence"
+
+    @property
+    def display_method(self) -> str:
+        """The method as the paper names it."""
+        return {"acd_edmd": "ACD-EDMD", "edmdc": "EDMDc", "sindy": "SINDy", "lstm": "LSTM",
+                "persistence": "persistence"}[self.method]
+
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+
+def validate_design(design: Design, where: str = "config") -> None:
+    """Raises :class:`ConfigError` naming the bad field of ``design``."""
+    if design.method not in METHODS:
+        raise ConfigError(f"{where}: unknown method {design.method!r}; choose from {', '.join(METHODS)}")
+    if design.method in DICTIONARIES:
+        allowed = DICTIONARIES[design.method]
+        if design.dictionary not in allowed:
+            raise ConfigError(f"{where}: unknown dictionary {design.dictionary!r} for method {design.method!r}; "
+                              f"choose from {', '.join(allowed)}")
+    if design.coordinate not in COORDINATES:
+        raise ConfigError(f"{where}: unknown tip coordinate {design.coordinate!r}; choose x, y or z")
+    if design.prior not in PRIORS:
+        raise ConfigError(f"{where}: unknown prior {design.prior!r}; choose from {', '.join(PRIORS)}")
+    if design.ridge < 0 or design.order < 1 or design.degree < 1 or design.n_centers < 1:
+        raise ConfigError(f"{where}: need ridge >= 0, order >= 1, degree >= 1, n_centers >= 1; got {design}")
+    if design.prior == "previous" and design.ridge <= 0:
+        raise ConfigError(f"{where}: prior 'previous' pulls toward the previous fit through the ridge; "
+                          f"set ridge > 0 (design {design.label})")
+
+
+def gripper_design_dictionary(n_fingers: int, coordinate: str, order: int, cross_terms: bool,
+                              input_dim: int, state_names=None) -> Dictionary:
+    """The gripper dictionary of paper §III-C, optionally without cross terms.
+
+    With ``cross_terms=True`` this is :func:`koopjax.gripper_dictionary` (29 terms for the
+    paper's rig). Without, ``D_ξ = [1, He_1(c_i) .. He_p(c_i) for each finger i]`` (no
+    products of different fingers' coordinates), so ``D = [ξ, D_ξ \\ {1, c_i}, kron(u, D_ξ)]``
+    has ``3n + n(p-1) + m(1 + np)`` terms (17 for the paper's rig).
+
+    Returns:
+      A :class:`Dictionary` with identity normalisation (the sweep sets the bounds).
+    """
+    from koopjax.dictionaries.gripper import gripper_dictionary
+
+    if cross_terms:
+        return gripper_dictionary(n_fingers, coordinate, input_dim=input_dim, order=order)
+    n = 3 * n_fingers
+    axis = _AXES.index(coordinate)
+    coords = [3 * i + axis for i in range(n_fingers)]
+    d_xi = [canonical(())] + [canonical(((c, "he", k),)) for k in range(1, order + 1) for c in coords]
+    state = [canonical(((i, "pow", 1),)) for i in range(n)]
+    extra = [t for t in d_xi if t != canonical(())]
+    inputs = [canonical(f + ((n + j, "pow", 1),)) for j in range(input_dim) for f, _ in d_xi]
+    names = tuple(state_names) if state_names is not None else tuple(
+        f"{a}{i + 1}" for i in range(n_fingers) for a in _AXES)
+    names = names + tuple(f"u{j + 1}" for j in range(input_dim))
+    spec = DictionarySpec(n, input_dim, tuple(unique_terms(state + extra + inputs)), names,
+                          label=f"gripper[{n_fingers}{coordinate}]^{order} no-cross")
+    return make_dictionary(spec)
+
+
+def build_dictionary(design: Design, state_dim: int, input_dim: int) -> Dictionary:
+    """The (unnormalised) dictionary of an ``acd_edmd`` or ``edmdc`` design.
+
+    Raises:
+      ConfigError: the gripper dictionary needs ``3 · fingers`` states.
+    """
+    with_inputs = design.method == "acd_edmd"
+    m = input_dim if with_inputs else 0
+    if design.dictionary == "gripper":
+        if state_dim % 3:
+            raise ConfigError(f"dictionary 'gripper' needs 3 tip coordinates per finger; the data have "
+                              f"{state_dim} states. Use 'polynomial' or 'rbf'.")
+        return gripper_design_dictionary(state_dim // 3, design.coordinate, design.order, design.cross_terms, m)
+    if design.dictionary == "polynomial":
+        return polynomial_dictionary(state_dim, design.degree, m, basis="hermite",
+                                     inputs="kron" if with_inputs else "none")
+    if design.dictionary == "rbf":
+        centers = np.random.default_rng(design.seed).uniform(-1.0, 1.0, (design.n_centers, state_dim))
+        return rbf_dictionary(centers, input_dim=m, inputs="kron" if with_inputs else "none")
+    if design.dictionary == "identity":
+        return identity_dictionary(state_dim, 0)
+    raise ConfigError(f"unknown dictionary {design.dictionary!r}")
+
+
+class BuiltDesign(NamedTuple):
+    """What the sweep needs to run one design.
+
+    Attributes:
+      design: the :class:`Design`.
+      route: ``"kernel"`` (ACD-EDMD, ridge > 0, no sequential prior: every step at once),
+        ``"vmap"`` (windows fitted in parallel) or ``"scan"`` (sequential; carries the fit).
+      key: hashable static group key; equal keys share one compiled, vmapped call.
+      static: the static objects of the group (estimator or dictionary spec).
+      arrays: the pytree that varies within a group (stacked along a new axis 0).
+    """
+
+    design: Design
+    route: str
+    key: Any
+    static: Any
+    arrays: Any
+
+
+def build_design(design: Design, state_dim: int, input_dim: int, *, state_bounds, input_bounds,
+                 dtype=jnp.float32, kernel: bool = True) -> BuiltDesign:
+    """Builds an estimator for ``design`` on data with ``state_dim`` states and ``input_dim`` inputs.
+
+    Args:
+      design: the design.
+      state_dim, input_dim: ``n`` and ``m``.
+      state_bounds, input_bounds: ``(lo, hi)`` normalisation boxes (physical units).
+      dtype: dtype of the arrays.
+      kernel: allow the kernel route (one-step predictions only; no rollout).
+
+    Returns:
+      :class:`BuiltDesign`.
+    """
+    from koopjax.estimators.edmd import edmd_estimator
+    from koopjax.estimators.edmdc import edmdc_estimator
+    from koopjax.models import lstm_estimator, persistence_estimator, sindy_estimator
+
+    validate_design(design)
+    cast = lambda tree: jax.tree_util.tree_map(lambda a: jnp.asarray(a, dtype), tree)
+    if design.method in ("acd_edmd", "edmdc"):
+        d = build_dictionary(design, state_dim, input_dim)
+        d = d.with_bounds(state_bounds, input_bounds if design.method == "acd_edmd" else None)
+        d = cast(d)
+        if design.method == "acd_edmd" and kernel and design.ridge > 0 and design.prior == "none":
+            arrays = (d, jnp.asarray(design.ridge, dtype))
+            return BuiltDesign(design, "kernel", ("kernel", d.spec), d.spec, arrays)
+        if design.method == "acd_edmd":
+            est = edmd_estimator(d, rcond=design.rcond, ridge=design.ridge,
+                                 prior="previous" if design.prior == "previous" else None,
+                                 solver="dual" if design.ridge == 0 else "auto")
+            route = "scan" if design.prior == "previous" else "vmap"
+            key = ("edmd", d.spec, est.fit, route)
+        else:
+            est = edmdc_estimator(d, rcond=design.rcond, ridge=design.ridge)
+            route = "vmap"
+            key = ("edmdc", d.spec, est.fit, route)
+        return BuiltDesign(design, route, key, est, None)
+    if design.method == "sindy":
+        est = sindy_estimator(alpha=design.alpha)
+        return BuiltDesign(design, "vmap", ("sindy", design.alpha), est, None)
+    if design.method == "lstm":
+        est = lstm_estimator(hidden=design.hidden, num_steps=design.num_steps)
+        return BuiltDesign(design, "vmap", ("lstm", design.hidden, design.num_steps), est, None)
+    est = persistence_estimator()
+    return BuiltDesign(design, "vmap", ("persistence",), est, None)
+
+
+# ----------------------------------------------------------------------------- from configs
+
+_DESIGN_FIELDS = {f.name for f in dataclasses.fields(Design)}
+
+
+def _as_tuple(value) -> tuple:
+    """A config value as a tuple; strings are split at commas (``--config.methods=a,b``)."""
+    if isinstance(value, str):
+        return tuple(_literal(v.strip()) for v in value.split(",") if v.strip())
+    if isinstance(value, (list, tuple)):
+        return tuple(x for v in value for x in (_as_tuple(v) if isinstance(v, str) else (v,)))
+    return (value,)
+
+
+def _literal(text: str):
+    """Numbers and booleans from override text; any other word stays a string (``"none"``)."""
+    for kind in (int, float):
+        try:
+            return kind(text)
+        except ValueError:
+            pass
+    return {"true": True, "false": False}.get(text.lower(), text)
+
+
+def expand_grid(method: str, grid) -> list[Design]:
+    """All designs of ``method`` in the Cartesian product of a grid ``{field: values}``.
+
+    Args:
+      method: one of :data:`METHODS`.
+      grid: mapping from :class:`Design` field names to a value or a sequence of values
+        (``"dictionary"`` included).
+
+    Raises:
+      ConfigError: unknown method or field, or an invalid combination.
+    """
+    if method not in METHODS:
+        raise ConfigError(f"unknown method {method!r}; choose from {', '.join(METHODS)}")
+    grid = dict(grid or {})
+    unknown = sorted(set(grid) - _DESIGN_FIELDS)
+    if unknown:
+        raise ConfigError(f"method {method!r}: unknown design field(s) {unknown}; known: {sorted(_DESIGN_FIELDS - {'method'})}")
+    keys = sorted(grid)
+    designs = []
+    for values in itertools.product(*(_as_tuple(grid[k]) for k in keys)):
+        kw = dict(zip(keys, values))
+        if "cross_terms" in kw and isinstance(kw["cross_terms"], str):
+            kw["cross_terms"] = kw["cross_terms"].lower() in ("true", "1", "yes")
+        design = Design(method=method, **kw)
+        if design.prior == "previous" and design.ridge == 0 and any(r > 0 for r in _as_tuple(grid.get("ridge", 0.0))):
+            continue  # a grid crossing ridge 0 with the 'previous' prior: that pair has no meaning
+        validate_design(design, where=f"method {method!r}")
+        designs.append(design)
+    # Irrelevant fields can repeat a design (e.g. an rbf seed for a gripper design): keep one.
+    return list(dict.fromkeys(_canonical(d) for d in designs))
+
+
+def _canonical(d: Design) -> Design:
+    """Resets the fields a design does not use, so duplicates collapse."""
+    base = Design(method=d.method)
+    keep = {"method"}
+    if d.method in ("acd_edmd", "edmdc"):
+        keep |= {"dictionary", "ridge", "rcond"}
+        keep |= {"prior"} if d.method == "acd_edmd" else set()
+        keep |= {"gripper": {"order", "coordinate", "cross_terms"}, "polynomial": {"degree"},
+                 "rbf": {"n_centers", "seed"}}.get(d.dictionary, set())
+    elif d.method == "sindy":
+        keep |= {"alpha"}
+    elif d.method == "lstm":
+        keep |= {"hidden", "num_steps"}
+    return dataclasses.replace(base, **{k: getattr(d, k) for k in keep})
+
+
+def designs_from_config(config) -> list[Design]:
+    """Designs of a config: for every name in ``config.methods`` the grid ``config.<method>``.
+
+    Raises:
+      ConfigError: unknown method names, fields or values.
+    """
+    methods = _as_tuple(config.methods)
+    if not methods:
+        raise ConfigError("config.methods is empty; name at least one of " + ", ".join(METHODS))
+    out = []
+    for method in methods:
+        if method not in METHODS:
+            raise ConfigError(f"config.methods: unknown method {method!r}; choose from {', '.join(METHODS)}")
+        grid = config.get(method, None)
+        grid = grid.to_dict() if hasattr(grid, "to_dict") else dict(grid or {})
+        out += expand_grid(method, grid)
+    return list(dict.fromkeys(out))

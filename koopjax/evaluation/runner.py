@@ -1,0 +1,216 @@
+"""Config-driven evaluation: read datasets, validate everything, sweep, select, write results.
+
+This is what ``koopjax evaluate`` runs. The config (``configs/table1.py``,
+``configs/errorbars.py``, ``configs/design_sweep.py``) names the mode, the methods and their
+design grids, the ``N_T`` values and the outputs; see :func:`base_config` for every key.
+All input is checked before any computation: unknown methods or dictionaries and bad values
+raise :class:`~koopjax.errors.ConfigError`, datasets without the needed columns
+:class:`~koopjax.errors.DatasetFormatError`, an ``N_T`` too long for a trial
+:class:`~koopjax.errors.DataError`.
+
+Not jittable: file I/O and orchestration.
+"""
+
+from __future__ import annotations
+
+import pathlib
+import sys
+import time
+
+import ml_collections
+import numpy as np
+
+from koopjax.errors import ConfigError, DataError
+from koopjax.evaluation import metrics as M
+from koopjax.evaluation import report as R
+from koopjax.evaluation.designs import designs_from_config
+from koopjax.evaluation.selection import select_design
+from koopjax.evaluation.sweep import run_sweep, select_columns, stack_trials, check_windows
+
+
+def base_config() -> ml_collections.ConfigDict:
+    """Every key an evaluation config may set, with defaults (configs start from this)."""
+    c = ml_collections.ConfigDict()
+    c.name = "evaluation"          # file stem of the result tables
+    c.mode = "online"              # online | offline | both
+    c.data = ""                    # evaluation dataset directory (--data overrides)
+    c.train_data = ""              # offline training dataset directory (--train overrides)
+    c.states = ()                  # state columns to use (empty: all of the dataset)
+    c.inputs = ()                  # input columns to use (empty: all)
+    c.n_t = (3, 5, 10)             # window lengths N_T of the online mode
+    c.horizon = 1                  # k of the k-step rollout error (1: one-step only)
+    c.methods = ("acd_edmd", "sindy", "lstm", "persistence")
+    c.acd_edmd = ml_collections.ConfigDict(dict(dictionary=("gripper",), order=(1,), coordinate=("z",),
+                                                cross_terms=(True,), degree=(2,), n_centers=(10,), seed=(0,),
+                                                ridge=(0.0,), prior=("none",)))
+    c.edmdc = ml_collections.ConfigDict(dict(dictionary=("polynomial",), degree=(2,), n_centers=(10,), seed=(0,),
+                                             ridge=(1e-6,)))
+    c.sindy = ml_collections.ConfigDict(dict(alpha=(1e-3,)))
+    c.lstm = ml_collections.ConfigDict(dict(hidden=(20,), num_steps=(100,)))
+    c.persistence = ml_collections.ConfigDict()
+    c.input_bounds = (0.20, 0.35)  # PWM duty range: the inputs' normalisation box
+    c.state_bounds = ()            # (lo, hi) in mm; empty: the data's range plus 10 %
+    c.dtype = "float32"
+    c.chunk_size = 0               # items per compiled call (0: a whole group at once)
+    c.kernel = True                # kernel route for ACD-EDMD with ridge > 0 (online, horizon 1)
+    c.selection = ml_collections.ConfigDict(dict(enabled=False, held_out=0.25, seed=0, methods=()))
+    c.figures = True
+    return c
+
+
+def _names(value) -> tuple:
+    from koopjax.evaluation.designs import _as_tuple
+
+    return _as_tuple(value) if value not in (None, "") else ()
+
+
+def _check_keys(config) -> None:
+    known = base_config()
+    unknown = sorted(set(config.keys()) - set(known.keys()))
+    if unknown:
+        raise ConfigError(f"unknown config key(s) {unknown}; known keys: {sorted(known.keys())}")
+    if config.mode not in ("online", "offline", "both"):
+        raise ConfigError(f"config.mode must be 'online', 'offline' or 'both'; got {config.mode!r}")
+    if config.dtype not in ("float32", "float64"):
+        raise ConfigError(f"config.dtype must be 'float32' or 'float64'; got {config.dtype!r}")
+    if int(config.horizon) < 1:
+        raise ConfigError(f"config.horizon must be >= 1; got {config.horizon}")
+
+
+class Prepared:
+    """Everything validated and loaded, before any computation (see :func:`prepare`)."""
+
+    def __init__(self, config, designs, data, train, data_dir, train_dir):
+        self.config, self.designs, self.data, self.train = config, designs, data, train
+        self.data_dir, self.train_dir = data_dir, train_dir
+
+
+def prepare(config, data_dir=None, train_dir=None) -> Prepared:
+    """Validates the config and reads the datasets; raises before any computation.
+
+    Raises:
+      ConfigError, DatasetFormatError, DataError: naming the culprit.
+    """
+    from koopjax.data.dataset import read_dataset
+
+    _check_keys(config)
+    designs = designs_from_config(config)
+    data_dir = data_dir or config.data
+    if not data_dir:
+        raise ConfigError("no evaluation dataset: pass --data DIR (or set config.data)")
+    data_ds = select_columns(read_dataset(data_dir), _names(config.states), _names(config.inputs),
+                             where=f"dataset {data_dir}")
+    data = stack_trials(data_ds)
+    train = None
+    if config.mode in ("offline", "both"):
+        train_dir = train_dir or config.train_data
+        if not train_dir:
+            raise ConfigError(f"mode {config.mode!r} fits on a training dataset: pass --train DIR "
+                              "(or set config.train_data)")
+        train = stack_trials(select_columns(read_dataset(train_dir), data.state_names, data.input_names,
+                                            where=f"training dataset {train_dir}"))
+    if config.mode in ("online", "both"):
+        n_t = _names(config.n_t) if isinstance(config.n_t, str) else tuple(config.n_t)
+        try:
+            n_t = tuple(int(v) for v in n_t)
+        except (TypeError, ValueError):
+            raise ConfigError(f"config.n_t must be integers; got {config.n_t!r}") from None
+        check_windows(data, n_t)
+    if config.selection.enabled and len(data.names) < 2:
+        raise DataError("model selection needs at least 2 evaluation trials (train and held-out)")
+    return Prepared(config, designs, data, train, data_dir, train_dir)
+
+
+def _progress(label: str, enabled: bool):
+    if not enabled:
+        return None
+    try:
+        from tqdm import tqdm
+    except ImportError:  # pragma: no cover - tqdm is a dependency
+        tqdm = None
+    state = {}
+
+    def fn(done, total, group):
+        if tqdm is None:
+            print(f"\r  {label}: {done}/{total}", end="", file=sys.stderr)
+            return
+        bar = state.get("bar")
+        if bar is None:
+            bar = state["bar"] = tqdm(total=total, desc=f"  {label}", unit="item", file=sys.stderr, leave=False)
+        bar.set_postfix_str(group[:40])
+        bar.update(done - bar.n)
+        if done >= total:
+            bar.close()
+
+    return fn
+
+
+def evaluate(prepared: Prepared, out_dir, *, progress: bool = True) -> dict:
+    """Runs the sweeps of a prepared evaluation and writes tables and figures under ``out_dir``.
+
+    Writes ``<name>_<mode>.{json,csv,md}``, ``<name>_<mode>_errorbars.png`` (online),
+    ``<name>_selection.json`` (when selection is enabled) and ``<name>_summary.md``.
+
+    Returns:
+      ``{"online": rows, "offline": rows, "results": {mode: SweepResult}, "paths": [...],
+      "selection": Selection or None, "seconds": float}``.
+    """
+    import jax
+    import jax.numpy as jnp
+
+    c = prepared.config
+    out_dir = pathlib.Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    if c.dtype == "float64" and not jax.config.jax_enable_x64:
+        raise ConfigError("config.dtype='float64' needs JAX_ENABLE_X64=1 in the environment")
+    dtype = jnp.float64 if c.dtype == "float64" else jnp.float32
+    common = dict(horizon=int(c.horizon), input_bounds=tuple(c.input_bounds),
+                  state_bounds=tuple(np.asarray(b, float) for b in c.state_bounds) if len(c.state_bounds) else None,
+                  dtype=dtype, chunk_size=int(c.chunk_size) or None, kernel=bool(c.kernel))
+    modes = ["offline", "online"] if c.mode == "both" else [c.mode]
+    out = {"results": {}, "paths": [], "selection": None}
+    t0 = time.perf_counter()
+    md = [f"# {c.name}\n", f"evaluation data: `{prepared.data_dir}` ({len(prepared.data.names)} trials)"]
+    if prepared.train is not None:
+        md.append(f"; offline training data: `{prepared.train_dir}` ({len(prepared.train.names)} trials)")
+    md.append("\n\n")
+    for mode in modes:
+        kw = dict(common, mode=mode, progress_fn=_progress(f"{c.name} {mode}", progress))
+        if mode == "online":
+            kw["n_t"] = tuple(int(v) for v in (_names(c.n_t) if isinstance(c.n_t, str) else c.n_t))
+        else:
+            kw["train"] = prepared.train
+        result = run_sweep(prepared.designs, prepared.data, **kw)
+        rows = M.summarize(result)
+        out["results"][mode], out[mode] = result, rows
+        meta = {"mode": mode, "data": str(prepared.data_dir), "train": str(prepared.train_dir or ""),
+                "trials": list(result.trials), "n_t": list(result.n_t), "train_pairs": result.train,
+                "groups": result.groups, "devices": [str(d) for d in jax.devices()]}
+        paths = R.write_tables(out_dir, f"{c.name}_{mode}", rows, result.state_names,
+                               label=f"{c.name}, {mode}", meta=meta)
+        out["paths"] += list(paths.values())
+        md.append(R.markdown_table(rows, result.state_names, label=f"{mode} mode") + "\n")
+        if c.figures and mode == "online":
+            fig = R.error_bar_figure(rows, result.state_names, out_dir / f"{c.name}_online_errorbars.png")
+            out["paths"].append(fig)
+            md.append(f"![error bars]({fig.name})\n\n")
+        if c.selection.enabled and mode == "online":
+            sel = select_design(result, held_out=c.selection.held_out, seed=int(c.selection.seed),
+                                methods=_names(c.selection.methods) or None)
+            out["selection"] = sel
+            p = R.write_json(out_dir / f"{c.name}_selection.json", {
+                "train_trials": sel.train_trials, "held_out_trials": sel.test_trials,
+                "chosen": {"design": sel.chosen.design, "n_t": sel.chosen.n_t,
+                           "design_fields": prepared.designs[sel.chosen.design_index].to_dict(),
+                           "train_mse": sel.chosen.overall},
+                "held_out": R.rows_to_records([sel.held_out], result.state_names)[0],
+                "ranking": [{"design": r.design, "n_t": r.n_t, "train_mse": r.overall} for r in sel.ranking[:20]]})
+            out["paths"].append(p)
+            md.append(f"**Model selection** on {len(sel.train_trials)} training trials: `{sel.chosen.design}`, "
+                      f"N_T = {sel.chosen.n_t} (train MSE {sel.chosen.overall:.4g} mm²); on "
+                      f"{len(sel.test_trials)} held-out trials: {sel.held_out.overall:.4g} mm².\n\n")
+    summary = out_dir / f"{c.name}_summary.md"
+    summary.write_text("".join(md))
+    out["paths"].append(summary)
+    out["seconds"] = time.perf_counter() - t0
+    return out

@@ -1,0 +1,77 @@
+"""Model selection: pick the design on training trials, report it on held-out trials.
+
+A sweep evaluates every (design, ``N_T``) on every trial; trials are independent, so the
+per-trial results of one sweep can be split. The design (dictionary, ``N_T``,
+regularisation, prior) with the smallest mean-over-coordinates MSE on the *training* trials
+is chosen, and its error is reported on the *held-out* trials, which took no part in the
+choice — a defensible default for a new rig without hand-tuning.
+
+Not jittable: host-side bookkeeping.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple, Sequence
+
+import numpy as np
+
+from koopjax.errors import ConfigError
+from koopjax.evaluation.metrics import SummaryRow, best_row, summarize
+
+
+class Selection(NamedTuple):
+    """Outcome of :func:`select_design`.
+
+    Attributes:
+      train_trials, test_trials: trial names of each split.
+      chosen: the winning row scored on the training trials.
+      held_out: the same design and ``N_T`` scored on the held-out trials.
+      ranking: every (design, ``N_T``) row on the training trials, best first.
+    """
+
+    train_trials: tuple
+    test_trials: tuple
+    chosen: SummaryRow
+    held_out: SummaryRow
+    ranking: list
+
+
+def split_trials(names: Sequence[str], held_out: int | float = 0.25, seed: int = 0) -> tuple[list, list]:
+    """Splits trial indices into (train, held-out) at random with ``seed``.
+
+    Args:
+      names: trial names.
+      held_out: number (int) or fraction (float in (0, 1)) of held-out trials.
+
+    Raises:
+      ConfigError: when the split leaves either side empty.
+    """
+    B = len(names)
+    k = int(round(held_out * B)) if isinstance(held_out, float) and held_out < 1 else int(held_out)
+    if not 1 <= k < B:
+        raise ConfigError(f"selection.held_out={held_out!r} leaves {B - k} training and {k} held-out trials "
+                          f"of {B}; both need at least one")
+    order = np.random.default_rng(seed).permutation(B)
+    return sorted(order[k:].tolist()), sorted(order[:k].tolist())
+
+
+def select_design(result, held_out: int | float = 0.25, seed: int = 0, methods: Sequence[str] | None = None) -> Selection:
+    """Chooses the best (design, ``N_T``) on training trials and scores it on held-out ones.
+
+    Args:
+      result: a :class:`~koopjax.evaluation.sweep.SweepResult`.
+      held_out: held-out trials, a count or a fraction.
+      seed: seed of the split.
+      methods: restrict the choice to these paper method names (e.g. ``["ACD-EDMD"]``).
+    """
+    train, test = split_trials(result.trials, held_out, seed)
+    rows = summarize(result, train)
+    if methods:
+        rows = [r for r in rows if r.method in methods]
+    ranking = sorted([r for r in rows if np.isfinite(r.overall)], key=lambda r: r.overall)
+    chosen = best_row(rows)
+    test_rows = summarize(result, test)
+    k = list(result.n_t).index(chosen.n_t)
+    held = test_rows[chosen.design_index * len(result.n_t) + k]
+    return Selection(tuple(result.trials[i] for i in train), tuple(result.trials[i] for i in test), chosen,
+                     held, ranking)
