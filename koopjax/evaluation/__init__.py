@@ -1,0 +1,1 @@
+"""Evaluation: experiment drivers and the tables and figures they write."""

@@ -245,14 +245,21 @@ def build_design(design: Design, state_dim: int, input_dim: int, *, state_bounds
             route = "vmap"
             key = ("edmdc", d.spec, est.fit, route)
         return BuiltDesign(design, route, key, est, None)
-    if design.method == "sindy":
-        est = sindy_estimator(alpha=design.alpha)
-        return BuiltDesign(design, "vmap", ("sindy", design.alpha), est, None)
-    if design.method == "lstm":
-        est = lstm_estimator(hidden=design.hidden, num_steps=design.num_steps)
-        return BuiltDesign(design, "vmap", ("lstm", design.hidden, design.num_steps), est, None)
-    est = persistence_estimator()
-    return BuiltDesign(design, "vmap", ("persistence",), est, None)
+    # Baseline estimators are closures: reuse one per design so repeated sweeps hit the jit cache.
+    key = (design.method, design.alpha, design.hidden, design.num_steps)
+    est = _BASELINES.get(key)
+    if est is None:
+        if design.method == "sindy":
+            est = sindy_estimator(alpha=design.alpha)
+        elif design.method == "lstm":
+            est = lstm_estimator(hidden=design.hidden, num_steps=design.num_steps)
+        else:
+            est = persistence_estimator()
+        _BASELINES[key] = est
+    return BuiltDesign(design, "vmap", key, est, None)
+
+
+_BASELINES: dict = {}
 
 
 # ----------------------------------------------------------------------------- from configs
@@ -300,6 +307,8 @@ def expand_grid(method: str, grid) -> list[Design]:
     designs = []
     for values in itertools.product(*(_as_tuple(grid[k]) for k in keys)):
         kw = dict(zip(keys, values))
+        if "prior" in kw and kw["prior"] is None:  # ``--config.acd_edmd.prior=none`` parses to None
+            kw["prior"] = "none"
         if "cross_terms" in kw and isinstance(kw["cross_terms"], str):
             kw["cross_terms"] = kw["cross_terms"].lower() in ("true", "1", "yes")
         design = Design(method=method, **kw)

@@ -308,7 +308,7 @@ def _train_window(train: TrialBatch, dtype):
 def run_sweep(designs: Sequence[Design], data: TrialBatch, *, mode: str = "online",
               n_t: Sequence[int] = (5,), train: TrialBatch | None = None, horizon: int = 1,
               state_bounds=None, input_bounds=(0.20, 0.35), dtype=jnp.float32, devices=None,
-              chunk_size: int | None = None, kernel: bool = True,
+              chunk_size: int | None = None, kernel: bool = True, capacity: int | None = None,
               progress_fn: Callable[[int, int, str], None] | None = None) -> SweepResult:
     """Evaluates every design × ``N_T`` × trial (see module docstring).
 
@@ -326,6 +326,7 @@ def run_sweep(designs: Sequence[Design], data: TrialBatch, *, mode: str = "onlin
       chunk_size: items per compiled call (default: a whole group at once); equal-size chunks
         share one compilation.
       kernel: use the kernel route for ACD-EDMD designs with ridge > 0 (online, ``H = 1``).
+      capacity: online window capacity (default ``max(n_t)``); results do not depend on it.
       progress_fn: called ``progress_fn(done_items, total_items, group_label)``.
 
     Returns:
@@ -357,7 +358,10 @@ def run_sweep(designs: Sequence[Design], data: TrialBatch, *, mode: str = "onlin
     built = [build_design(d, n, m, state_bounds=state_bounds, input_bounds=input_bounds, dtype=dtype,
                           kernel=use_kernel) for d in designs]
     D, K, B, L = len(designs), len(n_t), data.X.shape[0], data.X.shape[1]
-    capacity = max(n_t) if mode == "online" else None
+    if mode == "online":
+        capacity = max(n_t) if capacity is None else int(capacity)
+        if capacity < max(n_t):
+            raise DataError(f"run_sweep: capacity {capacity} is smaller than the largest N_T {max(n_t)}")
     mesh = S.batch_mesh(devices)
     Xd = S.replicate(jnp.asarray(data.X, dtype), mesh)
     Ud = S.replicate(jnp.asarray(data.U, dtype), mesh)
@@ -426,6 +430,8 @@ def evaluate_loop(designs: Sequence[Design], data: TrialBatch, **kwargs) -> Swee
     designs = list(designs)
     mode = kwargs.get("mode", "online")
     n_t = tuple(kwargs.pop("n_t", (5,))) if mode == "online" else (0,)
+    if mode == "online":
+        kwargs.setdefault("capacity", max(n_t))
     if kwargs.get("state_bounds") is None:
         train = kwargs.get("train")
         kwargs["state_bounds"] = workspace_bounds(data, *([train] if train is not None else []))
@@ -436,7 +442,6 @@ def evaluate_loop(designs: Sequence[Design], data: TrialBatch, **kwargs) -> Swee
                 one = TrialBatch((name,), data.X[bi:bi + 1], data.U[bi:bi + 1], data.lengths[bi:bi + 1],
                                  data.state_names, data.input_names)
                 if mode == "online":
-                    one = one._replace(X=one.X[:, : int(one.lengths[0])], U=one.U[:, : int(one.lengths[0]) - 1])
                     r = run_sweep([d], one, n_t=(k,), **kwargs)
                 else:
                     r = run_sweep([d], one, **kwargs)
