@@ -40,6 +40,26 @@ def detect_format(path) -> str:
     return suffix
 
 
+class _CsvColumns(dict):
+    """Column name -> text cells; a column is parsed to floats only when asked for, so
+    unrelated columns (labels, comments) never stop an import."""
+
+    def __init__(self, path, cells: dict):
+        super().__init__(cells)
+        self.path = path
+
+    def __getitem__(self, name):
+        out = []
+        for line, c in enumerate(dict.__getitem__(self, name), start=2):
+            c = c.strip()
+            try:
+                out.append(math.nan if c.lower() in ("", "nan") else float(c))
+            except ValueError:
+                raise DatasetFormatError(f"file {self.path}, line {line}, field {name!r}: {c!r} is not a number "
+                                         "(write nan or leave it empty for a missing sample)") from None
+        return np.asarray(out, float)
+
+
 def _read_csv(path: pathlib.Path) -> dict:
     with open(path, newline="", encoding="utf-8") as fh:
         reader = csv.reader(fh)
@@ -54,12 +74,8 @@ def _read_csv(path: pathlib.Path) -> dict:
             if len(cells) != len(header):
                 raise DatasetFormatError(f"file {path}, line {line}: {len(cells)} cells, header has {len(header)}")
             for h, c in zip(header, cells):
-                c = c.strip()
-                try:
-                    cols[h].append(math.nan if c.lower() in ("", "nan") else float(c))
-                except ValueError:
-                    raise DatasetFormatError(f"file {path}, line {line}, field {h!r}: {c!r} is not a number") from None
-    return {h: np.asarray(v, float) for h, v in cols.items()}
+                cols[h].append(c)
+    return _CsvColumns(path, cols)
 
 
 def _read_npz(path: pathlib.Path) -> dict:

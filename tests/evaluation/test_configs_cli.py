@@ -1,0 +1,75 @@
+"""Every shipped evaluation config at a tiny size through the CLI; bad input errors."""
+
+import json
+import pathlib
+
+import pytest
+
+from koopjax.cli.main import main
+
+CONFIGS = pathlib.Path(__file__).resolve().parents[2] / "configs"
+TINY = ["--config.lstm.num_steps=3", "--config.n_t=2,3"]
+SHIPPED = ["table1", "errorbars", "design_sweep"]
+
+
+def _tiny(name):
+    extra = list(TINY)
+    if name == "design_sweep":  # shrink the grid, keep every dictionary family
+        extra += ["--config.acd_edmd.order=1", "--config.acd_edmd.coordinate=z", "--config.acd_edmd.seed=0",
+                  "--config.acd_edmd.ridge=0.0,0.001", "--config.acd_edmd.prior=none,previous",
+                  "--config.edmdc.dictionary=identity", "--config.selection.held_out=1"]
+    return extra
+
+
+def test_every_shipped_config_is_covered():
+    shipped = {p.stem for p in CONFIGS.glob("*.py")}
+    evaluation = {s for s in shipped if "get_config" in (CONFIGS / f"{s}.py").read_text()
+                  and "_base.base_config()" in (CONFIGS / f"{s}.py").read_text()}
+    assert evaluation == set(SHIPPED)
+
+
+@pytest.mark.parametrize("name", SHIPPED)
+def test_shipped_config_tiny(name, tiny_sim, tmp_path, capsys):
+    out = tmp_path / name
+    rc = main(["evaluate", "--config", name, "--data", str(tiny_sim["online"]), "--train", str(tiny_sim["unloaded"]),
+               "--out", str(out), "--quiet", *_tiny(name)])
+    assert rc == 0, capsys.readouterr().err
+    printed = capsys.readouterr().out
+    assert f"under {out}" in printed
+    modes = ["offline", "online"] if name == "table1" else ["online"]
+    for mode in modes:
+        data = json.loads((out / f"{name}_{mode}.json").read_text())
+        assert data["rows"] and all(r["trials"] == 3 for r in data["rows"] if r["overall_mse"] is not None)
+        assert (out / f"{name}_{mode}.csv").is_file() and (out / f"{name}_{mode}.md").is_file()
+    assert (out / f"{name}_online_errorbars.png").is_file()
+    if name == "design_sweep":
+        sel = json.loads((out / "design_sweep_selection.json").read_text())
+        assert len(sel["held_out_trials"]) == 1 and sel["chosen"]["design"]
+
+
+@pytest.mark.parametrize("override, message", [
+    ("--config.nonsense=1", "'nonsense' is not a key"),
+    ("--config.methods=acd_edmd,kalman", "unknown method 'kalman'"),
+    ("--config.acd_edmd.dictionary=fourier", "unknown dictionary 'fourier'"),
+    ("--config.states=x1,w7", "'w7'"),
+    ("--config.n_t=50", "N_T = 50 is too large for trial"),
+    ("--config.mode=offline", "training dataset"),
+])
+def test_bad_input_names_the_culprit(override, message, tiny_sim, tmp_path, capsys):
+    rc = main(["evaluate", "--config", "errorbars", "--data", str(tiny_sim["online"]), "--out",
+               str(tmp_path / "o"), override])
+    assert rc == 1
+    assert message in capsys.readouterr().err
+    assert not (tmp_path / "o").exists()  # refused before any computation or output
+
+
+def test_missing_columns_in_training_data(tiny_sim, tmp_path, capsys):
+    from koopjax.data.dataset import read_dataset, write_dataset
+    from koopjax.evaluation.sweep import select_columns
+
+    ds = read_dataset(tiny_sim["unloaded"])
+    fewer = select_columns(ds, ds.state_names, ds.input_names[:1])
+    write_dataset(tmp_path / "train", fewer)
+    rc = main(["evaluate", "--config", "table1", "--data", str(tiny_sim["online"]), "--train", str(tmp_path / "train"),
+               "--out", str(tmp_path / "o")])
+    assert rc == 1 and "input column(s) ['u2']" in capsys.readouterr().err

@@ -1,0 +1,84 @@
+"""Metrics, model selection and report writers against NumPy computations."""
+
+import csv
+import json
+
+import numpy as np
+import pytest
+
+from koopjax.errors import ConfigError
+from koopjax.evaluation.designs import Design
+from koopjax.evaluation.metrics import finger_groups, mean_std, summarize, trial_mse
+from koopjax.evaluation.report import error_bar_figure, markdown_table, write_tables
+from koopjax.evaluation.selection import select_design, split_trials
+from koopjax.evaluation.sweep import SweepResult
+
+NAMES = tuple(f"{a}{i}" for i in (1, 2, 3) for a in "xyz")
+
+
+def fake_result(rng, D=3, K=2, B=5):
+    sse = rng.uniform(0, 10, (D, K, B, 9))
+    count = rng.integers(1, 20, (D, K, B))
+    count[0, 1, 2] = 0  # a trial with nothing evaluated
+    designs = [Design("acd_edmd", "gripper", ridge=r) for r in (0.0, 1e-3, 1e-2)][:D]
+    return SweepResult("online", designs, (3, 5)[:K], tuple(f"tr{i}" for i in range(B)), NAMES, sse, count,
+                       rng.integers(0, 3, (D, K, B)), None, None, None, None, [])
+
+
+def test_summary_against_numpy(rng):
+    res = fake_result(rng)
+    rows = summarize(res)
+    assert len(rows) == 6
+    for r in rows:
+        d, k = r.design_index, res.n_t.index(r.n_t)
+        valid = res.count[d, k] > 0
+        mse = res.sse[d, k][valid] / res.count[d, k][valid][:, None]
+        np.testing.assert_allclose(r.mean, mse.mean(0))
+        np.testing.assert_allclose(r.std, mse.std(0))
+        assert r.trials == valid.sum() and r.skipped == res.skipped[d, k].sum()
+        assert r.overall == pytest.approx(mse.mean(0).mean())
+    assert np.isnan(trial_mse(res.sse, res.count)[0, 1, 2]).all()
+    m, s = mean_std(np.array([[1.0, np.nan], [3.0, np.nan]]), axis=0)
+    assert m[0] == 2 and s[0] == 1 and np.isnan(m[1]) and np.isnan(s[1])
+
+
+def test_finger_groups():
+    assert finger_groups(NAMES) == [("finger1", [0, 1, 2]), ("finger2", [3, 4, 5]), ("finger3", [6, 7, 8])]
+    assert finger_groups(("a", "b1")) == [("a", [0]), ("finger1", [1])]
+
+
+def test_selection_uses_only_training_trials(rng):
+    res = fake_result(rng, B=8)
+    train, test = split_trials(res.trials, 0.25, seed=3)
+    assert len(test) == 2 and not set(train) & set(test)
+    sel = select_design(res, held_out=0.25, seed=3)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        mse = res.sse / res.count[..., None]
+    scores = {}
+    for d in range(3):
+        for k in range(2):
+            m = mse[d, k, train]
+            m = m[np.isfinite(m).all(1)]
+            scores[d, k] = m.mean(0).mean()
+    d, k = min(scores, key=scores.get)
+    assert (sel.chosen.design_index, sel.chosen.n_t) == (d, res.n_t[k])
+    held = mse[d, k, test]
+    assert sel.held_out.overall == pytest.approx(held[np.isfinite(held).all(1)].mean(0).mean())
+    with pytest.raises(ConfigError, match="held_out"):
+        split_trials(res.trials, 8)
+
+
+def test_writers_round_trip(tmp_path, rng):
+    res = fake_result(rng)
+    rows = summarize(res)
+    paths = write_tables(tmp_path, "t", rows, NAMES, label="demo")
+    data = json.loads(paths["json"].read_text())
+    assert data["rows"][1]["mse_mean"]["finger2"] == pytest.approx(list(rows[1].mean[3:6]))
+    with open(paths["csv"]) as fh:
+        lines = list(csv.DictReader(fh))
+    assert len(lines) == 9 * len(rows)
+    assert float(lines[10]["mse_mean"]) == pytest.approx(rows[1].mean[1], rel=1e-5)
+    md = markdown_table(rows, NAMES)
+    assert md.count("\n") == len(rows) + 2 and "MSE finger3" in md
+    png = error_bar_figure(rows, NAMES, tmp_path / "eb.png")
+    assert png.read_bytes()[:4] == b"\x89PNG"
