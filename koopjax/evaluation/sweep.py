@@ -232,9 +232,23 @@ def _take(tree, i):
     return jax.tree_util.tree_map(lambda a: a[i], tree)
 
 
-@partial(jax.jit, static_argnames=("fit", "predict", "capacity", "route", "horizon", "refit"))
+def _map_items(item_fn, item_d, item_k, item_b, lanes: int, inner: int):
+    """Applies ``item_fn`` to every item: ``vmap`` over ``lanes`` (the device-sharded axis), and
+    within a lane ``lax.map`` over chunks of ``inner`` items, each chunk vectorised.
+
+    Chunking keeps the many small intermediates of an item (the unrolled kernel-route
+    Cholesky holds hundreds of ``(T,)`` arrays) in cache; one huge ``vmap`` over every item
+    is memory-bound and measured several times slower on a CPU.
+    """
+    shape = lambda a: a.reshape((lanes, -1) + a.shape[1:])
+    per_lane = lambda d, k, b: jax.lax.map(lambda a: item_fn(*a), (d, k, b), batch_size=inner)
+    out = jax.vmap(per_lane)(shape(item_d), shape(item_k), shape(item_b))
+    return jax.tree_util.tree_map(lambda a: a.reshape((-1,) + a.shape[2:]), out)
+
+
+@partial(jax.jit, static_argnames=("fit", "predict", "capacity", "route", "horizon", "refit", "lanes", "inner"))
 def _estimator_group(stacked, X, U, lengths, n_ts, item_d, item_k, item_b, *, fit, predict, capacity,
-                     route, horizon, refit):
+                     route, horizon, refit, lanes=1, inner=16):
     def _item(d, k, b):
         nt = jnp.where(refit, n_ts[k], 0)
         P, R = online_item(fit, predict, _take(stacked, d), X[b], U[b], nt, capacity=capacity, route=route,
@@ -243,11 +257,11 @@ def _estimator_group(stacked, X, U, lengths, n_ts, item_d, item_k, item_b, *, fi
         out["P"] = P
         return out
 
-    return jax.vmap(_item)(item_d, item_k, item_b)
+    return _map_items(_item, item_d, item_k, item_b, lanes, inner)
 
 
-@partial(jax.jit, static_argnames=("capacity",))
-def _kernel_group(stacked, X, U, lengths, n_ts, item_d, item_k, item_b, *, capacity):
+@partial(jax.jit, static_argnames=("capacity", "lanes", "inner"))
+def _kernel_group(stacked, X, U, lengths, n_ts, item_d, item_k, item_b, *, capacity, lanes=1, inner=16):
     def _item(d, k, b):
         dictionary, ridge = _take(stacked, d)
         nt = n_ts[k]
@@ -256,7 +270,7 @@ def _kernel_group(stacked, X, U, lengths, n_ts, item_d, item_k, item_b, *, capac
         out["P"] = P
         return out
 
-    return jax.vmap(_item)(item_d, item_k, item_b)
+    return _map_items(_item, item_d, item_k, item_b, lanes, inner)
 
 
 @partial(jax.jit, static_argnames=("fit",))
@@ -309,7 +323,7 @@ def run_sweep(designs: Sequence[Design], data: TrialBatch, *, mode: str = "onlin
               n_t: Sequence[int] = (5,), train: TrialBatch | None = None, horizon: int = 1,
               state_bounds=None, input_bounds=(0.20, 0.35), dtype=jnp.float32, devices=None,
               chunk_size: int | None = None, kernel: bool = True, capacity: int | None = None,
-              progress_fn: Callable[[int, int, str], None] | None = None) -> SweepResult:
+              inner_batch: int = 16, progress_fn: Callable[[int, int, str], None] | None = None) -> SweepResult:
     """Evaluates every design × ``N_T`` × trial (see module docstring).
 
     Args:
@@ -327,6 +341,8 @@ def run_sweep(designs: Sequence[Design], data: TrialBatch, *, mode: str = "onlin
         share one compilation.
       kernel: use the kernel route for ACD-EDMD designs with ridge > 0 (online, ``H = 1``).
       capacity: online window capacity (default ``max(n_t)``); results do not depend on it.
+      inner_batch: items vectorised together inside one device's share (a ``lax.map`` over
+        chunks of this size); results do not depend on it, speed does.
       progress_fn: called ``progress_fn(done_items, total_items, group_label)``.
 
     Returns:
@@ -363,6 +379,7 @@ def run_sweep(designs: Sequence[Design], data: TrialBatch, *, mode: str = "onlin
         if capacity < max(n_t):
             raise DataError(f"run_sweep: capacity {capacity} is smaller than the largest N_T {max(n_t)}")
     mesh = S.batch_mesh(devices)
+    lanes, inner = int(mesh.devices.size), max(1, int(inner_batch))
     Xd = S.replicate(jnp.asarray(data.X, dtype), mesh)
     Ud = S.replicate(jnp.asarray(data.U, dtype), mesh)
     lengths = S.replicate(jnp.asarray(data.lengths, jnp.int32), mesh)
@@ -387,7 +404,7 @@ def run_sweep(designs: Sequence[Design], data: TrialBatch, *, mode: str = "onlin
         t0 = time.perf_counter()
         if first.route == "kernel":
             stacked = _stack([built[i].arrays for i in members])
-            run = partial(_kernel_group, capacity=capacity)
+            run = partial(_kernel_group, capacity=capacity, lanes=lanes, inner=inner)
         else:
             est = first.static
             init_window = (sliding_window(pair_arrays(jnp.asarray(data.X[0], dtype), jnp.asarray(data.U[0], dtype),
@@ -397,7 +414,7 @@ def run_sweep(designs: Sequence[Design], data: TrialBatch, *, mode: str = "onlin
             if mode == "offline":
                 stacked = _fit_group(stacked, window, fit=est.fit)
             run = partial(_estimator_group, fit=est.fit, predict=est.predict, capacity=capacity,
-                          route=first.route, horizon=horizon, refit=mode == "online")
+                          route=first.route, horizon=horizon, refit=mode == "online", lanes=lanes, inner=inner)
         stacked = S.replicate(stacked, mesh)
         items = np.array([(g, k, b) for g in range(len(members)) for k in range(K) for b in range(B)], np.int32)
         size = len(items) if chunk_size is None else int(chunk_size)
