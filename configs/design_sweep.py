@@ -4,7 +4,8 @@ with model selection on training trials reported on held-out trials.
 Grid: gripper dictionary with Hermite order 1–2, tip coordinate x/y/z, with and without cross
 terms; Hermite-polynomial (degree 2) and thin-plate RBF (10 centres, 2 seeds) dictionaries;
 ridge 0 (exact pseudo-inverse), 1e-4, 1e-2; prior toward zero or toward the previous window;
-N_T from 2 to 20. Designs of equal shape run in one vmapped call.
+N_T from 2 to 20, every N_T scored on the same steps (t >= 20, ``common_rows``) so that
+window lengths compare fairly. Designs of equal shape run in one vmapped call.
 
 Run: ``koopjax evaluate --config design_sweep --data runs/online/raw --out runs/sweep``.
 """
@@ -33,6 +34,7 @@ def get_config():
     c.acd_edmd.ridge = (0.0, 1e-4, 1e-2)
     c.acd_edmd.prior = ("none", "previous")
     c.edmdc.dictionary = ("identity", "polynomial")
+    c.common_rows = True           # every N_T scored on the same steps, so N_T values compare fairly
     c.selection.enabled = True
     c.selection.held_out = 0.25
     return c

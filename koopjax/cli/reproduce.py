@@ -195,7 +195,8 @@ def run(args) -> int:
         ov = ["--config.selection.enabled=true"]
         if quick:
             ov += ["--config.n_t=3,5,10", "--config.methods=acd_edmd,persistence",
-                   "--config.acd_edmd.dictionary=gripper", "--config.acd_edmd.order=1",
+                   "--config.acd_edmd.dictionary=gripper,rbf", "--config.acd_edmd.order=1",
+                   "--config.acd_edmd.coordinate=z", "--config.acd_edmd.seed=0",
                    "--config.acd_edmd.ridge=0.0,0.001", "--config.acd_edmd.prior=none",
                    "--config.acd_edmd.cross_terms=true,false"]
         sw = _eval("design_sweep", out / "design_sweep", online, overrides=ov, quiet=args.quiet)

@@ -53,6 +53,8 @@ def base_config() -> ml_collections.ConfigDict:
     c.dtype = "float32"
     c.chunk_size = 0               # items per compiled call (0: a whole group at once)
     c.kernel = True                # kernel route for ACD-EDMD with ridge > 0 (online, horizon 1)
+    c.common_rows = False          # score every N_T on steps t >= max(N_T) (fair across N_T)
+    c.inner_batch = 16             # items vectorised together per device (speed only)
     c.selection = ml_collections.ConfigDict(dict(enabled=False, held_out=0.25, seed=0, methods=()))
     c.figures = True
     return c
@@ -166,7 +168,8 @@ def evaluate(prepared: Prepared, out_dir, *, progress: bool = True) -> dict:
     dtype = jnp.float64 if c.dtype == "float64" else jnp.float32
     common = dict(horizon=int(c.horizon), input_bounds=tuple(c.input_bounds),
                   state_bounds=tuple(np.asarray(b, float) for b in c.state_bounds) if len(c.state_bounds) else None,
-                  dtype=dtype, chunk_size=int(c.chunk_size) or None, kernel=bool(c.kernel))
+                  dtype=dtype, chunk_size=int(c.chunk_size) or None, kernel=bool(c.kernel),
+                  inner_batch=int(c.inner_batch))
     modes = ["offline", "online"] if c.mode == "both" else [c.mode]
     out = {"results": {}, "paths": [], "selection": None}
     t0 = time.perf_counter()
@@ -177,6 +180,7 @@ def evaluate(prepared: Prepared, out_dir, *, progress: bool = True) -> dict:
     for mode in modes:
         kw = dict(common, mode=mode, progress_fn=_progress(f"{c.name} {mode}", progress))
         if mode == "online":
+            kw["common_rows"] = bool(c.common_rows)
             kw["n_t"] = tuple(int(v) for v in (_names(c.n_t) if isinstance(c.n_t, str) else c.n_t))
         else:
             kw["train"] = prepared.train

@@ -247,13 +247,13 @@ def _map_items(item_fn, item_d, item_k, item_b, lanes: int, inner: int):
 
 
 @partial(jax.jit, static_argnames=("fit", "predict", "capacity", "route", "horizon", "refit", "lanes", "inner"))
-def _estimator_group(stacked, X, U, lengths, n_ts, item_d, item_k, item_b, *, fit, predict, capacity,
+def _estimator_group(stacked, X, U, lengths, n_ts, score_from, item_d, item_k, item_b, *, fit, predict, capacity,
                      route, horizon, refit, lanes=1, inner=16):
     def _item(d, k, b):
         nt = jnp.where(refit, n_ts[k], 0)
         P, R = online_item(fit, predict, _take(stacked, d), X[b], U[b], nt, capacity=capacity, route=route,
                            horizon=horizon, refit=refit)
-        out = _metrics(P, R if horizon > 1 else None, X[b], U[b], lengths[b], nt, horizon)
+        out = _metrics(P, R if horizon > 1 else None, X[b], U[b], lengths[b], jnp.maximum(nt, score_from), horizon)
         out["P"] = P
         return out
 
@@ -261,12 +261,12 @@ def _estimator_group(stacked, X, U, lengths, n_ts, item_d, item_k, item_b, *, fi
 
 
 @partial(jax.jit, static_argnames=("capacity", "lanes", "inner"))
-def _kernel_group(stacked, X, U, lengths, n_ts, item_d, item_k, item_b, *, capacity, lanes=1, inner=16):
+def _kernel_group(stacked, X, U, lengths, n_ts, score_from, item_d, item_k, item_b, *, capacity, lanes=1, inner=16):
     def _item(d, k, b):
         dictionary, ridge = _take(stacked, d)
         nt = n_ts[k]
         P = kernel_online_predictions(dictionary, X[b], U[b], nt, capacity=capacity, ridge=ridge)
-        out = _metrics(P, None, X[b], U[b], lengths[b], nt, 1)
+        out = _metrics(P, None, X[b], U[b], lengths[b], jnp.maximum(nt, score_from), 1)
         out["P"] = P
         return out
 
@@ -323,7 +323,7 @@ def run_sweep(designs: Sequence[Design], data: TrialBatch, *, mode: str = "onlin
               n_t: Sequence[int] = (5,), train: TrialBatch | None = None, horizon: int = 1,
               state_bounds=None, input_bounds=(0.20, 0.35), dtype=jnp.float32, devices=None,
               chunk_size: int | None = None, kernel: bool = True, capacity: int | None = None,
-              inner_batch: int = 16, progress_fn: Callable[[int, int, str], None] | None = None) -> SweepResult:
+              inner_batch: int = 16, common_rows: bool = False, progress_fn: Callable[[int, int, str], None] | None = None) -> SweepResult:
     """Evaluates every design × ``N_T`` × trial (see module docstring).
 
     Args:
@@ -343,6 +343,8 @@ def run_sweep(designs: Sequence[Design], data: TrialBatch, *, mode: str = "onlin
       capacity: online window capacity (default ``max(n_t)``); results do not depend on it.
       inner_batch: items vectorised together inside one device's share (a ``lax.map`` over
         chunks of this size); results do not depend on it, speed does.
+      common_rows: score every ``N_T`` on the same steps ``t >= max(n_t)`` (for comparing
+        or selecting across ``N_T``); default: each ``N_T`` from ``t = N_T`` (the paper's MSE).
       progress_fn: called ``progress_fn(done_items, total_items, group_label)``.
 
     Returns:
@@ -384,6 +386,7 @@ def run_sweep(designs: Sequence[Design], data: TrialBatch, *, mode: str = "onlin
     Ud = S.replicate(jnp.asarray(data.U, dtype), mesh)
     lengths = S.replicate(jnp.asarray(data.lengths, jnp.int32), mesh)
     n_ts = S.replicate(jnp.asarray(n_t, jnp.int32), mesh)
+    score_from = S.replicate(jnp.asarray(max(n_t) if common_rows else 0, jnp.int32), mesh)
     out = {"sse": np.zeros((D, K, B, n)), "count": np.zeros((D, K, B), np.int64),
            "skipped": np.zeros((D, K, B), np.int64), "P": np.full((D, K, B, L, n), np.nan)}
     if horizon > 1:
@@ -421,7 +424,7 @@ def run_sweep(designs: Sequence[Design], data: TrialBatch, *, mode: str = "onlin
         for start in range(0, len(items), size):
             chunk = items[start:start + size]
             full = chunk if len(chunk) == size else np.concatenate([chunk, np.repeat(chunk[:1], size - len(chunk), 0)])
-            res = run(stacked, Xd, Ud, lengths, n_ts, *(S.shard_batch(full[:, j], mesh) for j in range(3)))
+            res = run(stacked, Xd, Ud, lengths, n_ts, score_from, *(S.shard_batch(full[:, j], mesh) for j in range(3)))
             res = S.gather(res, len(chunk))
             dd = np.asarray([members[g] for g in chunk[:, 0]])
             kk, bb = chunk[:, 1], chunk[:, 2]

@@ -14,10 +14,13 @@ SHIPPED = ["table1", "errorbars", "design_sweep"]
 
 def _tiny(name):
     extra = list(TINY)
-    if name == "design_sweep":  # shrink the grid, keep every dictionary family
-        extra += ["--config.acd_edmd.order=1", "--config.acd_edmd.coordinate=z", "--config.acd_edmd.seed=0",
-                  "--config.acd_edmd.ridge=0.0,0.001", "--config.acd_edmd.prior=none,previous",
-                  "--config.edmdc.dictionary=identity", "--config.selection.held_out=1"]
+    if name == "table1":  # LSTM and EDMDc run in the other configs and in test_sweep
+        extra += ["--config.methods=acd_edmd,sindy,persistence"]
+    if name == "design_sweep":  # shrink the grid; the sweep tests cover the other dictionaries
+        extra += ["--config.acd_edmd.dictionary=gripper,rbf", "--config.acd_edmd.order=1",
+                  "--config.acd_edmd.coordinate=z", "--config.acd_edmd.seed=0", "--config.acd_edmd.ridge=0.001",
+                  "--config.acd_edmd.prior=none,previous", "--config.edmdc.dictionary=identity",
+                  "--config.selection.held_out=1"]
     return extra
 
 

@@ -168,3 +168,12 @@ def test_designs_from_config_grid():
     # coordinate x 2, (ridge, prior) pairs without (0, previous): 3
     assert len(grip) == 6 and len(rbf) == 3 and designs[-1].method == "persistence"
     assert len(set(designs)) == len(designs)
+
+
+def test_common_rows_score_every_n_t_on_the_same_steps(batch):
+    res = run_sweep([Design("persistence")], batch, n_t=(2, 5), common_rows=True)
+    # persistence does not depend on N_T, so on common steps both windows score identically
+    np.testing.assert_array_equal(res.count[0, 0], res.count[0, 1])
+    np.testing.assert_allclose(res.sse[0, 0], res.sse[0, 1], rtol=1e-6)
+    default = run_sweep([Design("persistence")], batch, n_t=(2, 5))
+    assert (default.count[0, 0] > default.count[0, 1]).all()
