@@ -46,6 +46,11 @@ def synthetic():
     return synthetic_dataset()
 
 
+@pytest.fixture
+def unoccluded():
+    return synthetic_dataset(nan_rows=(), nan_inputs=())
+
+
 @pytest.fixture(scope="session")
 def tiny_sim(tmp_path_factory):
     """Tiny datasets from the MuJoCo simulator: 3 online grasps (12 rows), 2 unloaded sets (9 rows)."""

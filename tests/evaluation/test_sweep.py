@@ -170,7 +170,9 @@ def test_designs_from_config_grid():
     assert len(set(designs)) == len(designs)
 
 
-def test_common_rows_score_every_n_t_on_the_same_steps(batch):
+def test_common_rows_score_every_n_t_on_the_same_steps(unoccluded):
+    # no occlusions: with them a short window can be empty (no prediction) where a long one is not
+    batch = stack_trials(unoccluded)
     res = run_sweep([Design("persistence")], batch, n_t=(2, 5), common_rows=True)
     # persistence does not depend on N_T, so on common steps both windows score identically
     np.testing.assert_array_equal(res.count[0, 0], res.count[0, 1])
