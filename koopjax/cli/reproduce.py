@@ -12,7 +12,9 @@ Steps (all outputs under ``--out``, default ``runs/reproduce``):
 4. Table II: training time per step (:mod:`koopjax.evaluation.timing`);
 5. model selection over a design sweep (``configs/design_sweep.py``; a reduced grid with
    ``--quick``);
-6. the grasp table (Table III) when :mod:`koopjax.evaluation.grasping` is available;
+6. the grasp table (Table III) when :mod:`koopjax.evaluation.grasping` is available
+   (``configs/grasp.py``: online ACD-EDMD MPC and open loop, 6 objects × 2 plates × 10
+   trials; ``--quick``: the grasp command's smoke size, every method);
 7. ``REPORT.md``: our numbers beside the paper's (read from ``paper_reference.json`` in
    ``../shared`` relative to the repository root, or ``--paper-reference``).
 
@@ -220,6 +222,9 @@ def run(args) -> int:
                 from koopjax.cli.grasp import quick_overrides
 
                 quick_overrides(gconf)
+            else:  # the paper's table is the online controller's; open loop is the reference floor
+                gconf.methods = ("online_acd_edmd", "open_loop")
+            gconf.threads = args.threads
             if ref_path is not None and "paper_reference" in gconf:
                 gconf.paper_reference = str(ref_path)
             res = run_grasp_experiment(gconf, out / "grasp")

@@ -444,7 +444,7 @@ def evaluate_loop(designs: Sequence[Design], data: TrialBatch, **kwargs) -> Swee
     """The same sweep one design, one ``N_T`` and one trial at a time (a reference; slow).
 
     Every (design, ``N_T``, trial) is a separate :func:`run_sweep` call with a single item,
-    so no ``vmap`` over designs, windows or trials is involved; the results are assembled in
+    so nothing is batched across designs, ``N_T`` values or trials; the results are assembled in
     the same layout. Tests compare it with :func:`run_sweep`.
     """
     designs = list(designs)
