@@ -285,7 +285,7 @@ def run(args) -> int:
                "- top of the ranking: " + "; ".join(f"`{r.design}` N_T={r.n_t}: {r.overall:.3g}" for r in sel.ranking[:5]),
                ""]
     md += ["## Table III: grasp success", ""]
-    md += [grasp_md.replace("# Grasp success", "### Grasp success")] if grasp_md else [f"Not run: {grasp_note or 'skipped'}.", ""]
+    md += [grasp_md.replace("\n## ", "\n### ").replace("# Grasp success", "Grasp success")] if grasp_md else [f"Not run: {grasp_note or 'skipped'}.", ""]
     report = out / "REPORT.md"
     report.write_text("\n".join(md) + "\n")
     print(f"koopjax reproduce: wrote {report} ({total:.0f} s); results under {out}")
