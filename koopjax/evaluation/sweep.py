@@ -233,17 +233,23 @@ def _take(tree, i):
 
 
 def _map_items(item_fn, item_d, item_k, item_b, lanes: int, inner: int):
-    """Applies ``item_fn`` to every item: ``vmap`` over ``lanes`` (the device-sharded axis), and
-    within a lane ``lax.map`` over chunks of ``inner`` items, each chunk vectorised.
+    """Applies ``item_fn`` to every item, ``inner`` items per device at a time.
 
-    Chunking keeps the many small intermediates of an item (the unrolled kernel-route
-    Cholesky holds hundreds of ``(T,)`` arrays) in cache; one huge ``vmap`` over every item
-    is memory-bound and measured several times slower on a CPU.
+    The item axis (length ``lanes · chunks · inner``, sharded over ``lanes`` devices) is cut
+    into chunks; a ``lax.map`` runs over the chunks and each step evaluates ``lanes × inner``
+    items vectorised (the ``lanes`` axis stays sharded). Chunking keeps the many small
+    intermediates of an item (the unrolled kernel-route Cholesky holds hundreds of ``(T,)``
+    arrays) in cache: one ``vmap`` over every item is memory-bound and measured 4-5× slower
+    on a CPU. The scanned axis is leading, so no data are transposed inside the loop.
     """
-    shape = lambda a: a.reshape((lanes, -1) + a.shape[1:])
-    per_lane = lambda d, k, b: jax.lax.map(lambda a: item_fn(*a), (d, k, b), batch_size=inner)
-    out = jax.vmap(per_lane)(shape(item_d), shape(item_k), shape(item_b))
-    return jax.tree_util.tree_map(lambda a: a.reshape((-1,) + a.shape[2:]), out)
+    size = item_d.shape[0]
+    chunks = size // (lanes * inner)
+    to_chunks = lambda a: jnp.swapaxes(a.reshape((lanes, chunks, inner) + a.shape[1:]), 0, 1)
+    # One flat vmap per step (a nested vmap with a size-1 outer axis measured 4× slower).
+    step = lambda c: jax.vmap(item_fn)(*(a.reshape(-1) for a in c))
+    out = jax.lax.map(step, (to_chunks(item_d), to_chunks(item_k), to_chunks(item_b)))
+    back = lambda a: jnp.swapaxes(a.reshape((chunks, lanes, inner) + a.shape[2:]), 0, 1)
+    return jax.tree_util.tree_map(lambda a: back(a).reshape((size,) + a.shape[2:]), out)
 
 
 @partial(jax.jit, static_argnames=("fit", "predict", "capacity", "route", "horizon", "refit", "lanes", "inner"))
@@ -381,7 +387,8 @@ def run_sweep(designs: Sequence[Design], data: TrialBatch, *, mode: str = "onlin
         if capacity < max(n_t):
             raise DataError(f"run_sweep: capacity {capacity} is smaller than the largest N_T {max(n_t)}")
     mesh = S.batch_mesh(devices)
-    lanes, inner = int(mesh.devices.size), max(1, int(inner_batch))
+    lanes = int(mesh.devices.size)
+    inner = max(1, min(int(inner_batch), -(-D * K * B // lanes)))  # never pad far past the items
     Xd = S.replicate(jnp.asarray(data.X, dtype), mesh)
     Ud = S.replicate(jnp.asarray(data.U, dtype), mesh)
     lengths = S.replicate(jnp.asarray(data.lengths, jnp.int32), mesh)
@@ -423,7 +430,9 @@ def run_sweep(designs: Sequence[Design], data: TrialBatch, *, mode: str = "onlin
         size = len(items) if chunk_size is None else int(chunk_size)
         for start in range(0, len(items), size):
             chunk = items[start:start + size]
-            full = chunk if len(chunk) == size else np.concatenate([chunk, np.repeat(chunk[:1], size - len(chunk), 0)])
+            # pad every call to the same multiple of (devices x inner): one compilation per group
+            padded = -(-size // (lanes * inner)) * lanes * inner
+            full = np.concatenate([chunk, np.repeat(chunk[:1], padded - len(chunk), 0)])
             res = run(stacked, Xd, Ud, lengths, n_ts, score_from, *(S.shard_batch(full[:, j], mesh) for j in range(3)))
             res = S.gather(res, len(chunk))
             dd = np.asarray([members[g] for g in chunk[:, 0]])
