@@ -78,15 +78,19 @@ def make_window(X, U, X_next, U_next=None, weights=None) -> Window:
       U: ``(M, m)`` inputs.
       X_next: ``(M, n)`` successor states.
       U_next: ``(M, m)`` successor inputs; defaults to ``U`` shifted by one with the last row
-        repeated (only the square Koopman matrix of EDMD uses it).
+        repeated (only the square Koopman matrix of EDMD uses it; a derived next input that
+        is missing falls back to ``u_m`` instead of masking the pair).
       weights: ``(M,)`` pair weights, default ones.
 
     Returns:
       A window whose non-finite pairs have weight 0 and zeroed data. Jittable.
     """
     X, U, X_next = jnp.asarray(X), jnp.asarray(U), jnp.asarray(X_next)
-    if U_next is None:
+    derived = U_next is None
+    if derived:
         U_next = jnp.concatenate([U[1:], U[-1:]], axis=0)
+        # Derived next inputs only feed the square K; a missing one must not drop the pair.
+        U_next = jnp.where(jnp.isfinite(U_next), U_next, U)
     U_next = jnp.asarray(U_next)
     if weights is None:
         weights = jnp.ones(X.shape[0], dtype=X.dtype)
