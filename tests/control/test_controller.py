@@ -184,7 +184,7 @@ _STEP = None
 def _property_step():
     global _STEP, _CTRL
     if _STEP is None:
-        from conftest import linear_estimator  # the tests' own linear model
+        from tests.control.conftest import linear_estimator  # the tests' own linear model
 
         ref = np.zeros((8, N))
         ref[5] = np.nan

@@ -14,7 +14,7 @@ SCRIPT = r"""
 import json, sys
 import jax, numpy as np
 sys.path.insert(0, {tests!r})
-from conftest import synthetic_dataset
+from tests.evaluation.conftest import synthetic_dataset
 from koopjax.evaluation.designs import Design
 from koopjax.evaluation.sweep import run_sweep, stack_trials
 from koopjax.evaluation import sharding as S
