@@ -379,12 +379,9 @@ def plot_tracking(log: GraspTrialLog, path) -> pathlib.Path:
     md = tr.metadata
     fig.suptitle(f"{METHOD_LABELS.get(log.method, log.method)}: {md['plate']} plate, object {md['object']} "
                  f"({md['object_name']}), {log.outcome.reason}", fontsize=9)
-    fig.tight_layout()
-    path = pathlib.Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    from koopjax.evaluation.report import save_figure
+
+    return save_figure(fig, path)
 
 
 def run_grasp_experiment(config, out_dir, *, progress_fn: Callable[[str, int, int], None] | None = None,

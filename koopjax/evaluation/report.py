@@ -35,6 +35,18 @@ def rows_to_records(rows: Sequence[SummaryRow], state_names: Sequence[str]) -> l
     return out
 
 
+def save_figure(fig, path, dpi: int = 110) -> pathlib.Path:
+    """Lays out, writes (creating folders) and closes a matplotlib figure. Not jittable: I/O."""
+    import matplotlib.pyplot as plt
+
+    fig.tight_layout()
+    path = pathlib.Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=dpi)
+    plt.close(fig)
+    return path
+
+
 def write_json(path, obj) -> pathlib.Path:
     """Writes ``obj`` as indented JSON (NaN as null). Not jittable: writes a file."""
     path = pathlib.Path(path)
@@ -136,12 +148,7 @@ def error_bar_figure(rows: Sequence[SummaryRow], state_names: Sequence[str], pat
             ax.legend(fontsize=6, loc="best")
             ax.grid(True, alpha=0.3)
     fig.suptitle(title, fontsize=10)
-    fig.tight_layout()
-    path = pathlib.Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return save_figure(fig, path)
 
 
 def prediction_figure(result, X, path, *, design: int = 0, n_t: int = 0, trial: int = 0) -> pathlib.Path:
