@@ -10,16 +10,11 @@ window lengths compare fairly. Designs of equal shape run in one vmapped call.
 Run: ``koopjax evaluate --config design_sweep --data runs/online/raw --out runs/sweep``.
 """
 
-import importlib.util
-import pathlib
-
-_spec = importlib.util.spec_from_file_location("koopjax_eval_base", pathlib.Path(__file__).with_name("_evaluation.py"))
-_base = importlib.util.module_from_spec(_spec)
-_spec.loader.exec_module(_base)
+from koopjax.evaluation.runner import base_config
 
 
 def get_config():
-    c = _base.base_config()
+    c = base_config()
     c.name = "design_sweep"
     c.mode = "online"
     c.n_t = tuple(range(2, 21))

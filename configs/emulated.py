@@ -5,14 +5,11 @@
 Same keys as ``configs/rig.py``; the driver, mocap client and run loop are the real ones.
 """
 
-import importlib.util
-import pathlib
+from koopjax.config import load_sibling
 
 
 def get_config():
-    spec = importlib.util.spec_from_file_location("koopjax_config_rig", pathlib.Path(__file__).with_name("rig.py"))
-    rig = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(rig)
+    rig = load_sibling(__file__, "rig")
     c = rig.get_config()
     c.plant = "emulated"
     c.arm.backend = "simulated"

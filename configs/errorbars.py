@@ -4,16 +4,11 @@ trials, for ACD-EDMD, SINDy and LSTM at N_T = 3, 5, 10 (plus the persistence flo
 Run: ``koopjax evaluate --config errorbars --data runs/online/raw --out runs/errorbars``.
 """
 
-import importlib.util
-import pathlib
-
-_spec = importlib.util.spec_from_file_location("koopjax_eval_base", pathlib.Path(__file__).with_name("_evaluation.py"))
-_base = importlib.util.module_from_spec(_spec)
-_spec.loader.exec_module(_base)
+from koopjax.evaluation.runner import base_config
 
 
 def get_config():
-    c = _base.base_config()
+    c = base_config()
     c.name = "errorbars"
     c.mode = "online"
     c.n_t = (3, 5, 10)

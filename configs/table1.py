@@ -7,16 +7,11 @@ refit every step on the last ``N_T`` pairs of the evaluation trials.
 Run: ``koopjax evaluate --config table1 --data runs/online/raw --train runs/unloaded/filtered --out runs/t1``.
 """
 
-import importlib.util
-import pathlib
-
-_spec = importlib.util.spec_from_file_location("koopjax_eval_base", pathlib.Path(__file__).with_name("_evaluation.py"))
-_base = importlib.util.module_from_spec(_spec)
-_spec.loader.exec_module(_base)
+from koopjax.evaluation.runner import base_config
 
 
 def get_config():
-    c = _base.base_config()
+    c = base_config()
     c.name = "table1"
     c.mode = "both"
     c.n_t = (5,)                   # the paper does not state N_T for Table I's online rows

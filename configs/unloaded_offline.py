@@ -4,14 +4,11 @@ Run: ``koopjax simulate --config configs/unloaded_offline.py --out runs/unloaded
 (writes ``raw/`` and the moving-average filtered ``filtered/`` datasets).
 """
 
-import importlib.util
-import pathlib
-
 import ml_collections
 
-_spec = importlib.util.spec_from_file_location("koopjax_config_sim", pathlib.Path(__file__).with_name("sim.py"))
-_sim = importlib.util.module_from_spec(_spec)
-_spec.loader.exec_module(_sim)
+from koopjax.config import load_sibling
+
+_sim = load_sibling(__file__, "sim")
 
 
 def get_config() -> ml_collections.ConfigDict:

@@ -32,6 +32,19 @@ def resolve_config_path(path: str | pathlib.Path) -> pathlib.Path:
     raise ConfigError(f"config file {str(path)!r} not found (looked in {', '.join(map(str, candidates))})")
 
 
+def load_sibling(config_file: str | pathlib.Path, name: str):
+    """Imports the config module ``name`` (e.g. ``"sim"``) from the folder of ``config_file``.
+
+    Config files use it to share blocks (``_sim = load_sibling(__file__, "sim")``) without
+    the configs folder being a package. Not jittable: reads a file.
+    """
+    file = pathlib.Path(config_file).with_name(f"{name}.py")
+    spec = importlib.util.spec_from_file_location(f"koopjax_config_{name}", file)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
 def load_config(path: str | pathlib.Path, overrides: Sequence[str] = ()) -> ml_collections.ConfigDict:
     """Imports a config file, calls its ``get_config()`` and applies dotted overrides.
 

@@ -27,7 +27,7 @@ def _tiny(name):
 def test_every_shipped_config_is_covered():
     shipped = {p.stem for p in CONFIGS.glob("*.py")}
     evaluation = {s for s in shipped if "get_config" in (CONFIGS / f"{s}.py").read_text()
-                  and "_base.base_config()" in (CONFIGS / f"{s}.py").read_text()}
+                  and "from koopjax.evaluation.runner import base_config" in (CONFIGS / f"{s}.py").read_text()}
     assert evaluation == set(SHIPPED)
 
 
