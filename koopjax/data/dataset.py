@@ -191,16 +191,16 @@ def _check_trial_name(name, file) -> str:
     return name
 
 
-def _to_jsonable(value):
-    """Converts NumPy scalars/arrays and tuples inside metadata to plain JSON types."""
+def to_jsonable(value):
+    """Converts NumPy scalars/arrays and tuples to plain JSON types; non-finite floats to None."""
     if isinstance(value, dict):
-        return {str(k): _to_jsonable(v) for k, v in value.items()}
+        return {str(k): to_jsonable(v) for k, v in value.items()}
     if isinstance(value, (list, tuple)):
-        return [_to_jsonable(v) for v in value]
+        return [to_jsonable(v) for v in value]
     if isinstance(value, np.ndarray):
-        return _to_jsonable(value.tolist())
+        return to_jsonable(value.tolist())
     if isinstance(value, np.generic):
-        return value.item()
+        return to_jsonable(value.item())
     if isinstance(value, float) and not math.isfinite(value):
         return None
     return value
@@ -209,7 +209,7 @@ def _to_jsonable(value):
 def _write_json_atomic(path: pathlib.Path, obj) -> None:
     tmp = path.with_name(path.name + ".tmp")
     with open(tmp, "w", encoding="utf-8") as fh:
-        json.dump(_to_jsonable(obj), fh, indent=1, allow_nan=False)
+        json.dump(to_jsonable(obj), fh, indent=1, allow_nan=False)
         fh.write("\n")
         fh.flush()
         os.fsync(fh.fileno())

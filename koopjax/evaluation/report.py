@@ -13,6 +13,7 @@ from typing import Sequence
 
 import numpy as np
 
+from koopjax.data.dataset import to_jsonable
 from koopjax.evaluation.metrics import SummaryRow, finger_groups
 
 
@@ -52,20 +53,7 @@ def write_json(path, obj) -> pathlib.Path:
     path = pathlib.Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
 
-    def clean(v):
-        if isinstance(v, dict):
-            return {str(k): clean(x) for k, x in v.items()}
-        if isinstance(v, (list, tuple)):
-            return [clean(x) for x in v]
-        if isinstance(v, np.ndarray):
-            return clean(v.tolist())
-        if isinstance(v, (np.floating, float)):
-            return _num(v)
-        if isinstance(v, np.integer):
-            return int(v)
-        return v
-
-    path.write_text(json.dumps(clean(obj), indent=1, allow_nan=False) + "\n")
+    path.write_text(json.dumps(to_jsonable(obj), indent=1, allow_nan=False) + "\n")
     return path
 
 
