@@ -17,4 +17,6 @@ def get_config():
     c.hardware.boot_timeout = 0.5
     c.controller.duty = (0.32, 0.32)
     c.out_dir = "runs/emulated"
+    # the emulators' threads (firmware, NatNet, physics) share the process: leave all cores
+    c.runtime.low_latency = False
     return c

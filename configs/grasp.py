@@ -68,7 +68,8 @@ def get_config() -> ml_collections.ConfigDict:
     c.edmd = e
     s = ml_collections.ConfigDict()
     s.alpha = 1e-3
-    s.num_iters = 200
+    s.solver = "admm"                  # admm | fista
+    s.num_iters = 60                   # the solver's default accuracy (models/sindy.py)
     c.sindy = s
     o = ml_collections.ConfigDict()   # offline baseline: unloaded constant-PWM sets
     o.n_sets = 16

@@ -24,6 +24,13 @@ def get_config():
     c.hold_s = 3.0                # seconds the object must stay held after the lift
     c.sample_time = 0.5           # seconds (2 Hz)
 
+    # JAX runtime of the control process (koopjax.runtime.low_latency): pinned to one core,
+    # synchronous dispatch; cuts a jitted step's latency ~4x on a 2-core PC. cpu None: the
+    # lowest core this process may use.
+    c.runtime = ml_collections.ConfigDict()
+    c.runtime.low_latency = True
+    c.runtime.cpu = ml_collections.FieldReference(None, field_type=int)
+
     c.controller = ml_collections.ConfigDict()
     c.controller.name = "hold"    # hold | mpc (mpc: wired by koopjax.control)
     c.controller.duty = (0.27, 0.27)

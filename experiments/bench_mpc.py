@@ -14,6 +14,10 @@ and, as floors, a trivial jitted call's dispatch time and the 500 ms sample peri
 Usage::
 
     python experiments/bench_mpc.py [--steps 200] [--calls 300] [--iterations 40]
+        [--runtime {low-latency,default}]
+
+The default runtime is the rig's (``koopjax.runtime.low_latency``: one core, synchronous
+dispatch); ``--runtime default`` measures JAX's defaults for comparison.
 
 Not a test: wall-clock numbers depend on the machine and its load.
 """
@@ -67,7 +71,7 @@ def build(name, iterations, horizon, n_t):
     elif name == "SINDy":
         from koopjax.models.sindy import sindy_estimator
 
-        est = sindy_estimator(alpha=1e-3, num_iters=200)
+        est = sindy_estimator(alpha=1e-3)
     else:
         raise ValueError(name)
     q = tracking_weights(N, (2, 5, 8), 1e-2)
@@ -88,7 +92,14 @@ def main():
     ap.add_argument("--iterations", type=int, default=40, help="MPC optimiser iterations")
     ap.add_argument("--horizon", type=int, default=3)
     ap.add_argument("--n-t", type=int, default=5)
+    ap.add_argument("--runtime", choices=("low-latency", "default"), default="low-latency",
+                    help="JAX runtime (koopjax.runtime.low_latency is what `koopjax run` uses on the rig)")
     args = ap.parse_args()
+    if args.runtime == "low-latency":
+        from koopjax.runtime import low_latency
+        print(f"runtime: {low_latency().note}")
+    else:
+        print("runtime: JAX default (all cores, asynchronous dispatch)")
     print(f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} CPUs, "
           f"jax {jax.__version__} on {jax.devices()[0].platform}; float32; "
           f"N_T = {args.n_t}, H_p = {args.horizon}, {args.iterations} MPC iterations")

@@ -13,12 +13,20 @@ coordinates in mm, 2 duty cycles in [0.2, 0.35], 0.05 mm noise), side by side in
 * the paper's Table II figures beside ours, read from ``../shared/paper_reference.json``.
   Theirs were measured with MATLAB R2020a on the authors' machine; ours on whatever runs this.
 
-Then two side studies: the LSTM's warm start (accuracy and time, cold vs warm at two
-iteration counts) and the SINDy FISTA's optimality gap at the default iteration count.
+Then three side studies: the LSTM's warm start (accuracy and time, cold vs warm at two
+iteration counts), SINDy's warm start, and the LASSO solvers' accuracy (ADMM and FISTA at
+several iteration counts, and scikit-learn's ``Lasso`` at its default tolerance, all against
+a converged solve of the same problems) — the study behind our default of 60 ADMM iterations.
+
+By default the process runs in the real-time shell's runtime
+(:func:`koopjax.runtime.low_latency`: pinned to one core, synchronous dispatch), pysindy
+included, since per-step latency is what a control loop pays; ``--runtime default`` measures
+JAX's default runtime (both cores, asynchronous dispatch) instead.
 
 Usage::
 
     PYTHONPATH=. python experiments/bench_training_time.py [--steps 120] [--pysindy-windows 20]
+        [--runtime {low-latency,default}]
 
 Not a test: wall-clock numbers depend on the machine and its load.
 """
@@ -39,7 +47,7 @@ import numpy as np
 
 from koopjax.models import library_size, lstm_estimator, persistence_estimator, sindy_estimator
 from koopjax.models.library import sindy_library
-from koopjax.models.sindy import fit_sindy, lasso_objective
+from koopjax.models.sindy import DEFAULT_ITERS, fit_sindy, lasso_objective
 from koopjax.online import online_predictions
 from koopjax.online.windows import pair_arrays, sliding_window
 from koopjax.plants.synthetic import synthetic_gripper_trajectory
@@ -82,12 +90,15 @@ def time_estimator(est, W, x, u, max_calls=60):
         return params, est.predict(params, x_t, u_t)
 
     k = min(max_calls, x.shape[0])
-    singles = [jax.tree.map(lambda a, i=i: a[i], W) for i in range(k)]
-    jax.block_until_ready(step(p0, singles[0], x[0], u[0]))
+    # inputs are sliced before timing: an eager x[i] costs tens of µs of op dispatch, which is
+    # the benchmark's own overhead, not the method's
+    singles = jax.block_until_ready(
+        [jax.tree.map(lambda a, i=i: a[i], (W, x, u)) for i in range(k)])
+    jax.block_until_ready(step(p0, *singles[0]))
     times, cpu = [], []
     for i in range(k):
         t0, c0 = time.perf_counter(), time.process_time()
-        jax.block_until_ready(step(p0, singles[i], x[i], u[i]))
+        jax.block_until_ready(step(p0, *singles[i]))
         times.append(time.perf_counter() - t0)
         cpu.append(time.process_time() - c0)
     batched = jax.jit(jax.vmap(step, (None, 0, 0, 0)))
@@ -149,7 +160,14 @@ def main():
     ap.add_argument("--calls", type=int, default=60, help="windows timed per jitted method")
     ap.add_argument("--skip-studies", action="store_true", help="only the main table")
     ap.add_argument("--studies-only", action="store_true", help="only the side studies")
+    ap.add_argument("--runtime", choices=("low-latency", "default"), default="low-latency",
+                    help="JAX runtime for the whole run (see koopjax.runtime)")
     args = ap.parse_args()
+    if args.runtime == "low-latency":
+        from koopjax.runtime import low_latency
+        runtime_note = low_latency().note
+    else:
+        runtime_note = "JAX default runtime (all cores, asynchronous dispatch)"
 
     X, U = gripper_like(args.steps, seed=0)
     X32, U32 = X.astype(np.float32), U.astype(np.float32)
@@ -158,7 +176,7 @@ def main():
         print()
         sindy_warm_study(X32, U32)
         print()
-        fista_gap_study(X, U)
+        solver_gap_study(X, U)
         return
     paper = paper_table()
     methods = {"ACD-EDMD": edmd_or_none(),
@@ -168,9 +186,11 @@ def main():
     print(f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} CPUs, "
           f"jax {jax.__version__} on {jax.devices()[0].platform}, float32; shared machine, "
           "timings under contention")
+    print(f"runtime: {runtime_note}")
     print(f"data: koopjax.plants.synthetic trajectory (noise 0.05 mm, inputs held 3 steps), T = {args.steps} steps, 9 states (mm), "
           f"2 inputs; SINDy library p = {library_size(9, 2)}, alpha = {SINDY_ALPHA}, "
-          "FISTA 300 iterations; LSTM 20 hidden, 50 Adam steps per window, cold start")
+          f"ADMM {DEFAULT_ITERS['admm']} iterations; LSTM 20 hidden, 50 Adam steps per window, "
+          "cold start")
     if methods["ACD-EDMD"] is None:
         print("ACD-EDMD: PLACEHOLDER — koopjax.estimators.edmd not available in this checkout")
     print()
@@ -247,7 +267,7 @@ def main():
     print()
     sindy_warm_study(X32, U32)
     print()
-    fista_gap_study(X, U)
+    solver_gap_study(X, U)
 
 
 def warm_start_study(X, U):
@@ -268,12 +288,12 @@ def warm_start_study(X, U):
 
 
 def sindy_warm_study(X, U):
-    """SINDy FISTA from zeros (300 it.) vs warm-started from the previous window (fewer it.)."""
-    print("SINDy warm start (FISTA starts from the previous window's coefficients)")
+    """SINDy ADMM from zeros (60 it.) vs warm-started from the previous window (fewer it.)."""
+    print("SINDy warm start (ADMM starts from the previous window's coefficients)")
     print(f"{'N_T':>3} | {'setting':>16} | {'ms/step':>8} | {'online MSE':>10}")
     for n_t in N_TS:
         W, x, u, _ = windows_of(X, U, n_t)
-        for warm, iters in ((False, 300), (True, 50), (True, 100)):
+        for warm, iters in ((False, 60), (True, 20), (True, 40)):
             est = sindy_estimator(alpha=SINDY_ALPHA, num_iters=iters, warm_start=warm)
             single, _, _ = time_estimator(est, W, x, u, max_calls=40)
             label = f"{'warm' if warm else 'cold'} {iters} it"
@@ -281,17 +301,24 @@ def sindy_warm_study(X, U):
                   f"{online_mse(est, X, U, n_t):10.4g}")
 
 
-def fista_gap_study(X, U):
-    """Relative LASSO objective gap of FISTA at 100..1000 iterations vs 20000 (float64)."""
+def solver_gap_study(X, U):
+    """Relative LASSO objective gap of ADMM, FISTA and scikit-learn's ``Lasso`` (default
+    ``tol``, the accuracy pysindy gets) to a converged solve of the same windows (float64)."""
+    from sklearn.linear_model import Lasso
+
     prev = jax.config.jax_enable_x64
     jax.config.update("jax_enable_x64", True)
     try:
-        print(f"SINDy FISTA optimality (alpha = {SINDY_ALPHA}, standardize='scale', float64): "
-              "median relative objective gap to a 20000-iteration solve")
-        def fit(Theta, Y, w, num_iters):
-            one = lambda th, y: fit_sindy(th, y, w, alpha=SINDY_ALPHA, num_iters=num_iters)
+        print(f"SINDy LASSO accuracy (alpha = {SINDY_ALPHA}, standardize='scale', float64, 40 "
+              "windows per N_T): median / max relative objective gap to a 20000-iteration "
+              "ADMM solve")
+        def fit(Theta, Y, w, solver, num_iters):
+            one = lambda th, y: fit_sindy(th, y, w, alpha=SINDY_ALPHA, solver=solver,
+                                          num_iters=num_iters)
             return jax.jit(jax.vmap(one))(Theta, Y)
 
+        settings = [("admm", 20), ("admm", 40), ("admm", 60), ("admm", 100),
+                    ("fista", 60), ("fista", 300), ("fista", 1000)]
         for n_t in N_TS:
             ts = range(n_t, min(U.shape[0], n_t + 40))
             Theta = jnp.stack([sindy_library(jnp.asarray(X[t - n_t:t]), jnp.asarray(U[t - n_t:t]))
@@ -299,14 +326,37 @@ def fista_gap_study(X, U):
             Y = jnp.stack([jnp.asarray(X[t - n_t + 1:t + 1]) for t in ts])
             w = jnp.ones(n_t)
             objective = jax.vmap(_raw_objective)
-            f_ref = objective(Theta, Y, fit(Theta, Y, w, 20000))
-            gaps = {}
-            for k in (100, 200, 300, 1000):
-                f_k = objective(Theta, Y, fit(Theta, Y, w, k))
-                gaps[k] = float(jnp.median((f_k - f_ref) / f_ref))
-            print(f"  N_T={n_t:>2}: " + ", ".join(f"{k} it: {v:.2e}" for k, v in gaps.items()))
+            f_ref = objective(Theta, Y, fit(Theta, Y, w, "admm", 20000))
+            cells = []
+            for solver, k in settings:
+                gap = (objective(Theta, Y, fit(Theta, Y, w, solver, k)) - f_ref) / f_ref
+                cells.append(f"{solver} {k}: {float(jnp.median(gap)):.1e}/{float(gap.max()):.1e}")
+            gaps = []
+            for i in range(Theta.shape[0]):
+                F, Yc, scale, varies = _scaled_problem(Theta[i], Y[i])
+                with warnings.catch_warnings():
+                    warnings.simplefilter("ignore")
+                    coef = Lasso(alpha=SINDY_ALPHA, fit_intercept=False).fit(F, Yc).coef_.T
+                Xi = np.zeros((Theta.shape[2], Y.shape[2]))
+                Xi[varies] = coef[varies] / scale[varies, None]
+                gaps.append((float(_raw_objective(Theta[i], Y[i], jnp.asarray(Xi))) - float(f_ref[i]))
+                            / float(f_ref[i]))
+            cells.append(f"sklearn Lasso: {np.median(gaps):.1e}/{np.max(gaps):.1e}")
+            print(f"  N_T={n_t:>2}: " + ", ".join(cells))
     finally:
         jax.config.update("jax_enable_x64", prev)
+
+
+def _scaled_problem(Theta, Y):
+    """The 'scale'-mode features and centred targets of one window, in NumPy."""
+    from koopjax.models._weighted import normalized_weights, weighted_moments
+
+    wn = normalized_weights(jnp.ones(Theta.shape[0]))
+    mu, sd, varies = weighted_moments(Theta, wn)
+    varies = np.asarray(varies.at[0].set(False))
+    scale = np.where(varies, np.asarray(sd), 1.0)
+    F = (np.asarray(Theta) - np.asarray(mu)) * (varies / scale)
+    return F, np.asarray(Y) - np.asarray(Y).mean(0), scale, varies
 
 
 def _raw_objective(Theta, Y, Xi):

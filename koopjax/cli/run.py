@@ -88,6 +88,12 @@ def run(args) -> int:
     out = pathlib.Path(config.out_dir) / f"run_{stamp}"
     from koopjax.plants.interface import INPUT_NAMES, STATE_NAMES
 
+    runtime = config.get("runtime", None)
+    if runtime is not None and runtime.get("low_latency", False):
+        from koopjax.runtime import low_latency
+
+        # before the controller is built: the runtime must be set before JAX starts
+        print(f"koopjax run: {low_latency(runtime.get('cpu', None), strict=False).note}", flush=True)
     # the controller is built (and, in run_trial, compiled) before any device is touched
     controller = build_controller(config, len(STATE_NAMES), len(INPUT_NAMES))
     print(f"koopjax run: plant={kind}, writing to {out}", flush=True)

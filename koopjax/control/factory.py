@@ -105,7 +105,9 @@ def estimator_for(config, method: str):
     if method == "online_sindy":
         from koopjax.models.sindy import sindy_estimator
 
-        return sindy_estimator(alpha=config.sindy.alpha, num_iters=int(config.sindy.num_iters))
+        iters = config.sindy.get("num_iters", None)
+        return sindy_estimator(alpha=config.sindy.alpha, solver=str(config.sindy.get("solver", "admm")),
+                               num_iters=None if iters is None else int(iters))
     raise ConfigError(f"config: unknown controller method {method!r}; choose from {', '.join(CONTROLLER_METHODS)}")
 
 

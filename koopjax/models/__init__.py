@@ -9,13 +9,13 @@ from koopjax.models.library import (LibrarySpec, library_size, sindy_feature_nam
                                     sindy_library)
 from koopjax.models.lstm import LstmParams, lstm_estimator
 from koopjax.models.persistence import PersistenceParams, persistence_estimator
-from koopjax.models.sindy import (SindyParams, fit_sindy, lasso_fista, lasso_objective,
+from koopjax.models.sindy import (SindyParams, fit_sindy, lasso_admm, lasso_fista, lasso_objective,
                                   sindy_estimator, soft_threshold)
 
 __all__ = [
     "LibrarySpec", "library_size", "sindy_feature_names", "sindy_library",
     "LstmParams", "lstm_estimator",
     "PersistenceParams", "persistence_estimator",
-    "SindyParams", "fit_sindy", "lasso_fista", "lasso_objective", "sindy_estimator",
+    "SindyParams", "fit_sindy", "lasso_admm", "lasso_fista", "lasso_objective", "sindy_estimator",
     "soft_threshold",
 ]

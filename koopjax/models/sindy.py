@@ -1,4 +1,4 @@
-"""Discrete-time SINDy with a LASSO solved by fixed-iteration FISTA (pure JAX).
+"""Discrete-time SINDy with a LASSO solved by fixed-iteration ADMM or FISTA (pure JAX).
 
 Model (paper §V-B, discrete time as in pysindy's ``DiscreteSINDy``)::
 
@@ -27,25 +27,36 @@ finger, a single pair) carry no information: they are zeroed before the solve an
 coefficient, so constant inputs and tiny windows give finite models. Coefficients are always
 returned on the *raw* library, the intercept folded into the constant's row.
 
-The LASSO is solved by FISTA with step ``1/L`` (``L`` the largest eigenvalue of the weighted
-feature Gram matrix, computed on the smaller of its two sides) and Nesterov's momentum
-schedule, for a fixed number of iterations in ``lax.scan``: jittable, vmappable over windows,
-differentiable. (Gradient-based adaptive restart was tried and measured slower per iteration
-and no closer to the optimum on gripper-shaped windows.) A hard threshold (``threshold``, applied to the solver's
-coefficients, i.e. standardised ones under ``"scale"``) sparsifies the result further.
+Two fixed-iteration LASSO solvers, both in ``lax.scan`` (jittable, vmappable over windows
+and over ``alpha``, differentiable), both returning exact zeros off the support:
+
+* ``solver="admm"`` (default, :func:`lasso_admm`): over-relaxed ADMM whose ``X`` step is the
+  exact ridge solve ``(AᵀA + ρI)⁻¹``, formed once per window (through the ``C × C`` side
+  when the window is shorter than the library), so an iteration is one ``p × p`` product;
+* ``solver="fista"`` (:func:`lasso_fista`): FISTA with step ``1/L`` and Nesterov's momentum.
+  (Gradient-based adaptive restart was tried and measured slower per iteration and no
+  closer to the optimum on gripper-shaped windows.)
+
+A hard threshold (``threshold``, applied to the solver's coefficients, i.e. standardised ones
+under ``"scale"``) sparsifies the result further.
 
 Convergence. Windows of ``N_T <= 10`` pairs and ``p = 45`` strongly collinear features
 (``z, z², sin z, cos z`` of a coordinate that moves a few millimetres) make the LASSO
 under-determined and ill-conditioned, so a fixed iteration count gives an approximate
-minimiser: at the default 300 iterations the objective is within about 1 % of the optimum
-on gripper-shaped windows (``experiments/bench_training_time.py`` prints the gap). On
-well-posed problems (more pairs than features) it agrees with scikit-learn's coordinate
-descent to 1e-6 in the coefficients and exactly on the support (``tests/models``).
-``warm_start=True`` starts from the previous window's coefficients instead of zeros. With few
-iterations that acts as a pull toward the previous model rather than a faster route to the same
-optimum: in the benchmark it lowered the online error at ``N_T = 5`` but diverged at
-``N_T = 3``, where a column that was nearly constant in one window (a huge raw coefficient)
-varies in the next. Off by default.
+minimiser. ``experiments/bench_training_time.py`` measures the relative objective gap to a
+converged solve on gripper-shaped windows (``alpha = 0.01``, ``N_T = 3 / 5 / 10``, median):
+ADMM at its default 60 iterations 4.6e-3 / 3.8e-3 / 4.5e-3, FISTA at 300 iterations
+3.1e-3 / 5.3e-3 / 7.1e-3, and scikit-learn's ``Lasso`` at its default ``tol`` (what pysindy
+returns) 3.4e-3 / 4.5e-3 / 8.0e-3 — the defaults are chosen to match that accuracy. Run
+long, both solvers agree with scikit-learn's coordinate descent to 1e-6 in the coefficients
+and exactly on the support, with pysindy's ``DiscreteSINDy`` on the raw library too
+(``tests/models``).
+
+``warm_start=True`` starts from the previous window's coefficients instead of zeros (ADMM's
+dual from ``-∇f/ρ`` there, so a minimiser is a fixed point). With few iterations that acts as
+a pull toward the previous model rather than a faster route to the same optimum: in the
+benchmark it helps at ``N_T = 10`` and hurts at ``N_T = 3``, where a column that was nearly
+constant in one window (a huge raw coefficient) varies in the next. Off by default.
 """
 
 from __future__ import annotations
@@ -153,8 +164,97 @@ def lasso_fista(Theta: Array, Y: Array, wn: Array, alpha, *, num_iters: int = 30
     return Xi
 
 
+def lasso_admm(Theta: Array, Y: Array, wn: Array, alpha, *, num_iters: int = 60,
+               rho: float = 5e-3, relaxation: float = 1.7, penalized: Array | None = None,
+               init: Array | None = None) -> Array:
+    """Solves the weighted LASSO of :func:`lasso_objective` by over-relaxed ADMM.
+
+    The splitting ``min f(X) + g(Z)`` s.t. ``X = Z`` (``f`` the weighted squares, ``g`` the
+    ``ℓ₁`` term; Boyd et al. 2011, §6.4) with the scaled dual ``Û``::
+
+        X ← (AᵀA + ρI)⁻¹ (Aᵀb + ρ(Z - Û));   X̂ = r X + (1 - r) Z
+        Z ← S_{α/ρ}(X̂ + Û);                 Û ← Û + X̂ - Z
+
+    The ``X`` step is an exact ridge solve, so ADMM is far less sensitive than FISTA to the
+    collinear, badly scaled library columns: on gripper windows it reaches scikit-learn's
+    accuracy (``Lasso`` at its default ``tol``) in about 60 iterations where FISTA needs
+    about 300 (``experiments/bench_training_time.py`` prints the study). The ridge inverse
+    ``(AᵀA + ρI)⁻¹`` is formed once per window, through the ``C × C`` side (Woodbury) when
+    ``C < p``, so an iteration is one ``p × p`` product and a few element-wise operations.
+
+    Args:
+      Theta: ``(C, p)`` features (already standardised as wanted).
+      Y: ``(C, n)`` targets; each column is an independent LASSO sharing ``Theta``.
+      wn: ``(C,)`` non-negative weights summing to 1 (all 0: the result is zeros, or
+        ``init`` shrunk by the threshold).
+      alpha: scalar regularisation ``α >= 0``.
+      num_iters: fixed number of ADMM iterations (static).
+      rho: penalty parameter relative to ``λ_max(AᵀA)`` (``A`` the weighted design); the
+        default was chosen by the convergence study in the benchmark.
+      relaxation: over-relaxation ``r`` in ``(0, 2)``; 1 is plain ADMM.
+      penalized: ``(p,)`` bool, which coefficients carry the ``ℓ₁`` penalty (default all).
+      init: ``(p, n)`` starting coefficients (default zeros). The dual starts at
+        ``-∇f(init)/ρ``, so a minimiser given as ``init`` is a fixed point.
+
+    Returns:
+      ``(p, n)`` coefficients, the ``Z`` iterate (exact zeros off the support).
+    """
+    C, p = Theta.shape
+    dtype = Theta.dtype
+    sw = jnp.sqrt(wn)[:, None]
+    A = sw * Theta
+    small = A @ A.T                                        # (C, C)
+    L = jnp.linalg.eigvalsh(small if C < p else A.T @ A)[-1]
+    r = jnp.maximum(rho * L, jnp.finfo(dtype).tiny ** 0.5)
+    eye = jnp.eye(p, dtype=dtype)
+    if C < p:   # Woodbury: (AᵀA + rI)⁻¹ = (I - Aᵀ (rI + AAᵀ)⁻¹ A) / r, a C × C solve
+        M = (eye - A.T @ jnp.linalg.solve(small + r * jnp.eye(C, dtype=dtype), A)) / r
+    else:
+        M = jnp.linalg.inv(A.T @ A + r * eye)
+    # The iterates are kept transposed, (n, p): the x-step is then one row-major (n, p) @ (p, p)
+    # product, measured twice as fast on a CPU as the (p, p) @ (p, n) or factored forms.
+    q0 = (sw * Y).T @ A                                    # (Aᵀb)ᵀ, (n, p)
+    pen = jnp.ones((p,), dtype) if penalized is None else penalized.astype(dtype)
+    tau = (alpha / r) * pen[None, :]
+    if init is None:
+        Z0 = jnp.zeros_like(q0)
+        U0 = jnp.zeros_like(q0)
+    else:
+        Z0 = init.T.astype(dtype)
+        U0 = (q0 - (Z0 @ A.T) @ A) / r                     # -∇f(Z0)/ρ
+
+    def _step(carry, _):
+        Z, Uh = carry
+        Xk = (q0 + r * (Z - Uh)) @ M                      # M is symmetric
+        Xh = relaxation * Xk + (1.0 - relaxation) * Z
+        Z_new = soft_threshold(Xh + Uh, tau)
+        return (Z_new, Uh + Xh - Z_new), None
+
+    (Z, _), _ = jax.lax.scan(_step, (Z0, U0), None, length=num_iters)
+    return Z.T
+
+
+DEFAULT_ITERS = {"admm": 60, "fista": 300}
+
+
+def _lasso_solver(where: str, standardize: str, solver: str, num_iters):
+    """Validates the static options; returns ``lasso(Theta, Y, wn, alpha, init=)``."""
+    if standardize not in STANDARDIZE_MODES:
+        raise ConfigError(f"{where}: standardize must be one of {STANDARDIZE_MODES}; "
+                          f"got {standardize!r}")
+    if solver not in DEFAULT_ITERS:
+        raise ConfigError(f"{where}: solver must be one of {tuple(DEFAULT_ITERS)}; "
+                          f"got {solver!r}")
+    iters = DEFAULT_ITERS[solver] if num_iters is None else int(num_iters)
+    if iters < 1:
+        raise ConfigError(f"{where}: num_iters must be >= 1; got {num_iters!r}")
+    fn = lasso_admm if solver == "admm" else lasso_fista
+    return lambda Theta, Y, wn, alpha, init=None: fn(Theta, Y, wn, alpha, num_iters=iters,
+                                                     init=init)
+
+
 def fit_sindy(Theta: Array, Y: Array, weights: Array, *, alpha=1e-3, threshold=0.0,
-              standardize: str = "scale", num_iters: int = 300,
+              standardize: str = "scale", solver: str = "admm", num_iters: int | None = None,
               init: Array | None = None) -> Array:
     """Fits ``Y ≈ Θ Ξ`` by weighted LASSO on library features (see module docstring).
 
@@ -168,22 +268,25 @@ def fit_sindy(Theta: Array, Y: Array, weights: Array, *, alpha=1e-3, threshold=0
       threshold: hard threshold on the solver's coefficients after the LASSO (0: none);
         may be traced too.
       standardize: ``"none"``, ``"center"`` or ``"scale"`` (static).
-      num_iters: FISTA iterations (static).
-      init: ``(p, n)`` raw-feature coefficients to start FISTA from (e.g. the previous
+      solver: ``"admm"`` (:func:`lasso_admm`, default) or ``"fista"`` (:func:`lasso_fista`).
+      num_iters: solver iterations (static); ``None`` gives the solver's default
+        (``DEFAULT_ITERS``: 60 for ADMM, 300 for FISTA, about equally accurate).
+      init: ``(p, n)`` raw-feature coefficients to start the solver from (e.g. the previous
         window's fit); mapped into the solver's coordinates. Default zeros.
 
     Returns:
       ``(p, n)`` coefficients on the raw features (intercept folded into row 0). Finite for
       any finite input, including constant columns and windows with a single pair.
+
+    Raises:
+      ConfigError: on an unknown ``standardize`` or ``solver``.
     """
-    if standardize not in STANDARDIZE_MODES:
-        raise ConfigError(f"fit_sindy: standardize must be one of {STANDARDIZE_MODES}; "
-                          f"got {standardize!r}")
+    lasso = _lasso_solver("fit_sindy", standardize, solver, num_iters)
     dtype = Theta.dtype
     wn = normalized_weights(weights.astype(dtype))
     p = Theta.shape[1]
     if standardize == "none":
-        Xi = lasso_fista(Theta, Y, wn, alpha, num_iters=num_iters, init=init)
+        Xi = lasso(Theta, Y, wn, alpha, init=init)
         return jnp.where(jnp.abs(Xi) < threshold, 0.0, Xi)
 
     mu, sd, varies = weighted_moments(Theta, wn)
@@ -193,8 +296,7 @@ def fit_sindy(Theta: Array, Y: Array, weights: Array, *, alpha=1e-3, threshold=0
     keep = varies.astype(dtype)
     Theta_s = (Theta - mu[None, :]) * (keep / scale)[None, :]
     init_s = None if init is None else init * (scale * keep)[:, None]
-    Xi_s = lasso_fista(Theta_s, Y - y_mean[None, :], wn, alpha, num_iters=num_iters,
-                       init=init_s)
+    Xi_s = lasso(Theta_s, Y - y_mean[None, :], wn, alpha, init=init_s)
     Xi_s = jnp.where(jnp.abs(Xi_s) < threshold, 0.0, Xi_s) * keep[:, None]
     Xi = Xi_s / scale[:, None]
     intercept = y_mean - mu @ Xi
@@ -202,8 +304,8 @@ def fit_sindy(Theta: Array, Y: Array, weights: Array, *, alpha=1e-3, threshold=0
 
 
 def sindy_estimator(*, alpha=1e-3, threshold=0.0, standardize: str = "scale",
-                    target: str = "state", num_iters: int = 300, warm_start: bool = False,
-                    spec: LibrarySpec = LibrarySpec()) -> Estimator:
+                    target: str = "state", solver: str = "admm", num_iters: int | None = None,
+                    warm_start: bool = False, spec: LibrarySpec = LibrarySpec()) -> Estimator:
     """Discrete-time SINDy as an :class:`~koopjax.estimators.base.Estimator`.
 
     Args:
@@ -212,9 +314,10 @@ def sindy_estimator(*, alpha=1e-3, threshold=0.0, standardize: str = "scale",
       standardize: ``"none"``, ``"center"`` or ``"scale"`` feature standardisation.
       target: ``"state"`` fits ``x_{t+1}`` (paper, pysindy's ``DiscreteSINDy``);
         ``"increment"`` fits ``x_{t+1} - x_t``, which shrinks toward persistence.
-      num_iters: fixed FISTA iterations.
-      warm_start: start FISTA from the previous window's coefficients (beyond the paper;
-        consecutive online windows share all but one pair, so fewer iterations suffice).
+      solver: ``"admm"`` (default) or ``"fista"``, see :func:`fit_sindy`.
+      num_iters: fixed solver iterations (``None``: the solver's default).
+      warm_start: start the solver from the previous window's coefficients (beyond the
+        paper; consecutive online windows share all but one pair).
       spec: library options (pairwise products, frequencies).
 
     Returns:
@@ -223,11 +326,9 @@ def sindy_estimator(*, alpha=1e-3, threshold=0.0, standardize: str = "scale",
       Pure; jit it.
 
     Raises:
-      ConfigError: on an unknown ``standardize`` or ``target``.
+      ConfigError: on an unknown ``standardize``, ``target`` or ``solver``.
     """
-    if standardize not in STANDARDIZE_MODES:
-        raise ConfigError(f"sindy_estimator: standardize must be one of {STANDARDIZE_MODES}; "
-                          f"got {standardize!r}")
+    _lasso_solver("sindy_estimator", standardize, solver, num_iters)
     if target not in TARGETS:
         raise ConfigError(f"sindy_estimator: target must be one of {TARGETS}; got {target!r}")
 
@@ -241,7 +342,8 @@ def sindy_estimator(*, alpha=1e-3, threshold=0.0, standardize: str = "scale",
         Y = window.X_next - window.X if target == "increment" else window.X_next
         init_coef = params.coefficients if warm_start else None
         Xi = fit_sindy(Theta, Y, window.weights, alpha=alpha, threshold=threshold,
-                       standardize=standardize, num_iters=num_iters, init=init_coef)
+                       standardize=standardize, solver=solver, num_iters=num_iters,
+                       init=init_coef)
         return SindyParams(Xi, window.count().astype(jnp.int32))
 
     def predict(params: SindyParams, x: Array, u: Array) -> Array:

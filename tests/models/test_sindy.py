@@ -1,8 +1,8 @@
 """Discrete-time SINDy: agreement with pysindy / scikit-learn's Lasso, masks, jit/vmap, bad input.
 
-Agreement tolerance (float64, converged FISTA): coefficients within ``COEF_ATOL`` of the
-reference's, and identical support (FISTA's proximal iterate and coordinate descent both give
-exact zeros).
+Agreement tolerance (float64, converged solvers): coefficients within ``COEF_ATOL`` of the
+reference's, and identical support (ADMM's ``Z`` iterate, FISTA's proximal iterate and
+coordinate descent all give exact zeros). Both LASSO solvers are held to the same references.
 """
 
 from __future__ import annotations
@@ -24,6 +24,9 @@ from koopjax.models.library import LibrarySpec, sindy_library
 from koopjax.models.sindy import (fit_sindy, lasso_objective, sindy_estimator)
 
 COEF_ATOL = 1e-6
+# iterations that converge each solver to COEF_ATOL on the raw (ill-conditioned) library
+RAW_ITERS = {"admm": 20_000, "fista": 100_000}
+SOLVERS = pytest.mark.parametrize("solver", ["admm", "fista"])
 
 
 def _nonlinear_data(M=200, n=3, m=2, seed=0):
@@ -57,8 +60,9 @@ def _assert_agree(ours, ref):
     np.testing.assert_array_equal(ours != 0, ref != 0)
 
 
+@SOLVERS
 @pytest.mark.parametrize("case", ["gaussian", "gripper_finger"])
-def test_agrees_with_pysindy_discrete_lasso(x64, case):
+def test_agrees_with_pysindy_discrete_lasso(x64, case, solver):
     if case == "gaussian":
         X, U, Xn = _nonlinear_data()
         alpha = 1e-2
@@ -67,14 +71,16 @@ def test_agrees_with_pysindy_discrete_lasso(x64, case):
         X, U, Xn = Xa[:-1, :3] / 100, Ua[:, :1], Xa[1:, :3] / 100
         alpha = 1e-3
     ref = _pysindy_lasso(X, U, Xn, alpha)
-    # raw (unstandardised) features are ill-conditioned: FISTA's O(1/k²) needs many iterations
-    params, _ = _fit(X, U, Xn, alpha=alpha, standardize="none", num_iters=100_000)
+    # raw (unstandardised) features are ill-conditioned: both solvers need many iterations
+    params, _ = _fit(X, U, Xn, alpha=alpha, standardize="none", solver=solver,
+                     num_iters=RAW_ITERS[solver])
     assert 0 < np.count_nonzero(ref) < ref.size  # a sparse, non-trivial support
     _assert_agree(np.asarray(params.coefficients), ref)
 
 
+@SOLVERS
 @pytest.mark.parametrize("mode", ["center", "scale"])
-def test_centred_modes_agree_with_sklearn_intercept(x64, mode):
+def test_centred_modes_agree_with_sklearn_intercept(x64, mode, solver):
     X, U, Xn = _nonlinear_data(seed=1)
     Theta = np.asarray(sindy_library(X, U))[:, 1:]
     if mode == "scale":
@@ -87,18 +93,20 @@ def test_centred_modes_agree_with_sklearn_intercept(x64, mode):
     # sklearn's intercept is in F's coordinates: standardised F has mean 0
     shift = Theta.mean(0) @ coef if mode == "scale" else 0.0
     ref = np.vstack([lasso.intercept_ - shift, coef])
-    params, _ = _fit(X, U, Xn, alpha=2e-2, standardize=mode, num_iters=3000)
+    params, _ = _fit(X, U, Xn, alpha=2e-2, standardize=mode, solver=solver, num_iters=3000)
     ours = np.asarray(params.coefficients)
     np.testing.assert_allclose(ours, ref, atol=COEF_ATOL, rtol=0)
     np.testing.assert_array_equal(ours[1:] != 0, ref[1:] != 0)
 
 
-def test_weights_equal_sklearn_sample_weight_and_masking_equals_slice(x64):
+@SOLVERS
+def test_weights_equal_sklearn_sample_weight_and_masking_equals_slice(x64, solver):
     X, U, Xn = _nonlinear_data(M=120, seed=2)
     rng = np.random.default_rng(0)
     w = rng.uniform(0.2, 2.0, size=120)
     w[::7] = 0.0
-    params, _ = _fit(X, U, Xn, weights=w, alpha=1e-2, standardize="none", num_iters=5000)
+    params, _ = _fit(X, U, Xn, weights=w, alpha=1e-2, standardize="none", solver=solver,
+                     num_iters=5000)
     Theta = np.asarray(sindy_library(X, U))
     ref = Lasso(alpha=1e-2, fit_intercept=False, tol=1e-13, max_iter=500_000).fit(
         Theta, Xn, sample_weight=w).coef_.T
@@ -106,20 +114,22 @@ def test_weights_equal_sklearn_sample_weight_and_masking_equals_slice(x64):
     # weight 0 with garbage (NaN) data == the explicit slice without those rows
     Xbad = X.copy()
     Xbad[::7] = np.nan
-    masked, _ = _fit(Xbad, U, Xn, weights=w, alpha=1e-2, standardize="scale", num_iters=500)
+    masked, _ = _fit(Xbad, U, Xn, weights=w, alpha=1e-2, standardize="scale", solver=solver,
+                     num_iters=500)
     keep = w > 0
     sliced, _ = _fit(X[keep], U[keep], Xn[keep], weights=w[keep], alpha=1e-2,
-                     standardize="scale", num_iters=500)
+                     standardize="scale", solver=solver, num_iters=500)
     np.testing.assert_allclose(masked.coefficients, sliced.coefficients, atol=1e-10)
 
 
-def test_small_window_objective_close_to_converged_lasso(x64):
-    """With N_T = 10 < p = 45 the default iteration count nearly reaches the optimum."""
+@SOLVERS
+def test_small_window_objective_close_to_converged_lasso(x64, solver):
+    """With N_T = 10 < p = 45 each solver's default iteration count nearly reaches the optimum."""
     Xa, Ua = gripper_like(40, seed=5)
     X, U, Xn = Xa[20:30], Ua[20:30], Xa[21:31]
     Theta = np.asarray(sindy_library(X, U))
     Xi = np.asarray(fit_sindy(jnp.asarray(Theta), jnp.asarray(Xn), jnp.ones(10), alpha=0.1,
-                              standardize="scale"))
+                              standardize="scale", solver=solver))
     sc = StandardScaler().fit(Theta[:, 1:])
     keep = sc.scale_ > 1e-9
     F = sc.transform(Theta[:, 1:])[:, keep]
@@ -155,25 +165,35 @@ def test_increment_target_and_prediction(x64):
                                X + Theta @ np.asarray(inc.coefficients), atol=1e-12)
 
 
-def test_jit_equals_nojit_and_vmap_equals_loop():
+@SOLVERS
+def test_jit_equals_nojit_and_vmap_equals_loop(solver):
     Xa, Ua = gripper_like(30, seed=6)
     Xa, Ua = Xa.astype(np.float32), Ua.astype(np.float32)
-    est = sindy_estimator(alpha=1e-2, num_iters=60)
+    est = sindy_estimator(alpha=1e-2, solver=solver, num_iters=60)
     starts = np.arange(0, 20, 4)
     windows = [make_window(Xa[s:s + 10], Ua[s:s + 10], Xa[s + 1:s + 11]) for s in starts]
     p0 = est.init(windows[0])
     fit = jax.jit(est.fit)
     jitted = [fit(p0, w) for w in windows]
+    # float32 rounding: batched and single LAPACK solves (ADMM's ridge step) round differently,
+    # and on these collinear windows the raw-feature coefficients (up to ~1e2, the intercept
+    # a difference of large terms) move by ~1e-4 of their size while the predictions, checked
+    # below to 1e-3 mm, do not: the coefficient tolerance is relative to the largest one
+    def close(a, b):
+        tol = 1e-3 * float(np.abs(np.asarray(b)).max())
+        np.testing.assert_allclose(a, b, rtol=0, atol=tol)
+
     eager = est.fit(p0, windows[1])  # op-by-op dispatch; one window keeps the test fast
-    np.testing.assert_allclose(eager.coefficients, jitted[1].coefficients, rtol=2e-4,
-                               atol=2e-4)
+    close(eager.coefficients, jitted[1].coefficients)
     stacked = jax.tree.map(lambda *a: jnp.stack(a), *windows)
     batched = jax.jit(jax.vmap(est.fit, (None, 0)))(p0, stacked)
     for k, b in enumerate(jitted):
-        np.testing.assert_allclose(batched.coefficients[k], b.coefficients, rtol=2e-4,
-                                   atol=2e-4)
+        close(batched.coefficients[k], b.coefficients)
         x_next = est.predict(b, Xa[starts[k] + 10], Ua[starts[k] + 10])
         assert x_next.dtype == jnp.float32 and x_next.shape == (9,)
+        x_batched = est.predict(jax.tree.map(lambda a, k=k: a[k], batched), Xa[starts[k] + 10],
+                                Ua[starts[k] + 10])
+        np.testing.assert_allclose(x_batched, x_next, atol=1e-3)  # mm
 
 
 def test_one_trace_per_shape():
@@ -231,6 +251,10 @@ def test_bad_options_raise():
         sindy_estimator(standardize="zscore")
     with pytest.raises(ConfigError, match="target"):
         sindy_estimator(target="derivative")
+    with pytest.raises(ConfigError, match="solver"):
+        sindy_estimator(solver="lars")
+    with pytest.raises(ConfigError, match="num_iters"):
+        sindy_estimator(num_iters=0)
 
 
 def test_regularisation_is_traceable_for_sweeps(x64):
@@ -247,13 +271,33 @@ def test_regularisation_is_traceable_for_sweeps(x64):
     assert nnz[0] > nnz[1] > nnz[2]  # more regularisation, sparser model
 
 
-def test_warm_start_from_the_optimum_stays_there(x64):
-    """Started at the converged solution, FISTA stays put (the init map is consistent)."""
+@SOLVERS
+def test_warm_start_from_the_optimum_stays_there(x64, solver):
+    """Started at the converged solution, the solver stays put (the init map is consistent;
+    for ADMM the dual starts at -∇f(init)/ρ, which makes the optimum a fixed point)."""
     X, U, Xn = _nonlinear_data(M=80, seed=10)
-    converged, _ = _fit(X, U, Xn, alpha=1e-2, num_iters=3000)
-    est = sindy_estimator(alpha=1e-2, num_iters=5, warm_start=True)
+    converged, _ = _fit(X, U, Xn, alpha=1e-2, solver=solver, num_iters=3000)
+    est = sindy_estimator(alpha=1e-2, solver=solver, num_iters=5, warm_start=True)
     w = make_window(X, U, Xn)
     again = jax.jit(est.fit)(converged, w)
     np.testing.assert_allclose(again.coefficients, converged.coefficients, atol=1e-9)
-    cold = jax.jit(sindy_estimator(alpha=1e-2, num_iters=5).fit)(converged, w)
+    cold = jax.jit(sindy_estimator(alpha=1e-2, solver=solver, num_iters=5).fit)(converged, w)
     assert np.abs(np.asarray(cold.coefficients - converged.coefficients)).max() > 1e-3
+
+
+def test_admm_and_fista_reach_the_same_minimiser(x64):
+    """Two independent solvers, each run long, agree on a small under-determined window."""
+    from koopjax.models.sindy import lasso_admm, lasso_fista
+    Xa, Ua = gripper_like(40, seed=11)
+    Theta = np.asarray(sindy_library(Xa[10:18], Ua[10:18]))[:, 1:]
+    Theta = Theta[:, Theta.std(0) > 1e-9]
+    F = jnp.asarray((Theta - Theta.mean(0)) / Theta.std(0))
+    Y = jnp.asarray(Xa[11:19] - Xa[11:19].mean(0))
+    wn = jnp.full(8, 1 / 8)
+    za = lasso_admm(F, Y, wn, 0.05, num_iters=20_000)
+    zf = lasso_fista(F, Y, wn, 0.05, num_iters=200_000)
+    fa, ff = (float(lasso_objective(F, Y, wn, z, 0.05)) for z in (za, zf))
+    assert abs(fa - ff) <= 1e-6 * ff
+    # the default 60 ADMM iterations are within a few per cent of that optimum
+    f60 = float(lasso_objective(F, Y, wn, lasso_admm(F, Y, wn, 0.05), 0.05))
+    assert ff <= f60 <= ff * 1.05
