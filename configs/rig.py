@@ -25,8 +25,8 @@ def get_config():
     c.sample_time = 0.5           # seconds (2 Hz)
 
     # JAX runtime of the control process (koopjax.runtime.low_latency): pinned to one core,
-    # synchronous dispatch; cuts a jitted step's latency ~4x on a 2-core PC. cpu None: the
-    # lowest core this process may use.
+    # synchronous dispatch; halved the controller step's latency on a 2-core PC
+    # (experiments/bench_mpc.py). cpu None: the lowest core this process may use.
     c.runtime = ml_collections.ConfigDict()
     c.runtime.low_latency = True
     c.runtime.cpu = ml_collections.FieldReference(None, field_type=int)

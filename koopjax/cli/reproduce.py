@@ -273,7 +273,7 @@ def run(args) -> int:
         md += ["## Table II: training time per step", "",
                "Ours: median wall time of one jitted refit call on one window (dispatch included) / per-step time "
                "of the whole jitted online loop (refit + predict, one `lax.scan`). ACD-EDMD: the 29-term "
-               "dictionary, exact pseudo-inverse; SINDy: 300 FISTA iterations; LSTM: 100 Adam steps. "
+               "dictionary, exact pseudo-inverse; SINDy: 60 ADMM iterations; LSTM: 100 Adam steps. "
                "The paper's times are MATLAB on their machine. Measured while other jobs shared the CPU.", "",
                timing.timing_markdown(timing_rows, paper.get("table_II_training_time_per_step_s") if paper else None), ""]
     if sel is not None:
