@@ -26,10 +26,18 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--config", required=True, help="configs/table1.py, errorbars.py, design_sweep.py or a path")
     parser.add_argument("--out", required=True, help="output directory (created)")
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
+    parser.add_argument("--one-core", action="store_true",
+                        help="run on one core with synchronous dispatch (koopjax.runtime.low_latency); works around an XLA CPU thread-pool deadlock that hangs the EDMDc design-sweep group with jax 0.10.2 on a 2-core machine")
 
 
 def run(args) -> int:
     """Not jittable: reads datasets, runs sweeps, writes files."""
+    if getattr(args, "one_core", False):
+        import sys
+
+        from koopjax.runtime import low_latency
+
+        print(f"koopjax: {low_latency(strict=False).note}", file=sys.stderr, flush=True)
     from koopjax.config import load_config
     from koopjax.evaluation.runner import evaluate, prepare
 
