@@ -119,7 +119,8 @@ def lasso_fista(Theta: Array, Y: Array, wn: Array, alpha, *, num_iters: int = 30
     Args:
       Theta: ``(C, p)`` features (already standardised as wanted).
       Y: ``(C, n)`` targets; each column is an independent LASSO sharing ``Theta``.
-      wn: ``(C,)`` non-negative weights summing to 1 (or all 0: the result is ``init``).
+      wn: ``(C,)`` non-negative weights summing to 1 (all 0: zeros, or ``init`` when
+        ``alpha = 0``).
       alpha: scalar regularisation ``α >= 0``.
       num_iters: fixed number of FISTA iterations (static).
       penalized: ``(p,)`` bool, which coefficients carry the ``ℓ₁`` penalty (default all).
@@ -186,7 +187,7 @@ def lasso_admm(Theta: Array, Y: Array, wn: Array, alpha, *, num_iters: int = 60,
       Theta: ``(C, p)`` features (already standardised as wanted).
       Y: ``(C, n)`` targets; each column is an independent LASSO sharing ``Theta``.
       wn: ``(C,)`` non-negative weights summing to 1 (all 0: the result is zeros, or
-        ``init`` shrunk by the threshold).
+        ``init`` when ``alpha = 0``).
       alpha: scalar regularisation ``α >= 0``.
       num_iters: fixed number of ADMM iterations (static).
       rho: penalty parameter relative to ``λ_max(AᵀA)`` (``A`` the weighted design); the
@@ -203,14 +204,14 @@ def lasso_admm(Theta: Array, Y: Array, wn: Array, alpha, *, num_iters: int = 60,
     dtype = Theta.dtype
     sw = jnp.sqrt(wn)[:, None]
     A = sw * Theta
-    small = A @ A.T                                        # (C, C)
-    L = jnp.linalg.eigvalsh(small if C < p else A.T @ A)[-1]
-    r = jnp.maximum(rho * L, jnp.finfo(dtype).tiny ** 0.5)
+    # the Gram matrix on its smaller side: λ_max(AAᵀ) = λ_max(AᵀA)
+    small = A @ A.T if C < p else A.T @ A
+    r = jnp.maximum(rho * jnp.linalg.eigvalsh(small)[-1], jnp.finfo(dtype).tiny ** 0.5)
     eye = jnp.eye(p, dtype=dtype)
     if C < p:   # Woodbury: (AᵀA + rI)⁻¹ = (I - Aᵀ (rI + AAᵀ)⁻¹ A) / r, a C × C solve
         M = (eye - A.T @ jnp.linalg.solve(small + r * jnp.eye(C, dtype=dtype), A)) / r
     else:
-        M = jnp.linalg.inv(A.T @ A + r * eye)
+        M = jnp.linalg.inv(small + r * eye)
     # The iterates are kept transposed, (n, p): the x-step is then one row-major (n, p) @ (p, p)
     # product, measured twice as fast on a CPU as the (p, p) @ (p, n) or factored forms.
     q0 = (sw * Y).T @ A                                    # (Aᵀb)ᵀ, (n, p)
