@@ -12,7 +12,8 @@
 //   * AVR hardware watchdog (500 ms): a hung sketch resets the board, which boots vented.
 //
 // Needs the Programmable-Air Arduino library (programmable_air.h) for pin setup, valves and
-// the pressure sensor. Pump PWM is written with analogWrite for 8-bit resolution (the
+// the pressure sensor; firmware/board/ has a board-support stand-in with the same calls and
+// pin map, used by the Debian-only AVR build (firmware/Makefile). Pump PWM is written with analogWrite for 8-bit resolution (the
 // library's switchOnPump takes whole percent, too coarse for a 20-35 % window).
 
 #include <EEPROM.h>
@@ -27,10 +28,13 @@
 #define EEPROM_MAGIC_ADDR 1
 #define EEPROM_MAGIC 0x4B  // 'K': the id byte has been written by SETID
 
-// Inflation pump pin. Programmable-Air routes pump 2 (pressure side) to D11 on the boards we
-// know; check programmable_air.h of your library version and change it here if needed.
-#define PRESSURE_PUMP_PIN 11
-#define VACUUM_PUMP_PIN 10
+// Pumps and sensor in the Programmable-Air library's numbering (programmable_air.h): pump 2 is
+// the pressure pump (D11), pump 1 the vacuum pump (D10); sensors are numbered from 1 and
+// sensor 1 (A3) is the board's own.
+#define PRESSURE_PUMP_PIN (pump[1])
+#define VACUUM_PUMP_PIN (pump[0])
+#define PRESSURE_SENSOR 1
+#define PRESSURE_SAMPLES 4
 
 // Pressure sensor calibration: gauge kPa = (raw - ATM_RAW) * KPA_PER_COUNT. Measure ATM_RAW
 // with the valves vented (firmware/README.md, "Calibration").
@@ -89,7 +93,7 @@ static void safe_state() {
 }
 
 static float pressure_kpa() {
-  return (readPressure(0, 4) - ATM_RAW) * KPA_PER_COUNT;
+  return (readPressure(PRESSURE_SENSOR, PRESSURE_SAMPLES) - ATM_RAW) * KPA_PER_COUNT;
 }
 
 static bool parse_uint(const char *s, long *out) {
