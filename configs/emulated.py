@@ -17,6 +17,11 @@ def get_config():
     c.hardware.boot_timeout = 0.5
     c.controller.duty = (0.32, 0.32)
     c.out_dir = "runs/emulated"
+    # firmware back end: "python" (koopjax.hardware.emulators.firmware) or "avr" (the ATmega328P
+    # build of firmware/koopjax_pa run in simavr: the binary that is flashed; needs the Debian
+    # packages of firmware/ci_setup.sh). firmware_dir: the checkout's firmware/ folder.
+    c.emulator.firmware = "python"
+    c.emulator.firmware_dir = "firmware"
     # the emulators' threads (firmware, NatNet, physics) share the process: leave all cores
     c.runtime.low_latency = False
     return c

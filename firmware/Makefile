@@ -43,6 +43,7 @@ CORE_CXX := $(wildcard $(CORE)/*.cpp)
 CORE_S := $(wildcard $(CORE)/*.S)
 CORE_OBJ := $(patsubst $(CORE)/%,$(OUT)/core/%.o,$(CORE_C) $(CORE_CXX) $(CORE_S))
 
+SKETCH ?= $(HERE)/koopjax_pa/koopjax_pa.ino
 ELF := $(OUT)/koopjax_pa.elf
 
 .PHONY: all sim size clean
@@ -61,7 +62,7 @@ $(OUT)/core.a: $(CORE_OBJ)
 	rm -f $@
 	$(AR) rcs $@ $^
 
-$(OUT)/sketch.o: $(HERE)/koopjax_pa/koopjax_pa.ino $(HERE)/board/programmable_air.h
+$(OUT)/sketch.o: $(SKETCH) $(HERE)/board/programmable_air.h
 	@mkdir -p $(@D)
 	$(CXX) -c $(CXXFLAGS) $(OWN_FLAGS) -include Arduino.h -x c++ $< -o $@
 $(OUT)/board.o: $(HERE)/board/programmable_air.cpp $(HERE)/board/programmable_air.h

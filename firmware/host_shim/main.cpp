@@ -13,7 +13,13 @@ void shim_report() {
   fflush(stderr);
 }
 
-int readPressure(int, int) {
+// Sensor 1 (the board's own) reads KJPA_RAW; sensors 2 and 3 are unconnected (0 counts).
+int shim_read_pressure(int num, int) {
+  if (num < 1 || num > 3) {
+    fprintf(stderr, "SHIM FAULT readPressure(%d): no such sensor, the library numbers sensors 1..3\n", num);
+    abort();
+  }
+  if (num != 1) return 0;
   const char *raw = getenv("KJPA_RAW");
   return raw ? atoi(raw) : 508;
 }

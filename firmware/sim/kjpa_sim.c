@@ -9,9 +9,9 @@
 //
 // The board:
 //   * ATmega328P at 16 MHz, VCC = AVCC = AREF = 5 V (the sketch reads against AREF);
-//   * USART0 bridged to a pty (its path is the first line on stdout). Opening the pty resets the
-//     MCU, standing in for the DTR reset of a Nano's USB-serial chip; while no one has the pty
-//     open, what the MCU sends is dropped;
+//   * USART0 bridged to a pty (its path is the first line on stdout). Every open of the pty
+//     resets the MCU, standing in for the DTR reset of a Nano's USB-serial chip; while no one
+//     has the pty open, what the MCU sends is dropped;
 //   * simulated time is paced to wall time (simavr alone free-runs several times too fast,
 //     which would make millis() and both watchdogs wrong); when the host cannot keep up, the
 //     simulation runs flat out until it has caught up, and `stats` reports the largest lag;
@@ -53,6 +53,7 @@
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
+#include <sys/inotify.h>
 #include <termios.h>
 #include <time.h>
 #include <unistd.h>
@@ -78,7 +79,7 @@ enum {
 
 static avr_t *avr;
 static elf_firmware_t fw;
-static int master = -1;
+static int master = -1, opens = -1;  // opens: inotify on the slave's path
 static bool slave_open = false, reset_on_open = true;
 static const char *pending_cause = "power";
 static void (*core_reset)(struct avr_t *);
@@ -277,25 +278,32 @@ static bool read_stdin(void) {
 
 // Looks at stdin and the pty, waiting up to `wait_ns`. False when it is time to stop.
 static bool host_io(int64_t wait_ns) {
-  struct pollfd fds[2] = {{.fd = 0, .events = POLLIN}, {.fd = master, .events = POLLIN}};
+  struct pollfd fds[3] = {{.fd = 0, .events = POLLIN}, {.fd = opens, .events = POLLIN},
+                          {.fd = master, .events = POLLIN}};
   // A pty master with no slave open reports POLLHUP at once: only wait on it while open.
   struct timespec ts = {wait_ns / 1000000000LL, wait_ns % 1000000000LL};
-  int nfds = slave_open ? 2 : 1;
+  int nfds = slave_open ? 3 : 2;
   if (ppoll(fds, nfds, &ts, NULL) < 0 && errno != EINTR) return false;
   if (fds[0].revents & (POLLIN | POLLHUP)) {
     if (!read_stdin()) return false;
   }
+  // Every open of the port is queued by inotify, so a close and a quick re-open (which a
+  // poll for POLLHUP can miss) still resets the MCU, as the DTR pulse would.
+  bool opened = false;
+  char ev[sizeof(struct inotify_event) + 64];
+  ssize_t n_ev;
+  while ((n_ev = read(opens, ev, sizeof(ev))) > 0)
+    for (char *e = ev; e < ev + n_ev; e += sizeof(struct inotify_event) + ((struct inotify_event *)e)->len)
+      opened |= (((struct inotify_event *)e)->mask & IN_OPEN) != 0;
   struct pollfd m = {.fd = master, .events = POLLIN};
   poll(&m, 1, 0);
   bool open_now = !(m.revents & POLLHUP);
-  if (open_now && !slave_open) {
-    rx_len = 0;
-    slave_open = true;
-    if (reset_on_open) reset_mcu("open");
-  } else if (!open_now && slave_open) {
-    slave_open = false;
+  if (opened) {
     rx_len = tx_len = 0;
+    if (reset_on_open) reset_mcu("open");
   }
+  if (!open_now) rx_len = tx_len = 0;
+  slave_open = open_now;
   if (slave_open && (m.revents & POLLIN) && rx_len < sizeof(rxbuf)) {
     ssize_t n = read(master, rxbuf + rx_len, sizeof(rxbuf) - rx_len);
     if (n > 0) rx_len += (size_t)n;
@@ -352,7 +360,13 @@ int main(int argc, char **argv) {
   tcgetattr(slave, &tio);
   cfmakeraw(&tio);
   tcsetattr(slave, TCSANOW, &tio);
-  printf("PTY %s\n", ttyname(slave));
+  const char *path = ttyname(slave);
+  opens = inotify_init1(IN_NONBLOCK);
+  if (opens < 0 || inotify_add_watch(opens, path, IN_OPEN) < 0) {
+    perror("kjpa_sim: inotify on the pty");
+    return 1;
+  }
+  printf("PTY %s\n", path);
   close(slave);  // from now on POLLHUP on the master says whether someone has the port open
   fcntl(master, F_SETFL, fcntl(master, F_GETFL) | O_NONBLOCK);
   fcntl(0, F_SETFL, fcntl(0, F_GETFL) | O_NONBLOCK);

@@ -61,7 +61,9 @@ def _open_plant(kind: str, config):
         sim = GripperSim(occlusion_rate=config.emulator.occlusion_rate)
         rig = EmulatedRig(SimPhysics(sim, object_id=config.object_id, plate=config.plate, seed=config.seed),
                           time_scale=config.emulator.time_scale, transport=config.emulator.transport,
-                          natnet_rate=config.emulator.natnet_rate, seed=config.seed)
+                          natnet_rate=config.emulator.natnet_rate, seed=config.seed,
+                          firmware=config.emulator.get("firmware", "python"),
+                          firmware_dir=config.emulator.get("firmware_dir", None))
         hw = config.hardware
         try:
             plant = rig.make_plant(duty_min=hw.duty_min, duty_max=hw.duty_max, reply_timeout=hw.reply_timeout,

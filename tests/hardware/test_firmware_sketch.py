@@ -1,76 +1,44 @@
-"""The Arduino sketch itself, compiled natively against a tiny Arduino shim, behind a pty.
+"""The Arduino sketch itself behind a pty, driven by the real host driver, on both back ends:
 
-The host driver talks to the real firmware code; the shim reports pump PWM and valve state
-on stderr, which is how these tests check "pumps off and vented" on the board side.
+* ``host``: compiled natively against a tiny Arduino shim (``firmware/host_shim``), which
+  reports pump PWM and valve state on stderr;
+* ``avr``: the ATmega328P build (``firmware/Makefile``) in simavr (``firmware/sim``), whose
+  harness reports the simulated MCU's pump PWM and valve pins.
+
+Every fault test checks "pumps off and vented" on the board side (shim report or pins).
 """
 
 import os
-import pathlib
-import shutil
 import subprocess
-import threading
 import time
-import tty
 
 import pytest
 
+from firmware_boards import BACKENDS, SKETCH, avr_build, build_host, host_binary, make_board  # noqa: F401
 from koopjax.errors import HardwareError
 from koopjax.hardware import protocol as P
 from koopjax.hardware.programmable_air import ProgrammableAirBoard
 
-ROOT = pathlib.Path(__file__).resolve().parents[2]
-pytestmark = pytest.mark.skipif(shutil.which("g++") is None, reason="needs g++ to build the sketch natively")
+ATM_RAW, KPA_PER_COUNT = 508, 0.122  # the sketch's calibration (koopjax_pa.ino)
 
 
-@pytest.fixture(scope="module")
-def firmware_binary(tmp_path_factory):
-    out = tmp_path_factory.mktemp("fw") / "kjpa_host"
-    subprocess.run(["g++", "-O1", "-Wall", "-Werror", "-I", str(ROOT / "firmware/host_shim"), "-include", "Arduino.h",
-                    "-x", "c++", str(ROOT / "firmware/koopjax_pa/koopjax_pa.ino"), "-x", "none",
-                    str(ROOT / "firmware/host_shim/main.cpp"), "-o", str(out)], check=True, capture_output=True)
-    return out
-
-
-class Board:
-    """The compiled sketch on a pty; ``state`` is its latest pump/valve report."""
-
-    def __init__(self, binary, board_id=1, raw=560):
-        master, slave = os.openpty()
-        tty.setraw(slave)
-        self.path, self._slave = os.ttyname(slave), slave
-        env = dict(os.environ, KJPA_EEPROM_ID=str(board_id), KJPA_RAW=str(raw))
-        self.proc = subprocess.Popen([str(binary)], stdin=master, stdout=master, stderr=subprocess.PIPE, env=env)
-        os.close(master)
-        self.state = {}
-        self._reader = threading.Thread(target=self._read, daemon=True)
-        self._reader.start()
-
-    def _read(self):
-        for line in self.proc.stderr:
-            words = line.decode().split()
-            if words and words[0] == "STATE":
-                self.state = dict(w.split("=") for w in words[1:])
-
-    @property
-    def safe(self):
-        return self.state.get("pump") == "0" and self.state.get("vacuum") == "0" and self.state.get("valve") == "VENT"
-
-    def close(self):
-        self.proc.kill()
-        self.proc.wait()
-        os.close(self._slave)
-
-
-@pytest.fixture
-def board(firmware_binary):
-    b = Board(firmware_binary, board_id=2)
+@pytest.fixture(params=BACKENDS)
+def board(request):
+    b = make_board(request, request.param, board_id=2, raw=560)
     yield b
     b.close()
 
 
 def _open(board, board_id=2, **kw):
-    return ProgrammableAirBoard(board.path, board_id, duty_min=0.2, duty_max=0.35, boot_timeout=0.3,
-                                reply_timeout=0.2, **kw)
+    return ProgrammableAirBoard(board.path, board_id, duty_min=0.2, duty_max=0.35, boot_timeout=0.5,
+                                reply_timeout=0.3, **kw)
+
+
+def _wait_state(board, want, timeout=1.0):
+    deadline = time.monotonic() + timeout
+    while board.state != want and time.monotonic() < deadline:
+        time.sleep(0.005)
+    return board.state
 
 
 def test_sketch_handshake_set_and_stop(board):
@@ -78,18 +46,18 @@ def test_sketch_handshake_set_and_stop(board):
     assert host.firmware_version == "0.1.0"
     host.arm()
     kpa = host.set_duty(0.30)
-    assert kpa == pytest.approx((560 - 508) * 0.122, abs=0.06)
-    time.sleep(0.05)
-    assert board.state == {"pump": str(300 * 255 // 1000), "vacuum": "0", "valve": "BLOW"}
+    assert kpa == pytest.approx((560 - ATM_RAW) * KPA_PER_COUNT, abs=0.06)  # sensor 1 is the one read
+    assert _wait_state(board, {"pump": str(300 * 255 // 1000), "vacuum": "0", "valve": "BLOW"}) == \
+        {"pump": str(300 * 255 // 1000), "vacuum": "0", "valve": "BLOW"}
     host.stop()
-    time.sleep(0.05)
-    assert board.safe
+    assert board.wait_safe()
     host.close()
 
 
 def test_sketch_refuses_wrong_identity(board):
     with pytest.raises(HardwareError, match="answered board id 2, expected 1"):
         _open(board, board_id=1)
+    assert board.wait_safe()
 
 
 def test_sketch_rejects_out_of_window_and_unarmed_set(board):
@@ -101,7 +69,7 @@ def test_sketch_rejects_out_of_window_and_unarmed_set(board):
         assert P.parse_reply(line).fields[1] == code, (words, line)
     host.arm()
     for pm in (199, 351, 600):
-        seq = host.send("SET", pm)  # bypass the host clamp: the firmware must refuse on its own
+        host.send("SET", pm)  # bypass the host clamp: the firmware must refuse on its own
         assert P.parse_reply(host._readline(time.monotonic() + 0.5)).fields[1] == "RANGE"
     time.sleep(0.05)
     assert board.state.get("pump") == "0"
@@ -118,8 +86,7 @@ def test_sketch_garbage_overlong_and_bad_checksum_stop(board):
     assert host.set_duty(0.25) is not None  # still alive after the noise
     os.write(host._port.fileno(), b"7 STOP*00\n")  # wrong checksum, still honoured
     assert P.parse_reply(host._readline(time.monotonic() + 0.5)).fields[1] == "CHECKSUM"
-    time.sleep(0.05)
-    assert board.safe
+    assert board.wait_safe()
     host.close()
 
 
@@ -127,8 +94,32 @@ def test_sketch_watchdog_vents_when_the_host_goes_silent(board):
     host = _open(board, watchdog_ms=200)
     host.arm()
     host.set_duty(0.3)
+    assert not board.safe
     time.sleep(0.4)
-    assert board.safe
+    assert board.wait_safe(0.2)
     line = host._readline(time.monotonic() + 0.5)
     assert P.parse_reply(line) == P.Reply(0, "EVT", ("WDOG",))
     host.close()
+
+
+def _with_sensor(tmp_path, number):
+    text = SKETCH.read_text()
+    assert "#define PRESSURE_SENSOR 1\n" in text
+    bad = tmp_path / "koopjax_pa.ino"
+    bad.write_text(text.replace("#define PRESSURE_SENSOR 1\n", f"#define PRESSURE_SENSOR {number}\n"))
+    return bad
+
+
+@pytest.mark.parametrize("number", [0, 4])
+def test_host_build_refuses_a_sensor_number_the_library_lacks(tmp_path, number):
+    proc = build_host(tmp_path / "bad", _with_sensor(tmp_path, number))
+    assert proc.returncode != 0 and "numbers its pressure sensors 1..3" in proc.stderr
+
+
+def test_host_shim_aborts_on_a_run_time_bad_sensor_number(tmp_path):
+    prog = tmp_path / "probe.ino"
+    prog.write_text('#include "programmable_air.h"\nvolatile int n = 0;\nvoid setup() { readPressure(n, 1); }\n'
+                    "void loop() {}\n")
+    assert build_host(tmp_path / "probe", prog).returncode == 0
+    proc = subprocess.run([str(tmp_path / "probe")], capture_output=True, text=True, timeout=10)
+    assert proc.returncode != 0 and "readPressure(0): no such sensor" in proc.stderr

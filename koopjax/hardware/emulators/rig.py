@@ -124,12 +124,36 @@ class SimPhysics:
             self.outcome = self.sim.lift_test(self._duty, hold_s=0.0)
 
 
+def _make_boards(firmware: str, transport: str, boot_delay: float, firmware_dir: str | None) -> list:
+    """Boards 1 and 2: Python emulators, or the AVR firmware in simavr (always on a pty)."""
+    if firmware == "python":
+        return [FirmwareEmulator(i, transport=transport, boot_delay=boot_delay) for i in (1, 2)]
+    if firmware == "avr":
+        from koopjax.hardware.emulators.avr import AvrBoard, build_firmware
+
+        build = build_firmware(firmware_dir)
+        boards = [AvrBoard(1, build=build)]
+        try:
+            boards.append(AvrBoard(2, build=build))
+        except BaseException:
+            boards[0].close()
+            raise
+        return boards
+    from koopjax.errors import ConfigError
+
+    raise ConfigError(f"emulator.firmware {firmware!r}: choose 'python' (the Python emulator) or 'avr' "
+                      "(the ATmega328P build in simavr)")
+
+
 class EmulatedRig:
     """Firmware emulators (board ids 1 and 2) + NatNet emulator + simulated arm over a physics.
 
     Args:
       physics: a :class:`Physics`.
-      transport: ``"socket"`` or ``"pty"`` for the boards.
+      transport: ``"socket"`` or ``"pty"`` for the Python firmware emulators.
+      firmware: ``"python"`` (:class:`FirmwareEmulator`) or ``"avr"`` (the flashed binary on a
+        simulated ATmega328P, :class:`~koopjax.hardware.emulators.avr.AvrBoard`; pty only).
+      firmware_dir: the checkout's ``firmware/`` for ``"avr"`` (default ``./firmware``).
       time_scale: simulated seconds per wall second (tests run the 0.5 s period faster).
       natnet_rate: mocap frame rate, Hz.
       seed: packet-loss RNG seed.
@@ -143,13 +167,13 @@ class EmulatedRig:
     """
 
     def __init__(self, physics: Physics, *, transport: str = "socket", time_scale: float = 1.0,
-                 natnet_rate: float = 60.0, seed: int = 0, boot_delay: float = 0.02):
+                 natnet_rate: float = 60.0, seed: int = 0, boot_delay: float = 0.02, firmware: str = "python",
+                 firmware_dir: str | None = None):
         self.physics = physics
         self.wall_period = physics.sample_time / float(time_scale)
         # the rig's sample period in wall seconds (a SimPhysics sub-steps each period)
         self.sample_period = getattr(physics, "substeps", 1) * self.wall_period
-        self.boards = [FirmwareEmulator(1, transport=transport, boot_delay=boot_delay),
-                       FirmwareEmulator(2, transport=transport, boot_delay=boot_delay)]
+        self.boards = _make_boards(firmware, transport, boot_delay, firmware_dir)
         self.natnet = NatNetEmulator(rate_hz=natnet_rate, seed=seed)
         self.arm = SimulatedArm(on_move=self._arm_moved)
         self.lift_mm = 0.0
