@@ -17,6 +17,8 @@
 // library's switchOnPump takes whole percent, too coarse for a 20-35 % window).
 
 #include <EEPROM.h>
+#include <avr/interrupt.h>
+#include <avr/sleep.h>
 #include <avr/wdt.h>
 #include "programmable_air.h"
 
@@ -202,6 +204,21 @@ static void handle_line() {
   }
 }
 
+// Idles the CPU until the next interrupt (a UART byte, the 1 ms timer tick): between lines the
+// loop has nothing to do. Timers (pump PWM, millis) and the UART run on in idle mode. The check
+// runs with interrupts off and sei() takes effect only after sleep_cpu(), so a byte that arrives
+// just before cannot be slept through.
+static void idle_until_interrupt() {
+  cli();
+  if (Serial.available() == 0) {
+    sleep_enable();
+    sei();
+    sleep_cpu();
+    sleep_disable();
+  }
+  sei();
+}
+
 void setup() {
   MCUSR = 0;
   wdt_disable();
@@ -213,6 +230,7 @@ void setup() {
   snprintf(buf, sizeof(buf), "0 EVT BOOT %u", board_id);
   send_line(buf);
   last_cmd = millis();
+  set_sleep_mode(SLEEP_MODE_IDLE);
   wdt_enable(WDTO_500MS);
 }
 
@@ -235,4 +253,5 @@ void loop() {
     safe_state();
     send_line("0 EVT WDOG");
   }
+  idle_until_interrupt();
 }

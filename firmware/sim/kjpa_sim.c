@@ -25,7 +25,8 @@
 //   STATE cycle=C pump=P vacuum=V valve=MODE   pump PWM (0..255 on D11, D10) and valves
 //                                               (D6 atmosphere, D5 pressure, D4 vacuum) as
 //                                               BLOW, HOLD, VENT, SUCK, VENTQUICK or MIXED;
-//                                               sampled every 100 us of simulated time
+//                                               looked at every 100 us of simulated time
+//                                               and whenever the MCU goes idle
 //   RX cycle=C                                  a host line's '\n' reaches the UART data register
 //   TX first=C end=C line=TEXT                  a line the MCU wrote to its UART
 //   HANG cycle=C pc=0xADDR
@@ -63,6 +64,7 @@
 #include "avr_uart.h"
 #include "sim_avr.h"
 #include "sim_core.h"
+#include "sim_cycle_timers.h"
 #include "sim_elf.h"
 
 #define F_CPU 16000000UL
@@ -81,6 +83,7 @@ static avr_t *avr;
 static elf_firmware_t fw;
 static int master = -1, opens = -1;  // opens: inotify on the slave's path
 static bool slave_open = false, reset_on_open = true;
+static int open_count = 0;  // open file descriptions of the pty's slave, from inotify
 static const char *pending_cause = "power";
 static void (*core_reset)(struct avr_t *);
 static uint32_t stop_pc = 0;
@@ -117,9 +120,21 @@ static avr_cycle_count_t uart_cycles_per_byte(void) {
   return (avr_cycle_count_t)per_bit * 11;
 }
 
+// --- time ----------------------------------------------------------------------------------------
+// simavr's own sleep callback blocks in usleep() while the MCU idles; the pacing below does
+// that job and must stay responsive to the host, so idling only skips cycles, and a tick every
+// slice keeps each skip short (a host byte then waits at most a slice to be handed over).
+static void no_sleep(struct avr_t *a, avr_cycle_count_t how_long) { (void)a, (void)how_long; }
+
+static avr_cycle_count_t tick(struct avr_t *a, avr_cycle_count_t when, void *param) {
+  (void)a, (void)param;
+  return when + SLICE_CYCLES;
+}
+
 // --- MCU reset -------------------------------------------------------------------------------
 static void on_reset(struct avr_t *a) {
   if (core_reset) core_reset(a);
+  avr_cycle_timer_register(a, SLICE_CYCLES, tick, NULL);  // a reset cancels every cycle timer
   const char *cause = pending_cause ? pending_cause : "watchdog";  // nothing else resets on its own
   pending_cause = NULL;
   printf("RESET cycle=%llu cause=%s\n", (unsigned long long)a->cycle, cause);
@@ -229,6 +244,7 @@ static int eeprom_byte(int addr) {
 static void hang(void) {
   avr_sreg_set(avr, S_I, 0);
   avr->pc = stop_pc;
+  avr->state = cpu_Running;  // it may have been idle, waiting for an interrupt
   printf("HANG cycle=%llu pc=0x%04x\n", (unsigned long long)avr->cycle, stop_pc);
 }
 
@@ -282,29 +298,28 @@ static bool host_io(int64_t wait_ns) {
                           {.fd = master, .events = POLLIN}};
   // A pty master with no slave open reports POLLHUP at once: only wait on it while open.
   struct timespec ts = {wait_ns / 1000000000LL, wait_ns % 1000000000LL};
-  int nfds = slave_open ? 3 : 2;
-  if (ppoll(fds, nfds, &ts, NULL) < 0 && errno != EINTR) return false;
+  if (ppoll(fds, slave_open ? 3 : 2, &ts, NULL) < 0 && errno != EINTR) return false;
   if (fds[0].revents & (POLLIN | POLLHUP)) {
     if (!read_stdin()) return false;
   }
-  // Every open of the port is queued by inotify, so a close and a quick re-open (which a
-  // poll for POLLHUP can miss) still resets the MCU, as the DTR pulse would.
-  bool opened = false;
-  char ev[sizeof(struct inotify_event) + 64];
-  ssize_t n_ev;
-  while ((n_ev = read(opens, ev, sizeof(ev))) > 0)
-    for (char *e = ev; e < ev + n_ev; e += sizeof(struct inotify_event) + ((struct inotify_event *)e)->len)
-      opened |= (((struct inotify_event *)e)->mask & IN_OPEN) != 0;
-  struct pollfd m = {.fd = master, .events = POLLIN};
-  poll(&m, 1, 0);
-  bool open_now = !(m.revents & POLLHUP);
-  if (opened) {
-    rx_len = tx_len = 0;
-    if (reset_on_open) reset_mcu("open");
+  if (fds[1].revents & POLLIN) {
+    // inotify queues every open and close of the port, so a close and a quick re-open still
+    // reset the MCU, as the DTR pulse would.
+    char ev[16 * (sizeof(struct inotify_event) + 16)];
+    ssize_t n_ev;
+    bool opened = false;
+    while ((n_ev = read(opens, ev, sizeof(ev))) > 0) {
+      for (char *e = ev; e < ev + n_ev; e += sizeof(struct inotify_event) + ((struct inotify_event *)e)->len) {
+        uint32_t mask = ((struct inotify_event *)e)->mask;
+        if (mask & IN_OPEN) opened = true, open_count++;
+        if (mask & (IN_CLOSE_WRITE | IN_CLOSE_NOWRITE)) open_count--;
+      }
+    }
+    slave_open = open_count > 0;
+    if (opened || !slave_open) rx_len = tx_len = 0;
+    if (opened && reset_on_open) reset_mcu("open");
   }
-  if (!open_now) rx_len = tx_len = 0;
-  slave_open = open_now;
-  if (slave_open && (m.revents & POLLIN) && rx_len < sizeof(rxbuf)) {
+  if (slave_open && (fds[2].revents & POLLIN) && rx_len < sizeof(rxbuf)) {
     ssize_t n = read(master, rxbuf + rx_len, sizeof(rxbuf) - rx_len);
     if (n > 0) rx_len += (size_t)n;
   }
@@ -350,6 +365,7 @@ int main(int argc, char **argv) {
   stop_pc = find_stop_pc();
   core_reset = avr->reset;
   avr->reset = on_reset;
+  avr->sleep = no_sleep;
 
   int slave = -1;
   if (openpty(&master, &slave, NULL, NULL, NULL) != 0) {
@@ -362,12 +378,13 @@ int main(int argc, char **argv) {
   tcsetattr(slave, TCSANOW, &tio);
   const char *path = ttyname(slave);
   opens = inotify_init1(IN_NONBLOCK);
-  if (opens < 0 || inotify_add_watch(opens, path, IN_OPEN) < 0) {
+  if (opens < 0 || inotify_add_watch(opens, path, IN_OPEN | IN_CLOSE_WRITE | IN_CLOSE_NOWRITE) < 0) {
     perror("kjpa_sim: inotify on the pty");
     return 1;
   }
+  open_count = 1;  // ours, until the close below (whose event is queued like any other)
   printf("PTY %s\n", path);
-  close(slave);  // from now on POLLHUP on the master says whether someone has the port open
+  close(slave);
   fcntl(master, F_SETFL, fcntl(master, F_GETFL) | O_NONBLOCK);
   fcntl(0, F_SETFL, fcntl(0, F_GETFL) | O_NONBLOCK);
 
@@ -394,11 +411,14 @@ int main(int argc, char **argv) {
   for (;;) {
     avr_cycle_count_t end = avr->cycle + SLICE_CYCLES;
     while (avr->cycle < end) {
-      int state = avr_run(avr);
+      int was = avr->state, state = avr_run(avr);
       if (state == cpu_Done || state == cpu_Crashed) {
         printf("CRASH cycle=%llu pc=0x%04x state=%d\n", (unsigned long long)avr->cycle, avr->pc, state);
         return 3;
       }
+      // An idle MCU jumps to its next interrupt: look at the pins as it falls asleep, so a
+      // change is stamped with the cycle it happened in, not up to a timer tick later.
+      if (state == cpu_Sleeping && was != cpu_Sleeping) report_pins();
     }
     report_pins();
     feed_uart();

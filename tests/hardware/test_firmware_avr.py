@@ -43,6 +43,7 @@ def sim(avr_build):
     yield start
     for b in boards:
         b.close()
+    assert [e for b in boards for e in b.errors] == []  # the harness saw no crash, no bad command
 
 
 def _open(board, board_id=2, **kw):
