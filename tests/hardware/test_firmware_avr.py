@@ -10,6 +10,7 @@ Skips locally when the Debian packages are missing (the message says how to inst
 fails instead when ``CI`` is set.
 """
 
+import json
 import re
 import subprocess
 import time
@@ -166,7 +167,9 @@ def test_hardware_watchdog_resets_a_hung_mcu_into_the_vented_state(sim):
     hung, reset = board.hangs[-1], next(t for t, c in board.resets if c == "watchdog")
     # until the reset, the hung MCU held its pins: pump on, blowing
     assert all(p.pump > 0 and p.valve == "BLOW" for p in board.pin_log if hung <= p.cycle < reset)
-    assert _ms(reset - hung) == pytest.approx(1000.0 * HW_WATCHDOG_S, abs=0.2)
+    # the timeout counts from the sketch's last wdt_reset(), which the idle loop makes at
+    # least once per 1.024 ms timer tick before the hang
+    assert 1000.0 * HW_WATCHDOG_S - 1.1 < _ms(reset - hung) <= 1000.0 * HW_WATCHDOG_S + 0.01
     assert board.wait_for(lambda b: b.pins.safe)
     safe_at = next(p.cycle for p in board.pin_log if p.cycle > reset and p.safe)
     assert _ms(safe_at - reset) < 2.0  # no bootloader in the simulation: setup() vents at once
@@ -193,3 +196,21 @@ def test_every_command_is_answered_within_two_ms_of_mcu_time(sim):
     host.stop()
     assert board.wait_for(lambda b: b.pins.safe)
     host.close()
+
+
+def test_koopjax_run_emulated_runs_the_avr_firmware(avr_build, tmp_path, capsys):
+    pytest.importorskip("koopjax.plants.sim")
+    from koopjax.cli.main import main
+    from koopjax.data.dataset import read_dataset
+
+    code = main(["run", "--plant", "emulated", "--config", "configs/emulated.py", "--config.steps=4",
+                 "--config.emulator.time_scale=10", f"--config.out_dir={tmp_path}", "--config.hold_s=1.0",
+                 "--config.emulator.firmware=avr", f"--config.emulator.firmware_dir={FIRMWARE}"])
+    out = capsys.readouterr().out
+    assert code == 0, out
+    run_dir = next(tmp_path.glob("run_*"))
+    trial = read_dataset(run_dir).trial("trial_00")
+    assert trial.num_samples == 5 and "4 steps" in out and "lift:" in out
+    # the chamber pressures the physics produced reached the driver through the MCU's ADC
+    steps = [json.loads(line) for line in (run_dir / "shell" / "trial_00.jsonl").read_text().splitlines()]
+    assert max(max(s["pressures"]) for s in steps) > 1.0
