@@ -2,7 +2,9 @@
 //
 // The protocol is specified in koopjax/hardware/protocol.py; the host driver is
 // koopjax/hardware/programmable_air.py and koopjax/hardware/emulators/firmware.py
-// implements the same rules in Python (the tests run against that emulator).
+// implements the same rules in Python. This sketch itself is tested built for the host
+// (firmware/host_shim) and built for the ATmega328P and run in simavr (firmware/Makefile,
+// firmware/sim); see firmware/README.md.
 //
 // Safety, in order of precedence:
 //   * boot, STOP, watchdog expiry: pumps off, valves vented, disarmed;
