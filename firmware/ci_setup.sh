@@ -3,7 +3,7 @@
 # (firmware/Makefile, tests/hardware/test_firmware_avr.py). Idempotent: does nothing when
 # they are all there. Run as root (CI) or with sudo.
 set -euo pipefail
-PACKAGES=(gcc-avr avr-libc arduino-core-avr simavr libsimavr-dev libelf-dev pkg-config make g++)
+PACKAGES=(gcc-avr avr-libc arduino-core-avr simavr libsimavr-dev libelf-dev pkg-config make gcc g++)
 missing=()
 for p in "${PACKAGES[@]}"; do
   dpkg-query -W -f='${Status}' "$p" 2>/dev/null | grep -q "install ok installed" || missing+=("$p")
