@@ -175,10 +175,11 @@ def make_controller(controller_config=None, *, state_dim: int = STATE_DIM, input
                 raise ConfigError(f"reference.waypoints_mm must be (W, {STATE_DIM}) mm; got shape {values.shape}")
             reference = np.asarray(waypoint_reference(r.waypoint_times_s, values, config.sim.sample_time_s, steps))
         else:
-            from koopjax.evaluation.grasping import build_reference, sim_params
+            from koopjax.control.grasp_reference import build_reference
+            from koopjax.plants.protocols import sim_params_from_config
             from koopjax.plants.sim import GripperSim
 
-            sim = GripperSim(sim_params(config))
+            sim = GripperSim(sim_params_from_config(config))
             try:
                 reference = build_reference(sim, plate, config)
             finally:

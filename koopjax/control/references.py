@@ -10,7 +10,7 @@ target for the observation at step ``k``. Two ways to write one down, both pure:
 
 :func:`duty_schedule` interpolates a PWM schedule the same way: it is both the open-loop
 baseline's input and, played on the plant without an object, the source of the grasp
-reference (see :mod:`koopjax.evaluation.grasping`). Which coordinates count is decided by the
+reference (see :mod:`koopjax.control.grasp_reference`). Which coordinates count is decided by the
 MPC's ``state_weights`` (:func:`tracking_weights`), not by the reference.
 """
 

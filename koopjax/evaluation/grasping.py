@@ -38,7 +38,7 @@ import ml_collections
 import numpy as np
 
 from koopjax.control.factory import config_dtype, controller_from_config, gripper_model_dictionary
-from koopjax.control.references import blend_reference, duty_schedule
+from koopjax.control.grasp_reference import build_reference, schedule  # noqa: F401  (re-exported)
 from koopjax.data.dataset import Dataset, Trial, default_units, write_dataset
 from koopjax.errors import ConfigError
 from koopjax.plants.interface import INPUT_NAMES, STATE_NAMES, GraspOutcome
@@ -97,48 +97,6 @@ def sim_params(config):
     from koopjax.plants.protocols import sim_params_from_config
 
     return sim_params_from_config(config)
-
-
-def schedule(config) -> np.ndarray:
-    """The desired PWM schedule ``(steps, 2)`` (duty fractions) of ``config.reference``."""
-    r = config.reference
-    duties = np.asarray(r.schedule_duties, float)
-    if duties.ndim == 1:
-        duties = np.repeat(duties[:, None], len(INPUT_NAMES), axis=1)
-    if len(r.schedule_times_s) != duties.shape[0]:
-        raise ConfigError("grasp config: reference.schedule_times_s and reference.schedule_duties "
-                          f"need the same number of waypoints; got {len(r.schedule_times_s)} and {duties.shape[0]}")
-    lo, hi = config.mpc.u_min, config.mpc.u_max
-    if np.any(duties < lo) or np.any(duties > hi):
-        raise ConfigError(f"grasp config: reference.schedule_duties must lie in [{lo}, {hi}]; got {duties.tolist()}")
-    return np.asarray(duty_schedule(r.schedule_times_s, duties, config.sim.sample_time_s, int(config.steps)))
-
-
-def build_reference(sim, plate: str, config) -> np.ndarray:
-    """The desired tip trajectory ``(steps + 1, 9)`` for ``plate`` (mm, plate frame).
-
-    ``free_space_schedule``: the noise-free tips while the schedule plays with no object.
-    ``blend``: a smooth step from the rest pose, raising each tip's ``z`` by ``goal_dz_mm``.
-
-    Not jittable: runs the simulator.
-    """
-    r = config.reference
-    sim.reset(object_id=None, plate=plate, seed=int(config.seed))
-    rest = sim.true_tips_mm()
-    steps = int(config.steps)
-    if r.kind == "free_space_schedule":
-        rows = [rest]
-        for duty in schedule(config):
-            sim.step(duty)
-            rows.append(sim.true_tips_mm())
-        sim.safe_stop()
-        return np.array(rows)
-    if r.kind == "blend":
-        goal = rest.copy()
-        goal[[2, 5, 8]] += np.asarray(r.goal_dz_mm, float)
-        ramp = max(1, int(round(r.ramp_s / config.sim.sample_time_s)))
-        return np.asarray(blend_reference(rest, goal, ramp, steps + 1))
-    raise ConfigError(f"grasp config: reference.kind must be 'free_space_schedule' or 'blend'; got {r.kind!r}")
 
 
 def fit_offline_model(config, plate: str, dictionary, *, threads: int = 1):
