@@ -15,8 +15,8 @@ Steps (all outputs under ``--out``, default ``runs/reproduce``):
 6. the grasp table (Table III) when :mod:`koopjax.evaluation.grasping` is available
    (``configs/grasp.py``: online ACD-EDMD MPC and open loop, 6 objects × 2 plates × 10
    trials; ``--quick``: the grasp command's smoke size, every method);
-7. ``REPORT.md``: our numbers beside the paper's (read from ``paper_reference.json`` in
-   ``../shared`` relative to the repository root, or ``--paper-reference``).
+7. ``REPORT.md``: our numbers beside the paper's (read from the ``paper_reference.json``
+   shipped in the package, :mod:`koopjax.data.paper`, or ``--paper-reference``).
 
 ``--quick`` shrinks the sizes (8 unloaded sets, fewer LSTM steps, a small design grid, a
 smoke-size grasp run) to finish in minutes on 2 cores.
@@ -33,7 +33,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", default="runs/reproduce", help="output directory")
     parser.add_argument("--quick", action="store_true", help="small sizes (minutes on 2 cores)")
     parser.add_argument("--paper-reference", default=None, help="path of paper_reference.json "
-                        "(default: ../shared/paper_reference.json relative to the repository root)")
+                        "(default: the one shipped in the package, koopjax/data/paper_reference.json)")
     parser.add_argument("--skip", default="", help=f"comma-separated steps to skip: {', '.join(STEPS)}")
     parser.add_argument("--threads", type=int, default=2, help="simulator threads")
     parser.add_argument("--quiet", action="store_true", help="no progress bars")
@@ -42,23 +42,19 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def find_paper_reference(explicit=None):
-    """``paper_reference.json``: ``explicit``, else ``../shared`` of the repository root.
+    """``paper_reference.json``: ``explicit``, else the one shipped in the package.
 
     Returns:
-      ``(path or None, message)``; the message says where it looked when nothing was found.
+      ``(path or None, message)``; None (and the reason) only when ``explicit`` does not exist.
     """
-    import pathlib
+    from koopjax.data.paper import paper_reference_file
+    from koopjax.errors import ConfigError
 
-    if explicit:
-        p = pathlib.Path(explicit)
-        return (p, str(p)) if p.is_file() else (None, f"--paper-reference {p} does not exist")
-    root = pathlib.Path(__file__).resolve().parents[2]
-    tried = [root.parent / "shared", root / "shared", root.parent.parent / "shared"]
-    for base in tried:
-        if (base / "paper_reference.json").is_file():
-            return base / "paper_reference.json", str(base / "paper_reference.json")
-    return None, ("paper_reference.json not found (looked in " + ", ".join(str(b) for b in tried)
-                  + "); pass --paper-reference PATH to place the paper's numbers beside ours")
+    try:
+        path = paper_reference_file(explicit)
+    except ConfigError as err:
+        return None, f"--paper-reference: {err}"
+    return path, str(path)
 
 
 def _log(msg: str) -> None:
@@ -233,7 +229,7 @@ def run(args) -> int:
             else:  # the paper's table is the online controller's; open loop is the reference floor
                 gconf.methods = ("online_acd_edmd", "open_loop")
             gconf.threads = args.threads
-            if ref_path is not None and "paper_reference" in gconf:
+            if args.paper_reference and ref_path is not None and "paper_reference" in gconf:
                 gconf.paper_reference = str(ref_path)
             res = run_grasp_experiment(gconf, out / "grasp")
             grasp_md = pathlib.Path(res["paths"]["table_md"]).read_text()

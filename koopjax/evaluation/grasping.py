@@ -238,16 +238,12 @@ def run_grasp_trial(sim, runner: MethodRunner, config, plate: str, object_id: in
 # ----------------------------------------------------------------------------- experiment
 
 
-def find_paper_reference(config=None) -> pathlib.Path | None:
-    """``paper_reference.json``: ``config.paper_reference`` if set, else ``../shared`` of the repo root."""
+def find_paper_reference(config=None):
+    """``paper_reference.json``: ``config.paper_reference`` if set, else the one shipped in the package."""
+    from koopjax.data.paper import paper_reference_file
+
     explicit = str(config.get("paper_reference", "") or "") if config is not None else ""
-    if explicit:
-        return pathlib.Path(explicit)
-    root = pathlib.Path(__file__).resolve().parents[2]
-    for base in (root.parent / "shared", root / "shared", root.parent.parent / "shared"):
-        if (base / "paper_reference.json").is_file():
-            return base / "paper_reference.json"
-    return None
+    return paper_reference_file(explicit or None)
 
 
 def success_table(logs, config) -> dict:

@@ -7,7 +7,7 @@ import pytest
 
 from koopjax.cli.main import main
 
-CONFIGS = pathlib.Path(__file__).resolve().parents[2] / "configs"
+CONFIGS = pathlib.Path(__file__).resolve().parents[2] / "koopjax" / "configs"
 TINY = ["--config.lstm.num_steps=3", "--config.n_t=2,3"]
 SHIPPED = ["table1", "errorbars", "design_sweep"]
 

@@ -12,9 +12,7 @@ The open-loop baseline plays the schedule itself.
 
 import ml_collections
 
-from koopjax.config import load_sibling
-
-_sim = load_sibling(__file__, "sim")
+from koopjax.configs import sim as _sim
 
 
 def get_config() -> ml_collections.ConfigDict:

@@ -9,9 +9,7 @@ Run: ``koopjax simulate --config configs/online_trials.py --out runs/online``.
 
 import ml_collections
 
-from koopjax.config import load_sibling
-
-_sim = load_sibling(__file__, "sim")
+from koopjax.configs import sim as _sim
 
 
 def get_config() -> ml_collections.ConfigDict:

@@ -6,9 +6,7 @@ Run: ``koopjax simulate --config configs/unloaded_offline.py --out runs/unloaded
 
 import ml_collections
 
-from koopjax.config import load_sibling
-
-_sim = load_sibling(__file__, "sim")
+from koopjax.configs import sim as _sim
 
 
 def get_config() -> ml_collections.ConfigDict:

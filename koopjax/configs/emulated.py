@@ -5,12 +5,11 @@
 Same keys as ``configs/rig.py``; the driver, mocap client and run loop are the real ones.
 """
 
-from koopjax.config import load_sibling
+from koopjax.configs import rig as _rig
 
 
 def get_config():
-    rig = load_sibling(__file__, "rig")
-    c = rig.get_config()
+    c = _rig.get_config()
     c.plant = "emulated"
     c.arm.backend = "simulated"
     c.arm.settle_s = 0.0
