@@ -1,4 +1,4 @@
-"""``koopjax import``: turn CSV, NPZ or MATLAB ``.mat`` files into a dataset.
+"""``koopjax import``: turn logs as they come (CSV, Parquet, NPZ, MATLAB, ROS 2 bags) into a dataset.
 
 Examples::
 
@@ -6,9 +6,16 @@ Examples::
         --states x1,y1,z1,x2,y2,z2,x3,y3,z3 --inputs pwm1,pwm2 --input-names u1,u2
     koopjax import trial.mat --out data/lab_b --time t --states tips --inputs duty \\
         --state-names x1,y1,z1,x2,y2,z2,x3,y3,z3 --input-names u1,u2
+    koopjax import logs.mat --trials train --time t --states y --inputs u --out data/train   # struct/cell array
+    koopjax import logs.npz --trials val --time t --states y --inputs u --out data/val       # keys val/<i>/<field>
+    koopjax import runs.csv --trial-column run --time t --states y,d --inputs u --out data/runs
+    koopjax import runs.parquet --trial-column run --time t --states y --inputs u --out data/runs
+    koopjax import bags/run_01 bags/run_02 --time /force --states /force:data,/disp:data \\
+        --inputs /cmd:data --out data/bags                                                 # one bag = one trial
 
-Each file becomes one trial; the dataset then evaluates like any other
-(``koopjax evaluate --data OUT ...``).
+Without ``--trials``/``--trial-column`` each file is one trial (see
+:mod:`koopjax.evaluation.importers` for every form). The dataset then evaluates like any
+other: ``koopjax evaluate --data OUT`` (no ``--config``: the generic evaluation).
 """
 
 from __future__ import annotations
@@ -20,8 +27,19 @@ def _names(text):
     return [s.strip() for s in text.split(",") if s.strip()] if text else None
 
 
+def _units(text):
+    from koopjax.errors import ConfigError
+
+    if not text:
+        return None
+    pairs = [w.split("=", 1) for w in _names(text)]
+    if any(len(p) != 2 or not p[0].strip() for p in pairs):
+        raise ConfigError(f"--units: expected column=unit pairs separated by commas; got {text!r}")
+    return {k.strip(): v.strip() for k, v in pairs}
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("files", nargs="+", help="input files, one trial each (.csv, .npz, .mat)")
+    parser.add_argument("files", nargs="+", help="input files (.csv, .parquet, .npz, .mat) or rosbag2 directories")
     parser.add_argument("--out", required=True, help="dataset directory to write")
     parser.add_argument("--time", required=True, help="time column / field name (seconds)")
     parser.add_argument("--states", required=True, help="comma-separated state columns / fields")
@@ -29,7 +47,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--state-names", default=None, help="names of the state columns in the dataset")
     parser.add_argument("--input-names", default=None, help="names of the input columns in the dataset")
     parser.add_argument("--sample-time", type=float, default=None, help="seconds (default: median time step)")
-    parser.add_argument("--format", choices=("csv", "npz", "mat"), default=None, help="override the suffix")
+    parser.add_argument("--format", choices=("csv", "npz", "mat", "parquet", "rosbag2"), default=None,
+                        help="override the suffix")
+    parser.add_argument("--trials", default=None,
+                        help="where the trials are: a .mat struct/cell array (dotted: data.train) or an .npz key "
+                             "prefix (keys PREFIX/<trial>/<field>); each element a trial")
+    parser.add_argument("--trial-column", default=None, help="CSV/Parquet column whose value names each row's trial")
+    parser.add_argument("--periodic", default=None,
+                        help="comma-separated state names (dataset names) that are angles in radians")
+    parser.add_argument("--units", default=None, help="column=unit pairs, e.g. y=N,d=mm,u=V (default s, mm, duty)")
     parser.add_argument("--overwrite", action="store_true", help="replace an existing dataset in --out")
 
 
@@ -40,7 +66,9 @@ def run(args) -> int:
 
     ds = import_files(args.files, time=args.time, states=_names(args.states), inputs=_names(args.inputs),
                       state_names=_names(args.state_names), input_names=_names(args.input_names),
-                      sample_time=args.sample_time, fmt=args.format)
+                      sample_time=args.sample_time, fmt=args.format, trials=args.trials,
+                      trial_column=args.trial_column, periodic=_names(args.periodic) or (),
+                      units=_units(args.units))
     root = write_dataset(args.out, ds, overwrite=args.overwrite)
     summary = validate_dataset(root)
     missing = sum(summary.missing.values())

@@ -70,7 +70,7 @@ def test_missing_field_names_the_culprit(tmp_path, arrays):
     t, X, U = arrays
     path = tmp_path / "run.npz"
     np.savez(path, t=t, tips=X, pwm=U)
-    with pytest.raises(DatasetFormatError, match=r"input column/field 'duty' not found.*'pwm'"):
+    with pytest.raises(DatasetFormatError, match=r"input field 'duty' not found.*'pwm'"):
         import_trial(path, time="t", states=["tips"], inputs=["duty"])
     with pytest.raises(DatasetFormatError, match="suffix"):
         import_trial(tmp_path / "run.xlsx", time="t", states=["tips"], inputs=["pwm"])
@@ -95,3 +95,275 @@ def test_import_cli(tmp_path, arrays, capsys):
     np.testing.assert_array_equal(ds.trials[1].X, X + 1)
     rc = main(["import", files[0], "--out", str(tmp_path / "x"), "--time", "t", "--states", "nope", "--inputs", "pwm"])
     assert rc == 1 and "'nope' not found" in capsys.readouterr().err
+
+
+# ----------------------------------------------------------------------------- several trials per file
+
+
+def _trials(rng, n=3, lengths=(9, 12, 7)):
+    """``n`` trials with time ``t``, 2-column states ``y`` and 1-column inputs ``u``."""
+    out = []
+    for i in range(n):
+        T = lengths[i % len(lengths)]
+        t = 0.25 * np.arange(T) + i
+        y = rng.normal(0, 5, (T, 2))
+        u = rng.uniform(-1, 1, (T, 1))
+        out.append({"t": t, "y": y, "u": u})
+    return out
+
+
+def _check_trials(ds, trials, names=("y_1", "y_2"), inputs=("u",)):
+    assert ds.state_names == tuple(names) and ds.input_names == tuple(inputs)
+    assert len(ds.trials) == len(trials)
+    for tr, ref in zip(ds.trials, trials):
+        np.testing.assert_array_equal(tr.t, ref["t"])
+        np.testing.assert_array_equal(tr.X, ref["y"])
+        np.testing.assert_array_equal(tr.U, ref["u"])
+
+
+def _struct_array(trials):
+    arr = np.empty((1, len(trials)), dtype=[("t", "O"), ("y", "O"), ("u", "O")])
+    for i, tr in enumerate(trials):
+        arr[0, i] = (tr["t"][None, :], tr["y"], tr["u"])  # MATLAB habit: time as a row vector
+    return arr
+
+
+def _cell_array(trials):
+    cell = np.empty((1, len(trials)), dtype=object)
+    for i, tr in enumerate(trials):
+        cell[0, i] = {"t": tr["t"], "y": tr["y"], "u": tr["u"]}
+    return cell
+
+
+def test_mat_v5_struct_array_and_cell_array_round_trip(tmp_path, rng):
+    train, val = _trials(rng, 3), _trials(rng, 2, lengths=(6,))
+    path = tmp_path / "logs.mat"
+    scipy.io.savemat(path, {"train": _struct_array(train), "val": _cell_array(val),
+                            "data": {"train": _struct_array(train), "note": "nested"}})
+    for where, ref in (("train", train), ("val", val), ("data.train", train)):
+        ds = import_files([path], trials=where, time="t", states=["y"], inputs=["u"])
+        _check_trials(read_dataset(write_dataset(tmp_path / where, ds)), ref)
+    assert [tr.name for tr in ds.trials] == ["data.train_01", "data.train_02", "data.train_03"]
+
+
+def _write_mat73(path, variables):
+    """A MATLAB v7.3 file written with h5py in MATLAB's layout: a 512-byte header block,
+    column-major arrays, structs as groups, struct and cell arrays as object references
+    into ``#refs#``, ``MATLAB_class`` attributes."""
+    import h5py
+
+    with h5py.File(path, "w", userblock_size=512) as f:
+        refs = f.create_group("#refs#")
+        counter = iter(range(10 ** 6))
+
+        def put(parent, name, value):
+            if isinstance(value, dict):
+                g = parent.create_group(name)
+                g.attrs["MATLAB_class"] = np.bytes_("struct")
+                for k, v in value.items():
+                    put(g, k, v)
+                return g
+            if isinstance(value, tuple) and value[0] in ("struct_array", "cell"):
+                kind, elements = value
+                if kind == "cell":
+                    ds = parent.create_dataset(name, (len(elements), 1), dtype=h5py.ref_dtype)
+                    for i, el in enumerate(elements):
+                        ds[i, 0] = put(refs, f"r{next(counter)}", el).ref
+                    ds.attrs["MATLAB_class"] = np.bytes_("cell")
+                    return ds
+                g = parent.create_group(name)
+                g.attrs["MATLAB_class"] = np.bytes_("struct")
+                for field in elements[0]:
+                    ds = g.create_dataset(field, (len(elements), 1), dtype=h5py.ref_dtype)
+                    for i, el in enumerate(elements):
+                        ds[i, 0] = put(refs, f"r{next(counter)}", el[field]).ref
+                return g
+            a = np.atleast_2d(np.asarray(value, float))
+            if a.shape[0] != 1 and np.asarray(value).ndim == 1:
+                a = a.T
+            ds = parent.create_dataset(name, data=a.T)  # MATLAB writes column-major
+            ds.attrs["MATLAB_class"] = np.bytes_("double")
+            return ds
+
+        for k, v in variables.items():
+            put(f, k, v)
+    with open(path, "r+b") as fh:
+        fh.write(b"MATLAB 7.3 MAT-file, written for a test".ljust(116) + bytes(8) + b"\x00\x02IM")
+
+
+def test_mat_v73_struct_array_and_cell_array_round_trip(tmp_path, rng):
+    pytest.importorskip("h5py")
+    train, val = _trials(rng, 3), _trials(rng, 2)
+    path = tmp_path / "logs73.mat"
+    _write_mat73(path, {"train": ("struct_array", train), "val": ("cell", val),
+                        "data": {"train": ("struct_array", train)}, "t": train[0]["t"], "y": train[0]["y"],
+                        "u": train[0]["u"]})
+    with pytest.raises(NotImplementedError):  # really a v7.3 file: SciPy refuses it
+        scipy.io.loadmat(path)
+    for where, ref in (("train", train), ("val", val), ("data.train", train)):
+        ds = import_files([path], trials=where, time="t", states=["y"], inputs=["u"])
+        _check_trials(read_dataset(write_dataset(tmp_path / where, ds)), ref)
+    ds = import_files([path], time="t", states=["y"], inputs=["u"])  # top-level variables: one trial
+    _check_trials(ds, train[:1])
+
+
+def test_npz_per_trial_keys_round_trip(tmp_path, rng):
+    trials = _trials(rng, 11)
+    path = tmp_path / "logs.npz"
+    np.savez(path, **{f"train/{i}/{k}": v for i, tr in enumerate(trials) for k, v in tr.items()}, other=np.ones(3))
+    ds = import_files([path], trials="train", time="t", states=["y"], inputs=["u"])
+    _check_trials(ds, trials)  # numeric trial ids sort as numbers: 0, 1, ..., 10
+    assert ds.trials[10].name == "train_10"
+    with pytest.raises(DatasetFormatError, match=r"no trials under 'val'.*train"):
+        import_files([path], trials="val", time="t", states=["y"], inputs=["u"])
+
+
+def _table_rows(trials, ids):
+    rows = []
+    for run, tr in zip(ids, trials):
+        for k in range(tr["t"].shape[0]):
+            rows.append((run, float(tr["t"][k]), *map(float, tr["y"][k]), float(tr["u"][k, 0])))
+    return rows
+
+
+def test_csv_with_a_trial_column_round_trip(tmp_path, rng):
+    trials = _trials(rng, 3)
+    trials[1]["y"][2, 0] = np.nan
+    path = tmp_path / "runs.csv"
+    with open(path, "w") as fh:
+        fh.write("run,t,y1,y2,u\n")
+        for run, t, y1, y2, u in _table_rows(trials, ["b", "a", "c"]):
+            fh.write(f"{run},{t!r},{'' if np.isnan(y1) else repr(y1)},{y2!r},{u!r}\n")
+    ds = import_files([path], trial_column="run", time="t", states=["y1", "y2"], inputs=["u"])
+    _check_trials(read_dataset(write_dataset(tmp_path / "ds", ds)), trials, names=("y1", "y2"))
+    assert [tr.name for tr in ds.trials] == ["runs_b", "runs_a", "runs_c"]  # order of first appearance
+    with pytest.raises(DatasetFormatError, match=r"trial column 'trial' not found.*'run'"):
+        import_files([path], trial_column="trial", time="t", states=["y1"], inputs=["u"])
+
+
+def test_parquet_with_a_trial_column_round_trip(tmp_path, rng):
+    pa = pytest.importorskip("pyarrow")
+    import pyarrow.parquet as pq
+
+    trials = _trials(rng, 3)
+    rows = _table_rows(trials, [7, 3, 5])
+    cols = list(zip(*rows))
+    y1 = [None if i == 4 else v for i, v in enumerate(cols[2])]  # a null: a missing sample
+    trials[0]["y"][4, 0] = np.nan
+    table = pa.table({"run": pa.array(cols[0], pa.int64()), "t": cols[1], "y1": pa.array(y1, pa.float64()),
+                      "y2": cols[3], "u": pa.array(cols[4], pa.float32()), "label": ["x"] * len(rows)})
+    path = tmp_path / "runs.parquet"
+    pq.write_table(table, path)
+    ds = import_files([path], trial_column="run", time="t", states=["y1", "y2"], inputs=["u"])
+    ref = [dict(tr, u=tr["u"].astype(np.float32).astype(float)) for tr in trials]
+    _check_trials(read_dataset(write_dataset(tmp_path / "ds", ds)), ref, names=("y1", "y2"))
+    assert [tr.name for tr in ds.trials] == ["runs_7", "runs_3", "runs_5"]
+    with pytest.raises(DatasetFormatError, match=r"state field 'label' is not numeric"):
+        import_files([path], trial_column="run", time="t", states=["label"], inputs=["u"])
+
+
+def _write_bag(path, t_ns, force, disp, cmd_ns, cmd):
+    from rosbags.rosbag2 import Writer
+    from rosbags.typesys import Stores, get_typestore
+
+    store = get_typestore(Stores.ROS2_HUMBLE)
+    F64, Arr = store.types["std_msgs/msg/Float64"], store.types["std_msgs/msg/Float64MultiArray"]
+    Layout = store.types["std_msgs/msg/MultiArrayLayout"]
+    with Writer(path, version=8) as w:
+        cf = w.add_connection("/force", F64.__msgtype__, typestore=store)
+        cd = w.add_connection("/disp", F64.__msgtype__, typestore=store)
+        cc = w.add_connection("/cmd", Arr.__msgtype__, typestore=store)
+        events = [(s, 0, i) for i, s in enumerate(t_ns)] + [(s, 1, i) for i, s in enumerate(cmd_ns)]
+        for stamp, kind, i in sorted(events):
+            if kind == 0:
+                w.write(cf, int(stamp), store.serialize_cdr(F64(data=float(force[i])), F64.__msgtype__))
+                w.write(cd, int(stamp), store.serialize_cdr(F64(data=float(disp[i])), F64.__msgtype__))
+            else:
+                msg = Arr(layout=Layout(dim=[], data_offset=0), data=np.asarray(cmd[i], np.float64))
+                w.write(cc, int(stamp), store.serialize_cdr(msg, Arr.__msgtype__))
+
+
+def test_rosbag2_topics_round_trip_with_a_zero_order_hold(tmp_path, rng):
+    pytest.importorskip("rosbags")
+    T = 10
+    t_ns = 1_700_000_000_000_000_000 + np.arange(T) * 50_000_000  # 20 Hz
+    force, disp = rng.normal(0, 1, T), rng.normal(0, 1, T)
+    cmd_ns = np.sort(np.concatenate([t_ns[2:] - 10_000_000, t_ns[4:6] + 20_000_000]))  # none before sample 2
+    cmd = rng.uniform(0, 1, (cmd_ns.size, 2))
+    bag = tmp_path / "run_01"
+    _write_bag(bag, t_ns, force, disp, cmd_ns, cmd)
+    ds = import_files([bag], time="/force", states=["/force:data", "/disp:data"], inputs=["/cmd:data"],
+                      state_names=["force", "disp"], input_names=["u1", "u2"])
+    tr = read_dataset(write_dataset(tmp_path / "ds", ds)).trials[0]
+    np.testing.assert_allclose(tr.t, (t_ns - t_ns[0]) / 1e9, rtol=0, atol=1e-12)
+    np.testing.assert_array_equal(tr.X, np.stack([force, disp], axis=1))
+    expected = np.full((T, 2), np.nan)
+    for k in range(T):  # the last command at or before each sample, by a plain loop
+        before = [j for j in range(cmd_ns.size) if cmd_ns[j] <= t_ns[k]]
+        if before:
+            expected[k] = cmd[before[-1]]
+    np.testing.assert_array_equal(tr.U, expected)
+    assert tr.name == "run_01"
+    with pytest.raises(DatasetFormatError, match=r"topic '/nope' not found.*'/cmd'"):
+        import_files([bag], time="/force", states=["/nope:data"], inputs=["/cmd:data"])
+    with pytest.raises(DatasetFormatError, match=r"topic '/disp'.*no field 'value'"):
+        import_files([bag], time="/force", states=["/disp:value"], inputs=["/cmd:data"])
+
+
+def test_missing_field_in_one_element_names_file_element_and_field(tmp_path, rng):
+    trials = _trials(rng, 3)
+    path = tmp_path / "logs.mat"
+    bad = _cell_array(trials)
+    bad[0, 2] = {"t": trials[2]["t"], "y": trials[2]["y"]}  # element 3 lacks u
+    scipy.io.savemat(path, {"train": bad})
+    with pytest.raises(DatasetFormatError, match=r"logs.mat, trials 'train', element 3: input field 'u' not found"):
+        import_files([path], trials="train", time="t", states=["y"], inputs=["u"])
+    with pytest.raises(DatasetFormatError, match=r"no field 'test' in the file"):
+        import_files([path], trials="test", time="t", states=["y"], inputs=["u"])
+
+
+@pytest.mark.parametrize("fmt", ["mat", "npz", "mat73"])
+def test_ragged_trial_is_an_error_naming_the_trial(tmp_path, rng, fmt):
+    trials = _trials(rng, 3)
+    trials[1]["u"] = trials[1]["u"][:-2]  # trial 2: two input samples short
+    if fmt == "mat":
+        path = tmp_path / "r.mat"
+        scipy.io.savemat(path, {"train": _cell_array(trials)})
+        where = r"trials 'train', element 2"
+    elif fmt == "mat73":
+        pytest.importorskip("h5py")
+        path = tmp_path / "r73.mat"
+        _write_mat73(path, {"train": ("struct_array", trials)})
+        where = r"trials 'train', element 2"
+    else:
+        path = tmp_path / "r.npz"
+        np.savez(path, **{f"train/{i}/{k}": v for i, tr in enumerate(trials) for k, v in tr.items()})
+        where = r"trials 'train', trial '1'"
+    with pytest.raises(DatasetFormatError, match=where + r": input field 'u' has 10 samples.*time field has 12"):
+        import_files([path], trials="train", time="t", states=["y"], inputs=["u"])
+
+
+def test_trials_with_different_columns_are_an_error(tmp_path, rng):
+    trials = _trials(rng, 2)
+    trials[1]["y"] = np.concatenate([trials[1]["y"], trials[1]["y"][:, :1]], axis=1)
+    path = tmp_path / "c.npz"
+    np.savez(path, **{f"train/{i}/{k}": v for i, tr in enumerate(trials) for k, v in tr.items()})
+    with pytest.raises(DatasetFormatError, match=r"trial '1': columns .*y_3.* differ from the first trial"):
+        import_files([path], trials="train", time="t", states=["y"], inputs=["u"])
+
+
+def test_import_cli_trials_trial_column_periodic_and_units(tmp_path, rng, capsys):
+    trials = _trials(rng, 3)
+    mat = tmp_path / "logs.mat"
+    scipy.io.savemat(mat, {"train": _struct_array(trials)})
+    out = tmp_path / "ds"
+    rc = main(["import", str(mat), "--trials", "train", "--time", "t", "--states", "y", "--inputs", "u",
+               "--state-names", "pos,theta", "--periodic", "theta", "--units", "pos=m,theta=rad,u=V",
+               "--out", str(out)])
+    assert rc == 0, capsys.readouterr().err
+    ds = read_dataset(out)
+    assert len(ds.trials) == 3 and ds.metadata["periodic_states"] == ["theta"]
+    assert ds.units["theta"] == "rad" and ds.units["u"] == "V"
+    rc = main(["import", str(mat), "--trials", "train", "--time", "t", "--states", "y", "--inputs", "u",
+               "--periodic", "phi", "--out", str(tmp_path / "bad")])
+    assert rc == 1 and "periodic states ['phi'] are not state columns" in capsys.readouterr().err
