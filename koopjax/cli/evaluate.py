@@ -7,6 +7,11 @@ Examples::
         --out runs/table1 --config.n_t=3,5,10 --config.methods=acd_edmd,persistence
     koopjax evaluate --data runs/online/raw --config design_sweep --out runs/sweep \\
         --config.selection.enabled=true
+    koopjax evaluate --data data/my_rig --out runs/my_rig        # no --config: the generic evaluation
+
+Without ``--config`` any dataset is evaluated with the shipped ``generic`` config over its
+own states and inputs (:mod:`koopjax.evaluation.generic`: ACD-EDMD, EDMDc, SINDy, LSTM and
+persistence, online and offline, split by trial or in time when no ``--train`` is given).
 
 Writes JSON, CSV and Markdown tables, PNG figures and a summary under ``--out`` and prints
 where. Everything is validated before any computation (unknown config keys, methods,
@@ -23,7 +28,11 @@ ACCEPTS_OVERRIDES = True
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--data", default=None, help="dataset directory to evaluate on (else config.data)")
     parser.add_argument("--train", default=None, help="training dataset of the offline mode (else config.train_data)")
-    parser.add_argument("--config", required=True, help="configs/table1.py, errorbars.py, design_sweep.py or a path")
+    parser.add_argument("--config", default=None, help="configs/table1.py, errorbars.py, design_sweep.py or a path "
+                        "(default: the generic evaluation of any dataset, koopjax/configs/generic.py)")
+    parser.add_argument("--held-out", type=float, default=None,
+                        help="generic evaluation without --train: fraction of trials (or of a single trial's "
+                             "rows) held out from the offline fit (default 0.25)")
     parser.add_argument("--out", required=True, help="output directory (created)")
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
     parser.add_argument("--one-core", action="store_true",
@@ -41,15 +50,29 @@ def run(args) -> int:
     from koopjax.config import load_config
     from koopjax.evaluation.runner import evaluate, prepare
 
-    config = load_config(args.config, args.overrides)
-    prepared = prepare(config, args.data, args.train)
+    config = load_config(args.config or "generic", args.overrides)
+    generic = not len(config.input_bounds)  # data-derived boxes: the generic config or a copy of it
+    unit = "mm²"
+    if generic:  # the generic evaluation: dataset-dependent keys filled from the data
+        from koopjax.evaluation.generic import HELD_OUT, prepare_generic
+
+        if not args.data:
+            from koopjax.errors import ConfigError
+
+            raise ConfigError("the generic evaluation evaluates a dataset: pass --data DIR")
+        held_out = HELD_OUT if args.held_out is None else args.held_out
+        prepared, split = prepare_generic(config, args.data, args.train, out_dir=args.out, held_out=held_out)
+        print(f"koopjax evaluate: generic config; {split.describe()}")
+        unit = "(state units)²"
+    else:
+        prepared = prepare(config, args.data, args.train)
     out = evaluate(prepared, args.out, progress=not args.quiet)
     for mode in ("offline", "online"):
         if mode in out:
             best = min((r for r in out[mode] if r.overall == r.overall), key=lambda r: r.overall, default=None)
             if best is not None:
                 print(f"koopjax evaluate: {mode}: {len(out[mode])} rows; best {best.design} "
-                      f"(N_T {best.n_t or 'offline'}) MSE {best.overall:.4g} mm²")
+                      f"(N_T {best.n_t or 'offline'}) MSE {best.overall:.4g} {unit}")
     if out["selection"] is not None:
         s = out["selection"]
         print(f"koopjax evaluate: selected {s.chosen.design}, N_T {s.chosen.n_t} on {len(s.train_trials)} "

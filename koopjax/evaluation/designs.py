@@ -11,8 +11,10 @@ Methods (``METHODS``):
 
 * ``acd_edmd`` — EDMD with inputs in the dictionary (paper eq. 2), dictionaries
   ``gripper`` (paper §III-C, Hermite ``order``, tip ``coordinate``, ``cross_terms`` on/off),
-  ``polynomial`` (total ``degree``, inputs by Kronecker product) or ``rbf`` (thin-plate,
-  ``n_centers`` random centres drawn with ``seed``); ``ridge`` and ``prior``
+  ``polynomial`` (total ``degree``, inputs by Kronecker product), ``rbf`` (thin-plate,
+  ``n_centers`` random centres drawn with ``seed``) or ``acd`` (the generic ACD over any
+  dataset's own states: one sub-space per state, Hermite up to ``order`` or, for a state
+  marked periodic in ``spaces``, ``[1, sin θ] ⊗ [1, cos θ]``); ``ridge`` and ``prior``
   (``"none"`` / ``"previous"``) regularise the fit;
 * ``edmdc`` — Korda–Mezić ``z+ = A z + B u`` on a state-only ``identity``, ``polynomial``
   or ``rbf`` dictionary;
@@ -39,10 +41,11 @@ from koopjax.dictionaries.rbf import rbf_dictionary
 from koopjax.errors import ConfigError
 
 METHODS = ("acd_edmd", "edmdc", "sindy", "lstm", "persistence")
-DICTIONARIES = {"acd_edmd": ("gripper", "polynomial", "rbf"),
+DICTIONARIES = {"acd_edmd": ("gripper", "polynomial", "rbf", "acd"),
                 "edmdc": ("identity", "polynomial", "rbf")}
 PRIORS = ("none", "previous")
 COORDINATES = ("x", "y", "z")
+SPACES = ("R", "S1")  # sub-spaces of the ``acd`` dictionary: Euclidean, angle
 _AXES = COORDINATES
 
 
@@ -64,6 +67,10 @@ class Design:
       rcond: pseudo-inverse tolerance (None: dtype default).
       alpha: LASSO weight (SINDy).
       hidden, num_steps: LSTM size and Adam steps per window.
+      spaces: sub-space of each state for the ``acd`` dictionary, space-separated ``R``
+        (Euclidean) or ``S1`` (angle in radians: give it the bounds ``(-1, 1)``, i.e. no
+        normalisation, as the generic evaluation does), e.g. ``"R R S1"``; empty:
+        every state Euclidean.
     """
 
     method: str
@@ -80,6 +87,7 @@ class Design:
     alpha: float = 1e-3
     hidden: int = 20
     num_steps: int = 100
+    spaces: str = ""
 
     @property
     def label(self) -> str:
@@ -91,6 +99,8 @@ class Design:
                 d = f"poly^{self.degree}"
             elif self.dictionary == "rbf":
                 d = f"rbf[{self.n_centers}] s{self.seed}"
+            elif self.dictionary == "acd":
+                d = f"acd^{self.order}" + (f"[{self.spaces.replace(' ', ',')}]" if "S1" in self.spaces else "")
             else:
                 d = self.dictionary
             reg = f" λ={self.ridge:g}" if self.ridge else ""
@@ -124,6 +134,9 @@ def validate_design(design: Design, where: str = "config") -> None:
                               f"choose from {', '.join(allowed)}")
     if design.coordinate not in COORDINATES:
         raise ConfigError(f"{where}: unknown tip coordinate {design.coordinate!r}; choose x, y or z")
+    if any(s not in SPACES for s in design.spaces.split()):
+        raise ConfigError(f"{where}: spaces {design.spaces!r}: each state's sub-space must be one of "
+                          f"{', '.join(SPACES)}, separated by spaces")
     if design.prior not in PRIORS:
         raise ConfigError(f"{where}: unknown prior {design.prior!r}; choose from {', '.join(PRIORS)}")
     if design.ridge < 0 or design.order < 1 or design.degree < 1 or design.n_centers < 1:
@@ -185,6 +198,15 @@ def build_dictionary(design: Design, state_dim: int, input_dim: int) -> Dictiona
         return rbf_dictionary(centers, input_dim=m, inputs="kron" if with_inputs else "none")
     if design.dictionary == "identity":
         return identity_dictionary(state_dim, 0)
+    if design.dictionary == "acd":
+        from koopjax.dictionaries.acd import acd_dictionary
+
+        spaces = tuple(design.spaces.split()) or ("R",) * state_dim
+        if len(spaces) != state_dim:
+            raise ConfigError(f"dictionary 'acd': spaces {design.spaces!r} names {len(spaces)} sub-spaces for "
+                              f"{state_dim} states")
+        return acd_dictionary(spaces, design.order, m, include_state="S1" in spaces,
+                              inputs="kron" if with_inputs else "none")
     raise ConfigError(f"unknown dictionary {design.dictionary!r}")
 
 
@@ -328,7 +350,7 @@ def _canonical(d: Design) -> Design:
         keep |= {"dictionary", "ridge", "rcond"}
         keep |= {"prior"} if d.method == "acd_edmd" else set()
         keep |= {"gripper": {"order", "coordinate", "cross_terms"}, "polynomial": {"degree"},
-                 "rbf": {"n_centers", "seed"}}.get(d.dictionary, set())
+                 "rbf": {"n_centers", "seed"}, "acd": {"order", "spaces"}}.get(d.dictionary, set())
     elif d.method == "sindy":
         keep |= {"alpha"}
     elif d.method == "lstm":

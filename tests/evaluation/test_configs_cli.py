@@ -9,13 +9,15 @@ from koopjax.cli.main import main
 
 CONFIGS = pathlib.Path(__file__).resolve().parents[2] / "koopjax" / "configs"
 TINY = ["--config.lstm.num_steps=3", "--config.n_t=2,3"]
-SHIPPED = ["table1", "errorbars", "design_sweep"]
+SHIPPED = ["table1", "errorbars", "design_sweep", "generic"]
 
 
 def _tiny(name):
     extra = list(TINY)
     if name == "table1":  # LSTM and EDMDc run in the other configs and in test_sweep
         extra += ["--config.methods=acd_edmd,sindy,persistence"]
+    if name == "generic":  # ACD over the 9 tip coordinates (2^9 · 2^2 features); SINDy/LSTM as above
+        extra += ["--config.methods=acd_edmd,edmdc,persistence"]
     if name == "design_sweep":  # shrink the grid; the sweep tests cover the other dictionaries
         extra += ["--config.acd_edmd.dictionary=gripper,rbf", "--config.acd_edmd.order=1",
                   "--config.acd_edmd.coordinate=z", "--config.acd_edmd.seed=0", "--config.acd_edmd.ridge=0.001",
@@ -39,7 +41,7 @@ def test_shipped_config_tiny(name, tiny_sim, tmp_path, capsys):
     assert rc == 0, capsys.readouterr().err
     printed = capsys.readouterr().out
     assert f"under {out}" in printed
-    modes = ["offline", "online"] if name == "table1" else ["online"]
+    modes = ["offline", "online"] if name in ("table1", "generic") else ["online"]
     for mode in modes:
         data = json.loads((out / f"{name}_{mode}.json").read_text())
         assert data["rows"] and all(r["trials"] == 3 for r in data["rows"] if r["overall_mse"] is not None)
