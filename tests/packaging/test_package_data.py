@@ -85,3 +85,14 @@ def test_library_reads_no_source_tree_file(tmp_path):
     proc = subprocess.run([sys.executable, "-c", code], cwd=empty, env=env, capture_output=True, text=True,
                           timeout=300)
     assert proc.returncode == 0, proc.stderr[-2000:]
+
+
+def test_reproduce_and_grasp_read_the_packaged_reference(tmp_path):
+    from koopjax.cli.reproduce import find_paper_reference
+    from koopjax.evaluation.grasping import find_paper_reference as grasp_reference
+
+    path, message = find_paper_reference(None)
+    assert json.loads(path.read_text()) == load_paper_reference() and message == str(path)
+    assert str(grasp_reference(None)) == str(path)
+    path, message = find_paper_reference(str(tmp_path / "missing.json"))
+    assert path is None and "does not exist" in message

@@ -16,6 +16,8 @@
 #                        install first tries it alone (--no-index); only when that fails are the
 #                        missing wheels downloaded into it, so a repeated run downloads nothing
 #   KOOPJAX_QUICK_FLAGS  extra flags for reproduce (e.g. --one-core)
+# Takes about 15 minutes on a loaded 2-core machine with the wheelhouse filled (install 2.5 min,
+# reproduce --quick 9 min); the first run also downloads about 250 MB of wheels.
 set -euo pipefail
 
 ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/../.." && pwd)"
@@ -81,6 +83,7 @@ report=rep/REPORT.md
 grep -q "Paper reference missing" "$report" && fail "$report says the paper reference is missing"
 grep -q "^Paper reference: " "$report" || fail "$report does not name the paper reference it used"
 grep -q "paper (online ACD-EDMD, real rig)" "$report" || fail "$report has no paper row in Table III"
+grep -q "| paper: finger 1 / 2 / 3" "$report" || fail "$report has no paper column in Table I"
 
 phase grasp "$KJ" grasp --quick --out grasp
 grep -q "paper (online ACD-EDMD, real rig)" grasp/table.md || fail "grasp/table.md has no paper row"
@@ -89,8 +92,11 @@ FASTER="$ROOT/tests/data/faster_slice.csv"
 if [ -f "$FASTER" ]; then
   cp "$FASTER" faster.csv
   phase import "$KJ" import faster.csv --out faster --time t --states y,d --inputs u
-  phase evaluate "$KJ" evaluate --data faster --out faster_eval --quiet
-  [ -f faster_eval/summary.json ] || ls faster_eval >&2
+  # the generic config as shipped, except fewer LSTM Adam steps (the install is under test here)
+  phase evaluate "$KJ" evaluate --data faster --out faster_eval --quiet --config.lstm.num_steps=20
+  for f in generic_offline.json generic_online.json generic_summary.md; do
+    [ -f "faster_eval/$f" ] || fail "the generic evaluation wrote no faster_eval/$f"
+  done
 else
   phase evaluate "$KJ" evaluate --data rep/data/online/raw --config errorbars --out eval --quiet \
     --config.n_t=3 --config.methods=acd_edmd,persistence
