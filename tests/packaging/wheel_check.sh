@@ -102,7 +102,8 @@ else
     --config.n_t=3 --config.methods=acd_edmd,persistence
 fi
 
-echo "wheel_check: passed ($WHEEL into $WORK/venv; ${TIMES[*]})" | sed 's/ s /s, /g'
+summary="$(printf '%s, ' "${TIMES[@]}")"
+echo "wheel_check: passed ($WHEEL into $WORK/venv; ${summary%, })"
 if [ -z "${1:-}" ] && [ "${KOOPJAX_KEEP:-0}" != 1 ]; then
   cd / && rm -rf "$WORK"
 fi
