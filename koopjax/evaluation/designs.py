@@ -18,7 +18,11 @@ Methods (``METHODS``):
   or ``rbf`` dictionary;
 * ``sindy`` — discrete-time SINDy (LASSO ``alpha``);
 * ``lstm`` — one-layer LSTM (``hidden`` units, ``num_steps`` Adam steps per window);
-* ``persistence`` — ``x_{t+1} = x_t``, the floor every method must beat.
+* ``persistence`` — ``x_{t+1} = x_t``, the floor every method must beat;
+* ``acd_edmd_prior``, ``acd_edmd_gated``, ``acd_edmd_kalman`` — adaptive ACD-EDMD anchored to
+  a prior fitted on the training dataset (:mod:`koopjax.estimators.adaptive`): ``ridge`` is
+  ``λ``, ``prior_weight`` ``β``, ``threshold`` ``τ``, ``process_noise`` ``q``, ``noise`` ``r``
+  (0: the offline residual variance), ``forgetting`` ``ρ``, ``anchor`` ``"prior"``/``"previous"``.
 
 Not jittable: builds Python objects (the built estimators are pure).
 """
@@ -38,9 +42,12 @@ from koopjax.dictionaries.polynomial import identity_dictionary, polynomial_dict
 from koopjax.dictionaries.rbf import rbf_dictionary
 from koopjax.errors import ConfigError
 
-METHODS = ("acd_edmd", "edmdc", "sindy", "lstm", "persistence")
+ADAPTIVE_METHODS = ("acd_edmd_prior", "acd_edmd_gated", "acd_edmd_kalman")
+METHODS = ("acd_edmd", "edmdc", "sindy", "lstm", "persistence") + ADAPTIVE_METHODS
 DICTIONARIES = {"acd_edmd": ("gripper", "polynomial", "rbf"),
                 "edmdc": ("identity", "polynomial", "rbf")}
+DICTIONARIES.update({m: DICTIONARIES["acd_edmd"] for m in ADAPTIVE_METHODS})
+ANCHORS = ("prior", "previous")
 PRIORS = ("none", "previous")
 COORDINATES = ("x", "y", "z")
 _AXES = COORDINATES
@@ -64,6 +71,8 @@ class Design:
       rcond: pseudo-inverse tolerance (None: dtype default).
       alpha: LASSO weight (SINDy).
       hidden, num_steps: LSTM size and Adam steps per window.
+      prior_weight, threshold, process_noise, noise, forgetting, anchor: adaptive methods'
+        ``β, τ, q, r, ρ`` and anchor (see :func:`koopjax.estimators.adaptive.adaptive_estimator`).
     """
 
     method: str
@@ -80,6 +89,12 @@ class Design:
     alpha: float = 1e-3
     hidden: int = 20
     num_steps: int = 100
+    prior_weight: float = 0.0
+    threshold: float = 0.0
+    process_noise: float = 0.0
+    noise: float = 0.0
+    forgetting: float = 1.0
+    anchor: str = "prior"
 
     @property
     def label(self) -> str:
@@ -97,6 +112,15 @@ class Design:
             reg += " prior=prev" if self.prior == "previous" else ""
             name = "ACD-EDMD" if self.method == "acd_edmd" else "EDMDc"
             return f"{name} {d}{reg}"
+        if self.method in ADAPTIVE_METHODS:
+            d = Design(**{**self.to_dict(), "method": "acd_edmd", "ridge": 0.0, "prior": "none"}).label[len("ACD-EDMD "):]
+            kind = self.method[len("acd_edmd_"):]
+            parts = {"prior": f"λ={self.ridge:g} β={self.prior_weight:g}",
+                     "gated": f"τ={self.threshold:g} λ={self.ridge:g}",
+                     "kalman": f"q={self.process_noise:g} r={self.noise or 'offline'} ρ={self.forgetting:g} "
+                               f"λ={self.ridge:g} β={self.prior_weight:g}"}[kind]
+            anchor = " anchor=prev" if self.anchor == "previous" and kind != "kalman" else ""
+            return f"ACD-EDMD {kind} {d} {parts}{anchor}"
         if self.method == "sindy":
             return f"SINDy α={self.alpha:g}"
         if self.method == "lstm":
@@ -107,7 +131,8 @@ class Design:
     def display_method(self) -> str:
         """The method as the paper names it."""
         return {"acd_edmd": "ACD-EDMD", "edmdc": "EDMDc", "sindy": "SINDy", "lstm": "LSTM",
-                "persistence": "persistence"}[self.method]
+                "persistence": "persistence", "acd_edmd_prior": "ACD-EDMD prior",
+                "acd_edmd_gated": "ACD-EDMD gated", "acd_edmd_kalman": "ACD-EDMD Kalman"}[self.method]
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)
@@ -128,9 +153,23 @@ def validate_design(design: Design, where: str = "config") -> None:
         raise ConfigError(f"{where}: unknown prior {design.prior!r}; choose from {', '.join(PRIORS)}")
     if design.ridge < 0 or design.order < 1 or design.degree < 1 or design.n_centers < 1:
         raise ConfigError(f"{where}: need ridge >= 0, order >= 1, degree >= 1, n_centers >= 1; got {design}")
+    if design.method in ADAPTIVE_METHODS:
+        _validate_adaptive(design, where)
     if design.prior == "previous" and design.ridge <= 0:
         raise ConfigError(f"{where}: prior 'previous' pulls toward the previous fit through the ridge; "
                           f"set ridge > 0 (design {design.label})")
+
+
+def _validate_adaptive(design: Design, where: str) -> None:
+    if design.anchor not in ANCHORS:
+        raise ConfigError(f"{where}: unknown anchor {design.anchor!r}; choose from {', '.join(ANCHORS)}")
+    if design.method != "acd_edmd_gated" and design.ridge <= 0:
+        raise ConfigError(f"{where}: {design.method} needs ridge > 0 (the prior precision λ I keeps the "
+                          f"update well posed); got ridge={design.ridge}")
+    if not (0 <= design.prior_weight <= 1 and design.threshold >= 0 and design.process_noise >= 0
+            and design.noise >= 0 and 0 < design.forgetting <= 1):
+        raise ConfigError(f"{where}: {design.method} needs 0 <= prior_weight <= 1, threshold >= 0, "
+                          f"process_noise >= 0, noise >= 0 and 0 < forgetting <= 1; got {design}")
 
 
 def gripper_design_dictionary(n_fingers: int, coordinate: str, order: int, cross_terms: bool,
@@ -170,7 +209,7 @@ def build_dictionary(design: Design, state_dim: int, input_dim: int) -> Dictiona
     Raises:
       ConfigError: the gripper dictionary needs ``3 · fingers`` states.
     """
-    with_inputs = design.method == "acd_edmd"
+    with_inputs = design.method != "edmdc"
     m = input_dim if with_inputs else 0
     if design.dictionary == "gripper":
         if state_dim % 3:
@@ -208,7 +247,7 @@ class BuiltDesign(NamedTuple):
 
 
 def build_design(design: Design, state_dim: int, input_dim: int, *, state_bounds, input_bounds,
-                 dtype=jnp.float32, kernel: bool = True) -> BuiltDesign:
+                 dtype=jnp.float32, kernel: bool = True, prior_window=None) -> BuiltDesign:
     """Builds an estimator for ``design`` on data with ``state_dim`` states and ``input_dim`` inputs.
 
     Args:
@@ -217,9 +256,14 @@ def build_design(design: Design, state_dim: int, input_dim: int, *, state_bounds
       state_bounds, input_bounds: ``(lo, hi)`` normalisation boxes (physical units).
       dtype: dtype of the arrays.
       kernel: allow the kernel route (one-step predictions only; no rollout).
+      prior_window: every training pair as a :class:`~koopjax.estimators.base.Window`; the
+        adaptive methods fit their prior on it (in the design's normalisation).
 
     Returns:
       :class:`BuiltDesign`.
+
+    Raises:
+      ConfigError: an invalid design, or an adaptive method without ``prior_window``.
     """
     from koopjax.estimators.edmd import edmd_estimator
     from koopjax.estimators.edmdc import edmdc_estimator
@@ -227,6 +271,8 @@ def build_design(design: Design, state_dim: int, input_dim: int, *, state_bounds
 
     validate_design(design)
     cast = lambda tree: jax.tree_util.tree_map(lambda a: jnp.asarray(a, dtype), tree)
+    if design.method in ADAPTIVE_METHODS:
+        return _build_adaptive(design, state_dim, input_dim, state_bounds, input_bounds, cast, prior_window)
     if design.method in ("acd_edmd", "edmdc"):
         d = build_dictionary(design, state_dim, input_dim)
         d = d.with_bounds(state_bounds, input_bounds if design.method == "acd_edmd" else None)
@@ -260,6 +306,30 @@ def build_design(design: Design, state_dim: int, input_dim: int, *, state_bounds
 
 
 _BASELINES: dict = {}
+
+
+def _build_adaptive(design, state_dim, input_dim, state_bounds, input_bounds, cast, prior_window) -> BuiltDesign:
+    from koopjax.estimators.adaptive import jit_prior_from_window, adaptive_estimator, sequential
+
+    if prior_window is None:
+        raise ConfigError(f"method {design.method!r} fits its prior on a training dataset: pass --train DIR "
+                          f"(or set config.train_data)")
+    d = cast(build_dictionary(design, state_dim, input_dim).with_bounds(state_bounds, input_bounds))
+    window = cast(prior_window)
+    prior = jit_prior_from_window(d, window, _prior_options(design))
+    kind = design.method[len("acd_edmd_"):]
+    est = adaptive_estimator(d, prior, kind, prior_weight=design.prior_weight, ridge=design.ridge,
+                             threshold=design.threshold, process_noise=design.process_noise,
+                             noise=design.noise or None, forgetting=design.forgetting,
+                             anchor=design.anchor, rcond=design.rcond)
+    route = "scan" if sequential(kind, design.anchor) else "vmap"
+    return BuiltDesign(design, route, ("adaptive", d.spec, est.fit, route), est, None)
+
+
+def _prior_options(design: Design):
+    from koopjax.estimators.edmd import EDMDOptions
+
+    return EDMDOptions(rcond=design.rcond)
 
 
 # ----------------------------------------------------------------------------- from configs
@@ -329,6 +399,16 @@ def _canonical(d: Design) -> Design:
         keep |= {"prior"} if d.method == "acd_edmd" else set()
         keep |= {"gripper": {"order", "coordinate", "cross_terms"}, "polynomial": {"degree"},
                  "rbf": {"n_centers", "seed"}}.get(d.dictionary, set())
+    elif d.method in ADAPTIVE_METHODS:
+        keep |= {"dictionary", "ridge", "rcond", "prior_weight", "anchor"}
+        keep |= {"gripper": {"order", "coordinate", "cross_terms"}, "polynomial": {"degree"},
+                 "rbf": {"n_centers", "seed"}}.get(d.dictionary, set())
+        keep |= {"acd_edmd_gated": {"threshold"}, "acd_edmd_kalman": {"process_noise", "noise", "forgetting"},
+                 "acd_edmd_prior": set()}[d.method]
+        if d.method == "acd_edmd_gated":
+            keep -= {"prior_weight"}
+        if d.method == "acd_edmd_kalman":
+            keep -= {"anchor"}
     elif d.method == "sindy":
         keep |= {"alpha"}
     elif d.method == "lstm":

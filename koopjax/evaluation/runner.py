@@ -23,7 +23,7 @@ import numpy as np
 from koopjax.errors import ConfigError, DataError
 from koopjax.evaluation import metrics as M
 from koopjax.evaluation import report as R
-from koopjax.evaluation.designs import designs_from_config
+from koopjax.evaluation.designs import ADAPTIVE_METHODS, designs_from_config
 from koopjax.evaluation.selection import select_design
 from koopjax.evaluation.sweep import run_sweep, select_columns, stack_trials, check_windows
 
@@ -48,6 +48,11 @@ def base_config() -> ml_collections.ConfigDict:
     c.sindy = ml_collections.ConfigDict(dict(alpha=(1e-3,)))
     c.lstm = ml_collections.ConfigDict(dict(hidden=(20,), num_steps=(100,)))
     c.persistence = ml_collections.ConfigDict()
+    adaptive = dict(dictionary=("gripper",), order=(1,), coordinate=("z",), cross_terms=(True,), anchor=("prior",))
+    c.acd_edmd_prior = ml_collections.ConfigDict(dict(adaptive, ridge=(1.0,), prior_weight=(0.0,)))
+    c.acd_edmd_gated = ml_collections.ConfigDict(dict(adaptive, threshold=(1.0,), ridge=(0.0,)))
+    c.acd_edmd_kalman = ml_collections.ConfigDict(dict(adaptive, ridge=(1.0,), prior_weight=(0.0,), process_noise=(1e-4,),
+                                                       noise=(0.0,), forgetting=(1.0,)))
     c.input_bounds = (0.20, 0.35)  # PWM duty range: the inputs' normalisation box
     c.state_bounds = ()            # (lo, hi) in mm; empty: the data's range plus 10 %
     c.dtype = "float32"
@@ -104,11 +109,12 @@ def prepare(config, data_dir=None, train_dir=None) -> Prepared:
                              where=f"dataset {data_dir}")
     data = stack_trials(data_ds)
     train = None
-    if config.mode in ("offline", "both"):
+    adaptive = any(d.method in ADAPTIVE_METHODS for d in designs)
+    if config.mode in ("offline", "both") or adaptive:
         train_dir = train_dir or config.train_data
         if not train_dir:
-            raise ConfigError(f"mode {config.mode!r} fits on a training dataset: pass --train DIR "
-                              "(or set config.train_data)")
+            why = f"mode {config.mode!r} fits" if config.mode != "online" else "the adaptive methods fit their prior"
+            raise ConfigError(f"{why} on a training dataset: pass --train DIR (or set config.train_data)")
         train = stack_trials(select_columns(read_dataset(train_dir), data.state_names, data.input_names,
                                             where=f"training dataset {train_dir}"))
     if config.mode in ("online", "both"):
@@ -182,6 +188,7 @@ def evaluate(prepared: Prepared, out_dir, *, progress: bool = True) -> dict:
         if mode == "online":
             kw["common_rows"] = bool(c.common_rows)
             kw["n_t"] = tuple(int(v) for v in (_names(c.n_t) if isinstance(c.n_t, str) else c.n_t))
+            kw["prior_data"] = prepared.train
         else:
             kw["train"] = prepared.train
         result = run_sweep(prepared.designs, prepared.data, **kw)

@@ -37,7 +37,7 @@ import numpy as np
 from koopjax.errors import DataError, DatasetFormatError
 from koopjax.estimators.base import make_window
 from koopjax.evaluation import sharding as S
-from koopjax.evaluation.designs import BuiltDesign, Design, build_design
+from koopjax.evaluation.designs import ADAPTIVE_METHODS, BuiltDesign, Design, build_design
 from koopjax.online.kernel import kernel_online_predictions
 from koopjax.online.windows import pair_arrays, sliding_window
 
@@ -329,7 +329,8 @@ def run_sweep(designs: Sequence[Design], data: TrialBatch, *, mode: str = "onlin
               n_t: Sequence[int] = (5,), train: TrialBatch | None = None, horizon: int = 1,
               state_bounds=None, input_bounds=(0.20, 0.35), dtype=jnp.float32, devices=None,
               chunk_size: int | None = None, kernel: bool = True, capacity: int | None = None,
-              inner_batch: int = 16, common_rows: bool = False, progress_fn: Callable[[int, int, str], None] | None = None) -> SweepResult:
+              inner_batch: int = 16, common_rows: bool = False, progress_fn: Callable[[int, int, str], None] | None = None,
+              prior_data: TrialBatch | None = None) -> SweepResult:
     """Evaluates every design × ``N_T`` × trial (see module docstring).
 
     Args:
@@ -352,6 +353,9 @@ def run_sweep(designs: Sequence[Design], data: TrialBatch, *, mode: str = "onlin
       common_rows: score every ``N_T`` on the same steps ``t >= max(n_t)`` (for comparing
         or selecting across ``N_T``); default: each ``N_T`` from ``t = N_T`` (the paper's MSE).
       progress_fn: called ``progress_fn(done_items, total_items, group_label)``.
+      prior_data: trials the adaptive methods fit their prior on (online mode; default
+        ``train``). It does not change the normalisation bounds, so the other rows are
+        unaffected by it.
 
     Returns:
       :class:`SweepResult`.
@@ -379,8 +383,12 @@ def run_sweep(designs: Sequence[Design], data: TrialBatch, *, mode: str = "onlin
     if state_bounds is None:
         state_bounds = workspace_bounds(data, *([train] if train is not None else []))
     use_kernel = kernel and mode == "online" and horizon == 1
+    prior_batch = train if prior_data is None else prior_data
+    prior_window = None
+    if prior_batch is not None and any(d.method in ADAPTIVE_METHODS for d in designs):
+        prior_window = _train_window(prior_batch, dtype)[0]
     built = [build_design(d, n, m, state_bounds=state_bounds, input_bounds=input_bounds, dtype=dtype,
-                          kernel=use_kernel) for d in designs]
+                          kernel=use_kernel, prior_window=prior_window) for d in designs]
     D, K, B, L = len(designs), len(n_t), data.X.shape[0], data.X.shape[1]
     if mode == "online":
         capacity = max(n_t) if capacity is None else int(capacity)
@@ -421,8 +429,8 @@ def run_sweep(designs: Sequence[Design], data: TrialBatch, *, mode: str = "onlin
                                                       capacity), 0, capacity, capacity)
                            if mode == "online" else window)
             stacked = _stack([built[i].static.init(init_window) for i in members])
-            if mode == "offline":
-                stacked = _fit_group(stacked, window, fit=est.fit)
+            if mode == "offline" and first.design.method not in ADAPTIVE_METHODS:
+                stacked = _fit_group(stacked, window, fit=est.fit)  # adaptive designs start at their prior
             run = partial(_estimator_group, fit=est.fit, predict=est.predict, capacity=capacity,
                           route=first.route, horizon=horizon, refit=mode == "online", lanes=lanes, inner=inner)
         stacked = S.replicate(stacked, mesh)
