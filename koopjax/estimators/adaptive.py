@@ -26,7 +26,7 @@ away from it only as far as the window's data justify. With the window's lifted 
 
       P⁻ = P/ρ + q I,   k = P⁻ψ / (ψᵀP⁻ψ + r),   K ← K + k (yᵀ − ψᵀK),   P = P⁻ − k (P⁻ψ)ᵀ,
 
-  started from ``K₀`` and ``P = r C₀``. ``q = 0, ρ = 1`` is recursive least squares (the batch
+  started from ``K₀`` and ``P = r C₀``; a masked pair (occluded marker, empty slot) is no step. ``q = 0, ρ = 1`` is recursive least squares (the batch
   prior-anchored fit of every pair seen so far); ``ρ < 1`` is exponential forgetting.
   ``O(N²)`` per step; it must run on the sequential (``"scan"``) route.
 
@@ -175,7 +175,7 @@ def _check(name, value, low=0.0, high=None, strict=False):
 
 
 def adaptive_estimator(dictionary: Dictionary, prior: GaussianPrior, kind: str, *, prior_weight: float = 0.0,
-                       ridge: float = 1.0, threshold: float = 0.0, process_noise: float = 0.0,
+                       ridge: float | None = None, threshold: float = 0.0, process_noise: float = 0.0,
                        noise: float | None = None, forgetting: float = 1.0, anchor: str = "prior",
                        rcond: float | None = None) -> Estimator:
     """An adaptive ACD-EDMD estimator (see the module docstring for the equations).
@@ -186,7 +186,8 @@ def adaptive_estimator(dictionary: Dictionary, prior: GaussianPrior, kind: str, 
       kind: ``"prior"`` (prior-anchored), ``"gated"`` or ``"kalman"``.
       prior_weight: ``β``, fraction of the offline Gram kept as prior precision
         (``"prior"``; also shapes the Kalman's initial covariance).
-      ridge: ``λ > 0`` for ``"prior"``/``"kalman"`` (keeps ``Λ₀`` invertible); ``>= 0`` gated.
+      ridge: ``λ > 0`` for ``"prior"``/``"kalman"`` (keeps ``Λ₀`` invertible; default 1), ``>= 0``
+        for ``"gated"`` (default 0: the excited subspace is refitted exactly).
       threshold: ``τ >= 0`` (gated).
       process_noise: ``q >= 0`` (Kalman).
       noise: ``r > 0`` (Kalman); ``None`` takes the offline residual variance ``prior.noise``.
@@ -212,6 +213,8 @@ def adaptive_estimator(dictionary: Dictionary, prior: GaussianPrior, kind: str, 
         raise ShapeError(f"adaptive estimator: the prior has readout {np.shape(prior.readout)} and gram "
                          f"{np.shape(prior.gram)}; the dictionary needs ({N}, {n}) and ({N}, {N})")
     beta = _check("prior_weight", prior_weight, 0.0, 1.0)
+    if ridge is None:
+        ridge = 0.0 if kind == "gated" else 1.0
     lam = _check("ridge", ridge, 0.0, strict=kind != "gated")
     tau = _check("threshold", threshold)
     q = _check("process_noise", process_noise)
@@ -307,7 +310,8 @@ def kalman_step(K, P, psi, y, weight, process_noise, noise, forgetting):
       process_noise, noise, forgetting: ``q``, ``r``, ``ρ``.
 
     Returns:
-      ``(K, P)`` after the step. ``O(N²)``; pure.
+      ``(K, P)`` after the step; a masked pair is no step at all (both unchanged). ``O(N²)``;
+      pure.
     """
     N = P.shape[0]
     Pm = P / forgetting + process_noise * jnp.eye(N, dtype=P.dtype)
@@ -317,7 +321,7 @@ def kalman_step(K, P, psi, y, weight, process_noise, noise, forgetting):
     K_new = K + jnp.outer(gain, y - psi @ K)
     P_new = Pm - jnp.outer(gain, Pp)
     P_new = 0.5 * (P_new + P_new.T)  # keep P symmetric in float32
-    return jnp.where(use, K_new, K), jnp.where(use, P_new, Pm)
+    return jnp.where(use, K_new, K), jnp.where(use, P_new, P)
 
 
 @dataclasses.dataclass(frozen=True)
