@@ -29,6 +29,11 @@ def get_config():
     c.acd_edmd.ridge = (0.0, 1e-4, 1e-2)
     c.acd_edmd.prior = ("none", "previous")
     c.edmdc.dictionary = ("identity", "polynomial")
+    # Adaptive grids, used when named in --config.methods (their prior needs --train DIR).
+    c.acd_edmd_prior.ridge = (0.1, 0.5, 2.0)
+    c.acd_edmd_gated.threshold = (0.01, 0.3)
+    c.acd_edmd_gated.ridge = (0.0, 0.3)
+    c.acd_edmd_kalman.process_noise = (0.01, 0.1)
     c.common_rows = True           # every N_T scored on the same steps, so N_T values compare fairly
     c.selection.enabled = True
     c.selection.held_out = 0.25

@@ -16,4 +16,5 @@ def get_config():
     c.mode = "both"
     c.n_t = (5,)                   # the paper does not state N_T for Table I's online rows
     c.methods = ("acd_edmd", "sindy", "lstm", "edmdc", "persistence")
+    c.methods += ("acd_edmd_prior", "acd_edmd_gated", "acd_edmd_kalman")  # adaptive rows, prior fitted on --train
     return c

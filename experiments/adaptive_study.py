@@ -62,8 +62,12 @@ def score(designs, data, prior, n_t=N_T, state_bounds=None, **kw):
     rows = summarize(r)
     K = len(n_t)
     mse = np.array([row.overall for row in rows]).reshape(len(designs), K)
-    # identical samples: every design is scored on the same rows for one N_T
-    assert (r.count == r.count[:1]).all(), "designs were scored on different rows"
+    # identical samples: a design that skipped a row persistence scored (a non-finite
+    # prediction: the fit blew up) is marked failed (NaN), never compared on fewer rows
+    failed = (r.count != r.count[:1]).any(axis=(1, 2)) | (r.skipped > 0).any(axis=(1, 2))
+    for i in np.flatnonzero(failed):
+        print(f"adaptive_study: {designs[i].label}: non-finite predictions; marked failed")
+    mse[failed] = np.nan
     return mse
 
 
@@ -78,14 +82,18 @@ def choose(mse_by_seed: list[np.ndarray], designs) -> dict:
     for method in ("acd_edmd_prior", "acd_edmd_gated", "acd_edmd_kalman"):
         idx = [i for i, d in enumerate(designs) if d.method == method and d.threshold != OFFLINE]
         sub = ratio[idx]
-        i, k = np.unravel_index(np.argmin(sub), sub.shape)
+        i, k = np.unravel_index(np.nanargmin(sub), sub.shape)
         chosen[method] = (idx[i], int(k))
     best = min(chosen.values(), key=lambda ik: ratio[ik])
     return {"per_method": chosen, "best": best, "ratio": ratio}
 
 
-def faster_batch(path: str, split: float = 0.7, decimate: int = 1):
-    """The FASTER log as (prior, online) :class:`TrialBatch` es: first ``split`` for the prior."""
+def faster_batch(path: str, split: float = 0.7, tune: float = 0.85, decimate: int = 1):
+    """The FASTER log as (prior, tuning, report) :class:`TrialBatch` es.
+
+    The first ``split`` of the log fits the prior; the online rest is cut at ``tune``: the
+    settings are chosen on ``[split, tune)`` and reported once on ``[tune, 1)``.
+    """
     from koopjax.evaluation.sweep import TrialBatch
     import csv
 
@@ -93,9 +101,9 @@ def faster_batch(path: str, split: float = 0.7, decimate: int = 1):
         rows = list(csv.DictReader(f))
     X = np.array([[float(r["y"]), float(r["d"])] for r in rows])[::decimate]
     U = np.array([[float(r["u"])] for r in rows])[::decimate]
-    cut = int(split * len(X))
+    a, b = int(split * len(X)), int(tune * len(X))
     mk = lambda x, u, name: TrialBatch((name,), x[None], u[None, :-1], np.array([len(x)]), ("y", "d"), ("u",))
-    return mk(X[:cut], U[:cut], "faster_prior"), mk(X[cut:], U[cut:], "faster_online")
+    return mk(X[:a], U[:a], "faster_prior"), mk(X[a:b], U[a:b], "faster_tune"), mk(X[b:], U[b:], "faster_report")
 
 
 def main(argv=None):
@@ -114,15 +122,15 @@ def main(argv=None):
     t0 = time.perf_counter()
     result = {}
     if a.faster:
-        prior, online = faster_batch(a.faster)
-        bounds = workspace_bounds(prior)
-        g = dict(dictionary="polynomial", degree=2)
-        designs = grid(g)
-        mse = score(designs, online, prior, state_bounds=bounds, input_bounds=(float(np.nanmin(prior.U)),
-                                                                                float(np.nanmax(prior.U))))
-        result["faster"] = _table(designs, [mse])
-        sel = choose([mse[:, :]], designs)
-        result["faster"]["chosen"] = {m: _row(designs, [mse], i, k) for m, (i, k) in sel["per_method"].items()}
+        prior, tune, report = faster_batch(a.faster)
+        kw = dict(state_bounds=workspace_bounds(prior), input_bounds=(float(np.nanmin(prior.U)), float(np.nanmax(prior.U))))
+        designs = grid(dict(dictionary="polynomial", degree=2))
+        mse = score(designs, tune, prior, **kw)
+        sel = choose([mse], designs)
+        result["faster_tune"] = {"chosen": {m: _row(designs, [mse], i, k) for m, (i, k) in sel["per_method"].items()}}
+        picked = sorted({i for i, _ in sel["per_method"].values()})
+        rep = [designs[i] for i in (0, 1, 2)] + [designs[i] for i in picked]
+        result["faster"] = {"table": _table(rep, [score(rep, report, prior, **kw)])}
     if a.train:
         prior = stack_trials(read_dataset(a.prior))
         designs = grid(dict(dictionary="gripper"))
@@ -160,7 +168,7 @@ def _table(designs, mses):
 
 
 def _print(result):
-    for key in ("train", "faster"):
+    for key in ("train", "faster_tune"):
         if key in result and "chosen" in result[key]:
             print(f"== {key}: chosen (mean ratio to persistence over seeds)")
             for m, r in result[key]["chosen"].items():
@@ -168,10 +176,8 @@ def _print(result):
                       f"/offline={r['ratio_offline']:.3f}  {r['design']}")
     for key in ("report", "faster"):
         if key in result:
-            t = result[key]["table"] if key == "report" else result[key]
-            rows = t["rows"] if key == "report" else [r for r in t["rows"] if r["design"] in
-                                                      {c["design"] for c in result[key]["chosen"].values()}
-                                                      or r["design"] in (t["rows"][0]["design"], t["rows"][1]["design"], t["rows"][2]["design"])]
+            t = result[key]["table"]
+            rows = t["rows"]
             print(f"== {key}: MSE per N_T {t['n_t']} (ratio to persistence, to offline)")
             for r in rows:
                 cells = "  ".join(f"{m:.4g} ({p:.2f}, {o:.2f})" for m, p, o in

@@ -14,6 +14,7 @@ from koopjax.estimators.base import Estimator, Window, make_window
 from koopjax.estimators.edmd import (EDMDModel, edmd_estimator, eigenfunctions, fit_edmd,
                                      koopman_spectrum, predict, rollout)
 from koopjax.estimators.edmdc import EDMDcModel, edmdc_estimator, fit_edmdc
+from koopjax.estimators.adaptive import GaussianPrior, adaptive_estimator, fit_prior
 from koopjax.online import online_predictions, recursive_online_predictions
 from koopjax.models import lstm_estimator, persistence_estimator, sindy_estimator
 from koopjax.control import make_controller, online_mpc_controller, run_closed_loop, shooting_mpc
@@ -22,9 +23,9 @@ __version__ = "0.1.0"
 
 __all__ = [
     "ConfigError", "DataError", "DatasetFormatError", "Dictionary", "EDMDModel", "EDMDcModel",
-    "Estimator", "HardwareError", "KoopjaxError", "SafetyError", "ShapeError", "Window",
-    "acd_dictionary", "edmd_estimator", "edmdc_estimator", "eigenfunctions", "fit_edmd",
-    "fit_edmdc", "gripper_dictionary", "identity_dictionary", "koopman_spectrum", "lstm_estimator",
+    "Estimator", "GaussianPrior", "HardwareError", "KoopjaxError", "SafetyError", "ShapeError", "Window",
+    "acd_dictionary", "adaptive_estimator", "edmd_estimator", "edmdc_estimator", "eigenfunctions", "fit_edmd",
+    "fit_edmdc", "fit_prior", "gripper_dictionary", "identity_dictionary", "koopman_spectrum", "lstm_estimator",
     "make_controller", "make_window", "online_mpc_controller", "online_predictions",
     "persistence_estimator", "polynomial_dictionary", "predict", "rbf_dictionary",
     "recursive_online_predictions", "rollout", "run_closed_loop", "shooting_mpc", "sindy_estimator",

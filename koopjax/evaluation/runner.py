@@ -48,10 +48,12 @@ def base_config() -> ml_collections.ConfigDict:
     c.sindy = ml_collections.ConfigDict(dict(alpha=(1e-3,)))
     c.lstm = ml_collections.ConfigDict(dict(hidden=(20,), num_steps=(100,)))
     c.persistence = ml_collections.ConfigDict()
+    # Adaptive methods (prior fitted on --train); defaults chosen by experiments/adaptive_study.py
+    # on simulator seeds 1-3 (never the report seed 0).
     adaptive = dict(dictionary=("gripper",), order=(1,), coordinate=("z",), cross_terms=(True,), anchor=("prior",))
-    c.acd_edmd_prior = ml_collections.ConfigDict(dict(adaptive, ridge=(1.0,), prior_weight=(0.0,)))
-    c.acd_edmd_gated = ml_collections.ConfigDict(dict(adaptive, threshold=(1.0,), ridge=(0.0,)))
-    c.acd_edmd_kalman = ml_collections.ConfigDict(dict(adaptive, ridge=(1.0,), prior_weight=(0.0,), process_noise=(1e-4,),
+    c.acd_edmd_prior = ml_collections.ConfigDict(dict(adaptive, ridge=(0.5,), prior_weight=(0.0,)))
+    c.acd_edmd_gated = ml_collections.ConfigDict(dict(adaptive, threshold=(0.01,), ridge=(0.3,)))
+    c.acd_edmd_kalman = ml_collections.ConfigDict(dict(adaptive, ridge=(3.0,), prior_weight=(0.0,), process_noise=(0.1,),
                                                        noise=(0.0,), forgetting=(1.0,)))
     c.input_bounds = (0.20, 0.35)  # PWM duty range: the inputs' normalisation box
     c.state_bounds = ()            # (lo, hi) in mm; empty: the data's range plus 10 %

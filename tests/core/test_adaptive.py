@@ -279,3 +279,46 @@ def test_prior_model_predicts_the_offline_readout(x64):
     model = prior_model(d, prior)
     np.testing.assert_allclose(kj.predict(model, X[3], U[3]), kj.predict(kj.fit_edmd(d, X[:-1], U, X[1:]), X[3], U[3]),
                                rtol=1e-8, atol=1e-8)
+
+
+def _batch(X, U, name="t0"):
+    from koopjax.evaluation.sweep import TrialBatch
+
+    return TrialBatch((name,), X[None], U[None], np.array([len(X)]), tuple(f"{a}{i}" for i in (1, 2, 3) for a in "xyz"),
+                      ("u1", "u2"))
+
+
+@pytest.mark.parametrize("method, fields, kind, kw", [
+    ("acd_edmd_prior", dict(ridge=0.5), "prior", dict(ridge=0.5)),
+    ("acd_edmd_gated", dict(threshold=0.1, ridge=0.3, anchor="previous"), "gated",
+     dict(threshold=0.1, ridge=0.3, anchor="previous")),
+    ("acd_edmd_kalman", dict(ridge=3.0, process_noise=0.1), "kalman", dict(ridge=3.0, process_noise=0.1))])
+def test_sweep_rows_equal_the_estimator_run_alone(x64, method, fields, kind, kw):
+    from koopjax.evaluation.designs import Design
+    from koopjax.evaluation.sweep import run_sweep
+
+    X, U = gripper_like_trajectory(np.random.default_rng(12), T=30, noise=0.3)
+    Xo, Uo = gripper_like_trajectory(np.random.default_rng(13), T=40, noise=0.3)
+    r = run_sweep([Design(method, dictionary="gripper", **fields), Design("persistence")], _batch(X, U),
+                  n_t=(3, 5), prior_data=_batch(Xo, Uo, "prior"), state_bounds=BOUNDS[0], input_bounds=BOUNDS[1],
+                  dtype=jnp.float64)
+    d = _dictionary()
+    est = adaptive_estimator(d, fit_prior(d, Xo[:-1], Uo, Xo[1:]), kind, **kw)
+    alone = np.asarray(kj.online_predictions(est, X, U, [3, 5]))
+    np.testing.assert_allclose(r.predictions[0, :, 0], alone, rtol=1e-7, atol=1e-7, equal_nan=True)
+    np.testing.assert_array_equal(r.count[0], r.count[1])  # scored on persistence's samples
+
+
+def test_evaluate_needs_a_training_dataset_for_the_prior(tmp_path):
+    from koopjax.config import load_config
+    from koopjax.data.dataset import Dataset, Trial, write_dataset
+    from koopjax.evaluation.runner import prepare
+
+    X, U = gripper_like_trajectory(np.random.default_rng(14), T=20)
+    names = tuple(f"{a}{i}" for i in (1, 2, 3) for a in "xyz")
+    U_rows = np.concatenate([U, np.full((1, 2), np.nan)])
+    trials = [Trial(f"t{k}", 0.5 * np.arange(len(X)), X, U_rows, {}) for k in range(2)]
+    write_dataset(tmp_path / "online", Dataset(trials, names, ("u1", "u2"), 0.5, {}, {}))
+    config = load_config("adaptive", [])
+    with pytest.raises(ConfigError, match="--train"):
+        prepare(config, str(tmp_path / "online"))
