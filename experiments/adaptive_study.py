@@ -49,9 +49,17 @@ def grid(dictionary: dict) -> list[Design]:
     return out
 
 
-def references(designs):
-    """Indices of persistence, the plain refit and the offline model in ``designs``."""
-    return 0, 1, 2
+DICTIONARY_VARIANTS = [dict(dictionary="gripper", coordinate=c, order=o, cross_terms=x)
+                       for c in ("x", "y", "z") for o in (1, 2) for x in (True, False)]
+
+
+def dictionary_stage(chosen: list[Design]) -> list[Design]:
+    """The references and every chosen design on each gripper-dictionary variant."""
+    out = []
+    for g in DICTIONARY_VARIANTS:
+        out += [Design("persistence"), Design("acd_edmd", **g), Design("acd_edmd_gated", threshold=OFFLINE, **g)]
+        out += [dataclasses.replace(d, **g) for d in chosen]
+    return list(dict.fromkeys(out))
 
 
 def score(designs, data, prior, n_t=N_T, state_bounds=None, **kw):
@@ -139,9 +147,23 @@ def main(argv=None):
         result["train"] = {"datasets": list(a.train), "chosen": {m: _row(designs, mses, i, k)
                                                                   for m, (i, k) in sel["per_method"].items()},
                            "best": _row(designs, mses, *sel["best"]), "table": _table(designs, mses)}
+        # stage 2: the chosen settings on other dictionaries (tip coordinate, order, cross terms)
+        picked = [designs[i] for i in sorted({i for i, _ in sel["per_method"].values()})]
+        variants = dictionary_stage(picked)
+        vm = [score(variants, stack_trials(read_dataset(d)), prior) for d in a.train]
+        vratio = np.nanmean([m / m[0:1] for m in vm], axis=0)   # persistence is the same row 0 for all
+        cand = [i for i, d in enumerate(variants) if d.method.startswith("acd_edmd_") and d.threshold != OFFLINE]
+        best_v = min(cand, key=lambda i: np.nanmin(vratio[i]))
+        result["train"]["dictionaries"] = [{"design": variants[i].label, "ratio_persistence": vratio[i].tolist()}
+                                           for i in range(len(variants))]
+        result["train"]["best_dictionary"] = {"design": variants[best_v].label,
+                                              "ratio_persistence": vratio[best_v].tolist()}
+        print(f"== train, dictionary stage: best {variants[best_v].label} "
+              f"ratio to persistence per N_T {np.round(vratio[best_v], 3).tolist()}")
         if a.report:
-            picked = sorted({i for i, _ in sel["per_method"].values()})
-            rep = [designs[i] for i in (0, 1, 2)] + [designs[i] for i in picked]
+            rep = [designs[i] for i in (0, 1, 2)] + picked
+            if variants[best_v] not in rep:
+                rep.append(variants[best_v])
             rmses = [score(rep, stack_trials(read_dataset(d)), prior) for d in a.report]
             result["report"] = {"datasets": list(a.report), "table": _table(rep, rmses)}
     result["seconds"] = time.perf_counter() - t0

@@ -281,13 +281,13 @@ def gated_update(Pw, Rw, threshold, ridge, rcond=None):
     Args:
       Pw: ``(M, N)`` weighted features; Rw: ``(M, n)`` weighted residuals.
       threshold: ``τ``; ridge: ``λ``; rcond: relative floor below which an eigenvalue is
-        treated as zero (default ``10·max(M, N)·eps``).
+        treated as zero (default ``10·N·eps``, N the feature count).
 
     Returns:
       ``((N, n) correction, () number of directions updated)``. Pure.
     """
     M, N = Pw.shape
-    rcond = default_rcond(Pw.dtype, max(M, N)) if rcond is None else rcond
+    rcond = default_rcond(Pw.dtype, N) if rcond is None else rcond
     if M < N:
         sigma, U = jnp.linalg.eigh(Pw @ Pw.T)
     else:
