@@ -40,8 +40,15 @@ def _prior(d, seed=1, T=60):
     return fit_prior(d, X[:-1], U, X[1:]), (X, U)
 
 
-def _window(Psi_rows, d, X, U, weights):
-    return kj.make_window(jnp.asarray(X[:-1]), jnp.asarray(U), jnp.asarray(X[1:]), weights=jnp.asarray(weights))
+def _gated_on_trajectory(seed, T):
+    """A pure gated fit (``τ = λ = 0``) on one trajectory, with its NumPy features."""
+    d = _dictionary()
+    prior, _ = _prior(d)
+    X, U = gripper_like_trajectory(np.random.default_rng(seed), T=T, noise=0.5)
+    window = kj.make_window(X[:-1], U, X[1:])
+    est = adaptive_estimator(d, prior, "gated", threshold=0.0, ridge=0.0)
+    K = np.asarray(est.fit(est.init(window), window).model.readout)
+    return d, prior, X, U, K, _lifted(d, X, U)
 
 
 def test_fit_prior_matches_numpy(x64):
@@ -76,29 +83,17 @@ def test_prior_anchored_equals_closed_form(x64, M):
 
 
 def test_gated_equals_plain_refit_when_every_direction_is_excited(x64):
-    d = _dictionary()
-    prior, _ = _prior(d)
-    X, U = gripper_like_trajectory(np.random.default_rng(3), T=60, noise=0.5)
-    window = kj.make_window(X[:-1], U, X[1:])
-    est = adaptive_estimator(d, prior, "gated", threshold=0.0, ridge=0.0)
-    params = est.fit(est.init(window), window)
-    Psi, Y = _lifted(d, X, U)
+    d, _, X, U, K, (Psi, Y) = _gated_on_trajectory(3, 60)
     assert np.linalg.matrix_rank(Psi) == d.dim
     # compared through the fitted values: the readout itself is ill-conditioned in weak directions
-    fitted = Psi @ np.asarray(params.model.readout)
+    fitted = Psi @ K
     np.testing.assert_allclose(fitted, Psi @ np.linalg.lstsq(Psi, Y, rcond=None)[0], rtol=1e-5, atol=1e-7)
     plain = kj.fit_edmd(d, X[:-1], U, X[1:])
     np.testing.assert_allclose(fitted, Psi @ np.asarray(plain.readout), rtol=1e-5, atol=1e-7)
 
 
 def test_gated_small_window_is_the_minimum_norm_step_from_the_prior(x64):
-    d = _dictionary()
-    prior, _ = _prior(d)
-    X, U = gripper_like_trajectory(np.random.default_rng(4), T=5, noise=0.5)
-    window = kj.make_window(X[:-1], U, X[1:])
-    est = adaptive_estimator(d, prior, "gated", threshold=0.0, ridge=0.0)
-    K = np.asarray(est.fit(est.init(window), window).model.readout)
-    Psi, Y = _lifted(d, X, U)
+    _, prior, _, _, K, (Psi, Y) = _gated_on_trajectory(4, 5)
     K0 = np.asarray(prior.readout)
     np.testing.assert_allclose(K, K0 + np.linalg.pinv(Psi) @ (Y - Psi @ K0), rtol=1e-6, atol=1e-8)
 

@@ -9,7 +9,7 @@ from koopjax.cli.main import main
 
 CONFIGS = pathlib.Path(__file__).resolve().parents[2] / "configs"
 TINY = ["--config.lstm.num_steps=3", "--config.n_t=2,3"]
-SHIPPED = ["table1", "errorbars", "design_sweep"]
+SHIPPED = ["table1", "errorbars", "design_sweep", "adaptive"]
 
 
 def _tiny(name):
