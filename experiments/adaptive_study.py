@@ -46,6 +46,8 @@ def grid(dictionary: dict) -> list[Design]:
         out.append(Design("acd_edmd_gated", threshold=tau, ridge=lam, anchor=anchor, **g))
     for q, rho, lam in itertools.product((1e-3, 1e-2, 3e-2, 0.1, 0.3, 1.0), (1.0, 0.95, 0.8), (1.0, 3.0, 10.0)):
         out.append(Design("acd_edmd_kalman", ridge=lam, process_noise=q, forgetting=rho, **g))
+    for q, rho, lam in itertools.product((1e-2, 0.1, 0.3, 1.0, 3.0), (1.0, 0.95), (1.0, 3.0, 10.0)):
+        out.append(Design("acd_edmd_kalman", ridge=lam, process_noise=q, forgetting=rho, directional=1.0, **g))
     return out
 
 

@@ -24,10 +24,13 @@ away from it only as far as the window's data justify. With the window's lifted 
 * **Kalman tracker**: the columns of ``K`` are random walks sharing one covariance ``P (N, N)``;
   at each step only the newest pair ``(ψ, y)`` of the window is used::
 
-      P⁻ = P/ρ + q I,   k = P⁻ψ / (ψᵀP⁻ψ + r),   K ← K + k (yᵀ − ψᵀK),   P = P⁻ − k (P⁻ψ)ᵀ,
+      P⁻ = P/ρ + Q,   k = P⁻ψ / (ψᵀP⁻ψ + r),   K ← K + k (yᵀ − ψᵀK),   P = P⁻ − k (P⁻ψ)ᵀ,
+      Q = q ((1 − δ) I + δ ψψᵀ/ψᵀψ),
 
   started from ``K₀`` and ``P = r C₀``; a masked pair (occluded marker, empty slot) is no step. ``q = 0, ρ = 1`` is recursive least squares (the batch
-  prior-anchored fit of every pair seen so far); ``ρ < 1`` is exponential forgetting.
+  prior-anchored fit of every pair seen so far); ``ρ < 1`` is exponential forgetting. ``δ = 1``
+  adds process noise only along the measured direction (directional forgetting: directions the
+  data never excite do not wind up ``P``).
   ``O(N²)`` per step; it must run on the sequential (``"scan"``) route.
 
 Every hyper-parameter that may vary across a sweep (``β, λ, τ, q, r, ρ``) is an array in the
@@ -139,6 +142,7 @@ class AdaptiveHyper(NamedTuple):
       process_noise: ``q``, random-walk variance per step of each readout entry (Kalman).
       noise: ``r``, measurement noise variance of a normalised state coordinate (Kalman).
       forgetting: ``ρ ∈ (0, 1]`` (Kalman).
+      directional: ``δ ∈ [0, 1]``, share of ``q`` put along the measured direction (Kalman).
     """
 
     ridge: jax.Array
@@ -146,6 +150,7 @@ class AdaptiveHyper(NamedTuple):
     process_noise: jax.Array
     noise: jax.Array
     forgetting: jax.Array
+    directional: jax.Array
 
 
 class AdaptiveParams(NamedTuple):
@@ -176,7 +181,8 @@ def _check(name, value, low=0.0, high=None, strict=False):
 
 def adaptive_estimator(dictionary: Dictionary, prior: GaussianPrior, kind: str, *, prior_weight: float = 0.0,
                        ridge: float | None = None, threshold: float = 0.0, process_noise: float = 0.0,
-                       noise: float | None = None, forgetting: float = 1.0, anchor: str = "prior",
+                       noise: float | None = None, forgetting: float = 1.0, directional: float = 0.0,
+                       anchor: str = "prior",
                        rcond: float | None = None) -> Estimator:
     """An adaptive ACD-EDMD estimator (see the module docstring for the equations).
 
@@ -192,6 +198,7 @@ def adaptive_estimator(dictionary: Dictionary, prior: GaussianPrior, kind: str, 
       process_noise: ``q >= 0`` (Kalman).
       noise: ``r > 0`` (Kalman); ``None`` takes the offline residual variance ``prior.noise``.
       forgetting: ``ρ`` in ``(0, 1]`` (Kalman).
+      directional: ``δ`` in ``[0, 1]`` (Kalman): ``Q = q((1 − δ)I + δψψᵀ/ψᵀψ)``.
       anchor: ``"prior"`` (move away from ``K₀``) or ``"previous"`` (from the previous
         window's fit; sequential route). Not used by the Kalman tracker (always sequential).
       rcond: relative eigenvalue floor of the gated ``eigh`` (default ``10·N·eps``).
@@ -219,6 +226,7 @@ def adaptive_estimator(dictionary: Dictionary, prior: GaussianPrior, kind: str, 
     tau = _check("threshold", threshold)
     q = _check("process_noise", process_noise)
     rho = _check("forgetting", forgetting, 0.0, 1.0, strict=True)
+    delta = _check("directional", directional, 0.0, 1.0)
     r = float(np.asarray(prior.noise)) if noise is None else _check("noise", noise, strict=True)
     r = max(r, 1e-12)
     if kind == "gated":
@@ -231,7 +239,7 @@ def adaptive_estimator(dictionary: Dictionary, prior: GaussianPrior, kind: str, 
         if kind == "kalman":
             covariance = r * covariance
     K0 = np.asarray(prior.readout, np.float64)
-    hyper = (lam, tau, q, r, rho)
+    hyper = (lam, tau, q, r, rho, delta)
 
     def init(window: Window) -> AdaptiveParams:
         dtype = window.X.dtype
@@ -301,20 +309,22 @@ def gated_update(Pw, Rw, threshold, ridge, rcond=None):
     return delta, jnp.sum(keep)
 
 
-def kalman_step(K, P, psi, y, weight, process_noise, noise, forgetting):
+def kalman_step(K, P, psi, y, weight, process_noise, noise, forgetting, directional=0.0):
     """One random-walk Kalman step of the readout (columns share ``P``).
 
     Args:
       K: ``(N, n)`` readout; P: ``(N, N)`` covariance; psi: ``(N,)`` features; y: ``(n,)``
       normalised target; weight: ``()`` 0 skips the measurement (masked pair).
-      process_noise, noise, forgetting: ``q``, ``r``, ``ρ``.
+      process_noise, noise, forgetting, directional: ``q``, ``r``, ``ρ``, ``δ``.
 
     Returns:
       ``(K, P)`` after the step; a masked pair is no step at all (both unchanged). ``O(N²)``;
       pure.
     """
     N = P.shape[0]
-    Pm = P / forgetting + process_noise * jnp.eye(N, dtype=P.dtype)
+    along = jnp.outer(psi, psi) / jnp.maximum(psi @ psi, jnp.finfo(P.dtype).tiny)
+    Q = process_noise * ((1.0 - directional) * jnp.eye(N, dtype=P.dtype) + directional * along)
+    Pm = P / forgetting + Q
     Pp = Pm @ psi
     gain = Pp / (psi @ Pp + noise)
     use = weight > 0
@@ -340,7 +350,7 @@ class _AdaptiveFit:
             psi = d.lift(window.X[-1], window.U[-1])
             y = d.normalize_state(window.X_next[-1])
             K, P = kalman_step(model.readout, params.covariance, psi, y, window.weights[-1],
-                               h.process_noise, h.noise, h.forgetting)
+                               h.process_noise, h.noise, h.forgetting, h.directional)
             count = window.count().astype(jnp.int32)
             model = model._replace(readout=K, count=count, rank=jnp.minimum(count, K.shape[0]).astype(jnp.int32))
             return params._replace(model=model, covariance=P)

@@ -71,8 +71,8 @@ class Design:
       rcond: pseudo-inverse tolerance (None: dtype default).
       alpha: LASSO weight (SINDy).
       hidden, num_steps: LSTM size and Adam steps per window.
-      prior_weight, threshold, process_noise, noise, forgetting, anchor: adaptive methods'
-        ``β, τ, q, r, ρ`` and anchor (see :func:`koopjax.estimators.adaptive.adaptive_estimator`).
+      prior_weight, threshold, process_noise, noise, forgetting, directional, anchor: adaptive
+        methods' ``β, τ, q, r, ρ, δ`` and anchor (see :func:`koopjax.estimators.adaptive.adaptive_estimator`).
     """
 
     method: str
@@ -94,6 +94,7 @@ class Design:
     process_noise: float = 0.0
     noise: float = 0.0
     forgetting: float = 1.0
+    directional: float = 0.0
     anchor: str = "prior"
 
     @property
@@ -118,7 +119,8 @@ class Design:
             parts = {"prior": f"λ={self.ridge:g} β={self.prior_weight:g}",
                      "gated": f"τ={self.threshold:g} λ={self.ridge:g}",
                      "kalman": f"q={self.process_noise:g} r={self.noise or 'offline'} ρ={self.forgetting:g} "
-                               f"λ={self.ridge:g} β={self.prior_weight:g}"}[kind]
+                               f"λ={self.ridge:g} β={self.prior_weight:g}"
+                               + (f" δ={self.directional:g}" if self.directional else "")}[kind]
             anchor = " anchor=prev" if self.anchor == "previous" and kind != "kalman" else ""
             return f"ACD-EDMD {kind} {d} {parts}{anchor}"
         if self.method == "sindy":
@@ -167,9 +169,10 @@ def _validate_adaptive(design: Design, where: str) -> None:
         raise ConfigError(f"{where}: {design.method} needs ridge > 0 (the prior precision λ I keeps the "
                           f"update well posed); got ridge={design.ridge}")
     if not (0 <= design.prior_weight <= 1 and design.threshold >= 0 and design.process_noise >= 0
-            and design.noise >= 0 and 0 < design.forgetting <= 1):
+            and design.noise >= 0 and 0 < design.forgetting <= 1 and 0 <= design.directional <= 1):
         raise ConfigError(f"{where}: {design.method} needs 0 <= prior_weight <= 1, threshold >= 0, "
-                          f"process_noise >= 0, noise >= 0 and 0 < forgetting <= 1; got {design}")
+                          f"process_noise >= 0, noise >= 0, 0 < forgetting <= 1 and 0 <= directional <= 1; "
+                          f"got {design}")
 
 
 def gripper_design_dictionary(n_fingers: int, coordinate: str, order: int, cross_terms: bool,
@@ -321,6 +324,7 @@ def _build_adaptive(design, state_dim, input_dim, state_bounds, input_bounds, ca
     est = adaptive_estimator(d, prior, kind, prior_weight=design.prior_weight, ridge=design.ridge,
                              threshold=design.threshold, process_noise=design.process_noise,
                              noise=design.noise or None, forgetting=design.forgetting,
+                             directional=design.directional,
                              anchor=design.anchor, rcond=design.rcond)
     route = "scan" if sequential(kind, design.anchor) else "vmap"
     return BuiltDesign(design, route, ("adaptive", d.spec, est.fit, route), est, None)
@@ -403,7 +407,7 @@ def _canonical(d: Design) -> Design:
         keep |= {"dictionary", "ridge", "rcond", "prior_weight", "anchor"}
         keep |= {"gripper": {"order", "coordinate", "cross_terms"}, "polynomial": {"degree"},
                  "rbf": {"n_centers", "seed"}}.get(d.dictionary, set())
-        keep |= {"acd_edmd_gated": {"threshold"}, "acd_edmd_kalman": {"process_noise", "noise", "forgetting"},
+        keep |= {"acd_edmd_gated": {"threshold"}, "acd_edmd_kalman": {"process_noise", "noise", "forgetting", "directional"},
                  "acd_edmd_prior": set()}[d.method]
         if d.method == "acd_edmd_gated":
             keep -= {"prior_weight"}

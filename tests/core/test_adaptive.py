@@ -122,7 +122,7 @@ def test_gated_leaves_the_prior_where_the_window_excites_nothing(x64):
     np.testing.assert_allclose(gated(0.0, empty), K0, rtol=0, atol=0)
 
 
-def _kalman_numpy(d, prior, X, U, n_t, q, r, rho, lam, beta):
+def _kalman_numpy(d, prior, X, U, n_t, q, r, rho, lam, beta, delta=0.0):
     """Textbook random-walk Kalman filter, one pair per step, predicting as the online loop."""
     nx, nu, denorm = _norm(d)
     K = np.asarray(prior.readout, float).copy()
@@ -131,7 +131,8 @@ def _kalman_numpy(d, prior, X, U, n_t, q, r, rho, lam, beta):
     for t in range(len(U)):
         if t >= 1:
             psi, y = gripper_lift(nx(X[t - 1]), nu(U[t - 1])), nx(X[t])
-            P = P / rho + q * np.eye(d.dim)
+            Q = q * ((1 - delta) * np.eye(d.dim) + delta * np.outer(psi, psi) / (psi @ psi))
+            P = P / rho + Q
             k = P @ psi / (psi @ P @ psi + r)
             K = K + np.outer(k, y - psi @ K)
             P = (np.eye(d.dim) - np.outer(k, psi)) @ P
@@ -140,15 +141,16 @@ def _kalman_numpy(d, prior, X, U, n_t, q, r, rho, lam, beta):
     return out
 
 
-@pytest.mark.parametrize("q, rho", [(1e-3, 1.0), (0.0, 0.9), (1e-2, 0.95)])
-def test_kalman_matches_textbook_loop(x64, q, rho):
+@pytest.mark.parametrize("q, rho, delta", [(1e-3, 1.0, 0.0), (0.0, 0.9, 0.0), (1e-2, 0.95, 0.0), (1e-2, 1.0, 1.0),
+                                           (1e-2, 0.98, 0.5)])
+def test_kalman_matches_textbook_loop(x64, q, rho, delta):
     d = _dictionary()
     prior, _ = _prior(d)
     X, U = gripper_like_trajectory(np.random.default_rng(6), T=30, noise=0.3)
     est = adaptive_estimator(d, prior, "kalman", process_noise=q, noise=0.01, forgetting=rho, ridge=1.0,
-                             prior_weight=1e-2)
+                             prior_weight=1e-2, directional=delta)
     got = kj.online_predictions(est, X, U, 3)
-    ref = _kalman_numpy(d, prior, X, U, 3, q, 0.01, rho, 1.0, 1e-2)
+    ref = _kalman_numpy(d, prior, X, U, 3, q, 0.01, rho, 1.0, 1e-2, delta)
     np.testing.assert_allclose(got, ref, rtol=1e-7, atol=1e-7, equal_nan=True)
 
 
