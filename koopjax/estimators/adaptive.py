@@ -27,7 +27,8 @@ away from it only as far as the window's data justify. With the window's lifted 
       P⁻ = P/ρ + Q,   k = P⁻ψ / (ψᵀP⁻ψ + r),   K ← K + k (yᵀ − ψᵀK),   P = P⁻ − k (P⁻ψ)ᵀ,
       Q = q ((1 − δ) I + δ ψψᵀ/ψᵀψ),
 
-  started from ``K₀`` and ``P = r C₀``; a masked pair (occluded marker, empty slot) is no step. ``q = 0, ρ = 1`` is recursive least squares (the batch
+  started from ``K₀`` and ``P = r C₀``; a masked pair (occluded marker, empty slot) is no step,
+  and neither is a newest pair already used (a fit repeated on the same window). ``q = 0, ρ = 1`` is recursive least squares (the batch
   prior-anchored fit of every pair seen so far); ``ρ < 1`` is exponential forgetting. ``δ = 1``
   adds process noise only along the measured direction (directional forgetting: directions the
   data never excite do not wind up ``P``).
@@ -162,6 +163,8 @@ class AdaptiveParams(NamedTuple):
       precision: ``(N, N)`` ``Λ₀ = β S_off + λ I`` (prior-anchored; zeros otherwise).
       covariance: ``(N, N)`` ``C₀ = Λ₀⁻¹`` (prior-anchored), or the Kalman ``P``.
       hyper: :class:`AdaptiveHyper`.
+      last: ``(2n + m,)`` the newest pair ``(x, u, x_next)`` the Kalman tracker has used (NaN
+        before the first), so a fit repeated on the same window is not a second step.
     """
 
     model: EDMDModel
@@ -169,6 +172,7 @@ class AdaptiveParams(NamedTuple):
     precision: jax.Array
     covariance: jax.Array
     hyper: AdaptiveHyper
+    last: jax.Array
 
 
 def _check(name, value, low=0.0, high=None, strict=False):
@@ -246,8 +250,9 @@ def adaptive_estimator(dictionary: Dictionary, prior: GaussianPrior, kind: str, 
         cast = lambda a: jnp.asarray(a, dtype)  # noqa: E731
         model = EDMDModel(jax.tree_util.tree_map(cast, dictionary), cast(K0), None,
                           jnp.zeros((), jnp.int32), jnp.zeros((), jnp.int32))
+        last = jnp.full((2 * n + window.U.shape[-1],), jnp.nan, dtype)
         return AdaptiveParams(model, cast(K0), cast(precision), cast(covariance),
-                              AdaptiveHyper(*(cast(h) for h in hyper)))
+                              AdaptiveHyper(*(cast(h) for h in hyper)), last)
 
     return Estimator(init, _AdaptiveFit(kind, anchor, rcond), _adaptive_predict)
 
@@ -349,11 +354,13 @@ class _AdaptiveFit:
             d = model.dictionary
             psi = d.lift(window.X[-1], window.U[-1])
             y = d.normalize_state(window.X_next[-1])
-            K, P = kalman_step(model.readout, params.covariance, psi, y, window.weights[-1],
+            pair = jnp.concatenate([window.X[-1], window.U[-1], window.X_next[-1]])
+            fresh = (window.weights[-1] > 0) & ~jnp.all(pair == params.last)
+            K, P = kalman_step(model.readout, params.covariance, psi, y, fresh.astype(psi.dtype),
                                h.process_noise, h.noise, h.forgetting, h.directional)
             count = window.count().astype(jnp.int32)
             model = model._replace(readout=K, count=count, rank=jnp.minimum(count, K.shape[0]).astype(jnp.int32))
-            return params._replace(model=model, covariance=P)
+            return params._replace(model=model, covariance=P, last=jnp.where(fresh, pair, params.last))
         K0 = params.anchor if self.anchor == "prior" else model.readout
         Pw, Rw = _weighted(params, window, K0)
         if self.kind == "prior":

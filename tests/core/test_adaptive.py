@@ -154,6 +154,21 @@ def test_kalman_matches_textbook_loop(x64, q, rho, delta):
     np.testing.assert_allclose(got, ref, rtol=1e-7, atol=1e-7, equal_nan=True)
 
 
+@pytest.mark.parametrize("kind", ["prior", "gated", "kalman"])
+def test_refitting_the_same_window_changes_nothing(x64, kind):
+    d = _dictionary()
+    prior, _ = _prior(d)
+    X, U = gripper_like_trajectory(np.random.default_rng(15), T=8, noise=0.3)
+    window = kj.make_window(X[:-1], U, X[1:])
+    est = adaptive_estimator(d, prior, kind, threshold=0.1, process_noise=1e-2)
+    once = est.fit(est.init(window), window)
+    twice = est.fit(once, window)
+    np.testing.assert_allclose(twice.model.readout, once.model.readout, rtol=0, atol=0)
+    np.testing.assert_allclose(twice.covariance, once.covariance, rtol=0, atol=0)
+    if kind == "kalman":  # ... while a new pair is a step
+        assert np.abs(np.asarray(once.model.readout) - np.asarray(prior.readout)).max() > 1e-6
+
+
 def test_rls_is_the_batch_prior_anchored_fit_of_every_pair_seen(x64):
     d = _dictionary()
     prior, _ = _prior(d)
