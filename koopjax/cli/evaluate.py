@@ -49,10 +49,11 @@ def run(args) -> int:
             best = min((r for r in out[mode] if r.overall == r.overall), key=lambda r: r.overall, default=None)
             if best is not None:
                 print(f"koopjax evaluate: {mode}: {len(out[mode])} rows; best {best.design} "
-                      f"(N_T {best.n_t or 'offline'}) MSE {best.overall:.4g} mm²")
+                      f"(N_T {best.n_t or 'offline'}) MSE {best.overall:.4g} (pooled {best.pooled_overall:.4g}) "
+                      f"{out['units']}")
     if out["selection"] is not None:
         s = out["selection"]
         print(f"koopjax evaluate: selected {s.chosen.design}, N_T {s.chosen.n_t} on {len(s.train_trials)} "
-              f"training trials; held-out MSE {s.held_out.overall:.4g} mm²")
+              f"training trials; held-out MSE {s.held_out.overall:.4g} {out['units']}")
     print(f"koopjax evaluate: {len(out['paths'])} files in {out['seconds']:.1f} s under {args.out}")
     return 0

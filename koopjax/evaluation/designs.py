@@ -13,12 +13,19 @@ Methods (``METHODS``):
   ``gripper`` (paper §III-C, Hermite ``order``, tip ``coordinate``, ``cross_terms`` on/off),
   ``polynomial`` (total ``degree``, inputs by Kronecker product) or ``rbf`` (thin-plate,
   ``n_centers`` random centres drawn with ``seed``); ``ridge`` and ``prior``
-  (``"none"`` / ``"previous"``) regularise the fit;
+  (``"none"`` / ``"previous"``) regularise the fit, ``rcond`` and ``solver`` choose the
+  least-squares tolerance and route (:func:`koopjax.estimators.linalg.weighted_lstsq`);
 * ``edmdc`` — Korda–Mezić ``z+ = A z + B u`` on a state-only ``identity``, ``polynomial``
-  or ``rbf`` dictionary;
+  or ``rbf`` dictionary (``ridge``, ``rcond``, ``solver`` as above);
 * ``sindy`` — discrete-time SINDy (LASSO ``alpha``);
 * ``lstm`` — one-layer LSTM (``hidden`` units, ``num_steps`` Adam steps per window);
 * ``persistence`` — ``x_{t+1} = x_t``, the floor every method must beat.
+
+Adding a method: name it in :data:`METHODS` (and :data:`DICTIONARIES` if it has a
+dictionary), add any new hyper-parameter as a :class:`Design` field with a default, list the
+fields the method uses in :data:`METHOD_FIELDS` (they become config keys
+``config.<method>.<field>`` through :func:`koopjax.evaluation.runner.base_config`), validate
+them in :func:`validate_design` and build the estimator in :func:`build_design`.
 
 Not jittable: builds Python objects (the built estimators are pure).
 """
@@ -42,6 +49,7 @@ METHODS = ("acd_edmd", "edmdc", "sindy", "lstm", "persistence")
 DICTIONARIES = {"acd_edmd": ("gripper", "polynomial", "rbf"),
                 "edmdc": ("identity", "polynomial", "rbf")}
 PRIORS = ("none", "previous")
+SOLVERS = ("auto", "primal", "dual", "cholesky")  # koopjax.estimators.linalg.weighted_lstsq routes
 COORDINATES = ("x", "y", "z")
 _AXES = COORDINATES
 
@@ -61,7 +69,8 @@ class Design:
       seed: seed of the RBF centres (uniform in the normalised box ``[-1, 1]^n``).
       ridge: Tikhonov weight ``λ`` (EDMD/EDMDc).
       prior: ``"none"`` (ridge toward zero) or ``"previous"`` (toward the previous window).
-      rcond: pseudo-inverse tolerance (None: dtype default).
+      rcond: pseudo-inverse tolerance (None: the estimator's default).
+      solver: least-squares route, one of :data:`SOLVERS` (``"auto"``: by shape).
       alpha: LASSO weight (SINDy).
       hidden, num_steps: LSTM size and Adam steps per window.
     """
@@ -77,6 +86,7 @@ class Design:
     ridge: float = 0.0
     prior: str = "none"
     rcond: float | None = None
+    solver: str = "auto"
     alpha: float = 1e-3
     hidden: int = 20
     num_steps: int = 100
@@ -95,6 +105,8 @@ class Design:
                 d = self.dictionary
             reg = f" λ={self.ridge:g}" if self.ridge else ""
             reg += " prior=prev" if self.prior == "previous" else ""
+            reg += f" rcond={self.rcond:g}" if self.rcond is not None else ""
+            reg += f" {self.solver}" if self.solver != "auto" else ""
             name = "ACD-EDMD" if self.method == "acd_edmd" else "EDMDc"
             return f"{name} {d}{reg}"
         if self.method == "sindy":
@@ -126,6 +138,15 @@ def validate_design(design: Design, where: str = "config") -> None:
         raise ConfigError(f"{where}: unknown tip coordinate {design.coordinate!r}; choose x, y or z")
     if design.prior not in PRIORS:
         raise ConfigError(f"{where}: unknown prior {design.prior!r}; choose from {', '.join(PRIORS)}")
+    if design.solver not in SOLVERS:
+        raise ConfigError(f"{where}: unknown solver {design.solver!r}; choose from {', '.join(SOLVERS)}")
+    if design.solver == "cholesky" and design.ridge <= 0:
+        raise ConfigError(f"{where}: solver 'cholesky' needs ridge > 0 (design {design.label}); "
+                          "use 'auto', 'primal' or 'dual' for ridge = 0")
+    if design.rcond is not None and not (isinstance(design.rcond, (int, float)) and not isinstance(design.rcond, bool)
+                                         and 0.0 < float(design.rcond) < 1.0):
+        raise ConfigError(f"{where}: rcond must be none (the default tolerance) or a number in (0, 1); "
+                          f"got {design.rcond!r}")
     if design.ridge < 0 or design.order < 1 or design.degree < 1 or design.n_centers < 1:
         raise ConfigError(f"{where}: need ridge >= 0, order >= 1, degree >= 1, n_centers >= 1; got {design}")
     if design.prior == "previous" and design.ridge <= 0:
@@ -231,17 +252,18 @@ def build_design(design: Design, state_dim: int, input_dim: int, *, state_bounds
         d = build_dictionary(design, state_dim, input_dim)
         d = d.with_bounds(state_bounds, input_bounds if design.method == "acd_edmd" else None)
         d = cast(d)
-        if design.method == "acd_edmd" and kernel and design.ridge > 0 and design.prior == "none":
+        if (design.method == "acd_edmd" and kernel and design.ridge > 0 and design.prior == "none"
+                and design.solver == "auto"):
             arrays = (d, jnp.asarray(design.ridge, dtype))
             return BuiltDesign(design, "kernel", ("kernel", d.spec), d.spec, arrays)
         if design.method == "acd_edmd":
             est = edmd_estimator(d, rcond=design.rcond, ridge=design.ridge,
                                  prior="previous" if design.prior == "previous" else None,
-                                 solver="dual" if design.ridge == 0 else "auto")
+                                 solver=design.solver)
             route = "scan" if design.prior == "previous" else "vmap"
             key = ("edmd", d.spec, est.fit, route)
         else:
-            est = edmdc_estimator(d, rcond=design.rcond, ridge=design.ridge)
+            est = edmdc_estimator(d, rcond=design.rcond, ridge=design.ridge, solver=design.solver)
             route = "vmap"
             key = ("edmdc", d.spec, est.fit, route)
         return BuiltDesign(design, route, key, est, None)
@@ -309,6 +331,8 @@ def expand_grid(method: str, grid) -> list[Design]:
         kw = dict(zip(keys, values))
         if "prior" in kw and kw["prior"] is None:  # ``--config.acd_edmd.prior=none`` parses to None
             kw["prior"] = "none"
+        if isinstance(kw.get("rcond"), str) and kw["rcond"].lower() in ("none", "null", ""):
+            kw["rcond"] = None
         if "cross_terms" in kw and isinstance(kw["cross_terms"], str):
             kw["cross_terms"] = kw["cross_terms"].lower() in ("true", "1", "yes")
         design = Design(method=method, **kw)
@@ -320,20 +344,25 @@ def expand_grid(method: str, grid) -> list[Design]:
     return list(dict.fromkeys(_canonical(d) for d in designs))
 
 
+# The Design fields each method uses (its config keys); dictionary-specific fields are added
+# from DICTIONARY_FIELDS by the design's dictionary.
+METHOD_FIELDS = {
+    "acd_edmd": ("dictionary", "ridge", "rcond", "solver", "prior"),
+    "edmdc": ("dictionary", "ridge", "rcond", "solver"),
+    "sindy": ("alpha",),
+    "lstm": ("hidden", "num_steps"),
+    "persistence": (),
+}
+DICTIONARY_FIELDS = {"gripper": ("order", "coordinate", "cross_terms"), "polynomial": ("degree",),
+                     "rbf": ("n_centers", "seed"), "identity": ()}
+
+
 def _canonical(d: Design) -> Design:
     """Resets the fields a design does not use, so duplicates collapse."""
-    base = Design(method=d.method)
-    keep = {"method"}
-    if d.method in ("acd_edmd", "edmdc"):
-        keep |= {"dictionary", "ridge", "rcond"}
-        keep |= {"prior"} if d.method == "acd_edmd" else set()
-        keep |= {"gripper": {"order", "coordinate", "cross_terms"}, "polynomial": {"degree"},
-                 "rbf": {"n_centers", "seed"}}.get(d.dictionary, set())
-    elif d.method == "sindy":
-        keep |= {"alpha"}
-    elif d.method == "lstm":
-        keep |= {"hidden", "num_steps"}
-    return dataclasses.replace(base, **{k: getattr(d, k) for k in keep})
+    keep = set(METHOD_FIELDS.get(d.method, ()))
+    if "dictionary" in keep:
+        keep |= set(DICTIONARY_FIELDS.get(d.dictionary, ()))
+    return dataclasses.replace(Design(method=d.method), **{k: getattr(d, k) for k in keep})
 
 
 def designs_from_config(config) -> list[Design]:

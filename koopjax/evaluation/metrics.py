@@ -4,8 +4,12 @@ The paper's error is, per trial, ``MSE = 1/(L - N_T) Σ_{t=N_T}^{L} (ξ^p_t - ξ
 coordinate, over the steps that have a prediction. Here it is computed per trial on the rows
 actually evaluated (rows with a NaN prediction or truth are skipped and counted), then
 summarised over trials by the mean and the 1-σ spread (population standard deviation), as
-in the paper's error-bar figure. Table I groups the nine coordinates per finger:
-``finger i: [MSE(x_i), MSE(y_i), MSE(z_i)]``.
+in the paper's error-bar figure. Beside that mean of per-trial MSEs, the *pooled* MSE
+(all evaluated rows of all trials weighted equally, ``Σ sse / Σ count``) is reported, which
+long and short trials do not weight differently. When the states are a gripper's fingertips
+(``x1, y1, z1, x2, ...``) Table I groups them per finger,
+``finger i: [MSE(x_i), MSE(y_i), MSE(z_i)]``; any other dataset gets one column per state.
+Units come from the dataset (``dataset.json`` ``units``): an MSE is in the state's unit squared.
 
 Not jittable: NumPy post-processing on the host.
 """
@@ -47,18 +51,49 @@ def mean_std(values, axis: int):
     return mean, std
 
 
-def finger_groups(state_names: Sequence[str]) -> list[tuple[str, list[int]]]:
-    """Groups state columns by finger: ``x1, y1, z1`` -> ``("finger1", [0, 1, 2])``.
+def is_gripper_states(state_names: Sequence[str]) -> bool:
+    """True when the states are fingertip coordinates ``x1, y1, z1, x2, y2, z2, ...`` in order."""
+    names = tuple(state_names)
+    if not names or len(names) % 3:
+        return False
+    return names == tuple(f"{a}{i + 1}" for i in range(len(names) // 3) for a in "xyz")
 
-    Names ending in a number are grouped by that number (in order of appearance); any other
-    column is its own group.
+
+def finger_groups(state_names: Sequence[str]) -> list[tuple[str, list[int]]]:
+    """Column groups of the tables: ``x1, y1, z1`` -> ``("finger1", [0, 1, 2])`` for a gripper.
+
+    Fingertip states (:func:`is_gripper_states`) are grouped per finger; any other dataset
+    gets one group per state column, named after it.
     """
+    if not is_gripper_states(state_names):
+        return [(name, [i]) for i, name in enumerate(state_names)]
     groups: dict = {}
     for i, name in enumerate(state_names):
-        m = re.fullmatch(r"[A-Za-z_]+?(\d+)", name)
-        key = f"finger{m.group(1)}" if m else name
-        groups.setdefault(key, []).append(i)
+        groups.setdefault(f"finger{name[1:]}", []).append(i)
     return list(groups.items())
+
+
+_UNITLESS = ("", "1", "-", "unitless", "dimensionless", "none")
+
+
+def squared_unit(unit: str | None) -> str:
+    """The unit of a squared error: ``"mm"`` -> ``"mm²"``, ``"N m"`` -> ``"(N m)²"``, unitless -> ``"1"``."""
+    unit = (unit or "").strip()
+    if unit.lower() in _UNITLESS:
+        return "1"
+    return f"{unit}²" if re.fullmatch(r"[A-Za-zµ°%]+", unit) else f"({unit})²"
+
+
+def mse_units(state_names: Sequence[str], units: dict | None) -> list[str]:
+    """Per state column, the unit of its MSE from the dataset's ``units`` (``"?"`` if not given)."""
+    units = dict(units or {})
+    return [squared_unit(units[n]) if n in units else "?" for n in state_names]
+
+
+def common_unit(state_names: Sequence[str], units: dict | None) -> str | None:
+    """The MSE unit shared by every state column, or None when they differ (or are unknown)."""
+    found = set(mse_units(state_names, units))
+    return found.pop() if len(found) == 1 and "?" not in found else None
 
 
 class SummaryRow(NamedTuple):
@@ -68,12 +103,14 @@ class SummaryRow(NamedTuple):
       design: design label; method: method as the paper names it; design_index: index into
         the sweep's designs.
       n_t: window length (0 for offline).
-      mean: ``(n,)`` MSE per coordinate, mean over trials (mm²).
+      mean: ``(n,)`` MSE per coordinate, mean over trials (state unit squared).
       std: ``(n,)`` 1-σ spread over trials.
       overall: mean of ``mean`` over coordinates (the selection score).
       trials: trials with at least one evaluated row.
       rows: rows evaluated in total; skipped: rows skipped (NaN) in total.
       rollout: ``(H,)`` mean-over-coordinates MSE of the ``h``-step rollout, or None.
+      pooled: ``(n,)`` pooled MSE per coordinate, ``Σ_trials sse / Σ_trials count``.
+      pooled_overall: mean of ``pooled`` over coordinates.
     """
 
     design: str
@@ -87,6 +124,8 @@ class SummaryRow(NamedTuple):
     rows: int
     skipped: int
     rollout: np.ndarray | None
+    pooled: np.ndarray | None = None
+    pooled_overall: float = float("nan")
 
 
 def summarize(result, trials: Sequence[int] | None = None) -> list[SummaryRow]:
@@ -102,6 +141,7 @@ def summarize(result, trials: Sequence[int] | None = None) -> list[SummaryRow]:
     idx = np.arange(len(result.trials)) if trials is None else np.asarray(list(trials), int)
     mse = trial_mse(result.sse[:, :, idx], result.count[:, :, idx])          # (D, K, b, n)
     mean, std = mean_std(mse, axis=2)
+    pooled = trial_mse(result.sse[:, :, idx].sum(2), result.count[:, :, idx].sum(2))  # (D, K, n)
     rows = []
     for d, design in enumerate(result.designs):
         for k, nt in enumerate(result.n_t):
@@ -113,8 +153,14 @@ def summarize(result, trials: Sequence[int] | None = None) -> list[SummaryRow]:
                 overall = float(np.nanmean(mean[d, k])) if np.isfinite(mean[d, k]).any() else float("nan")
             rows.append(SummaryRow(design.label, design.display_method, d, int(nt), mean[d, k], std[d, k],
                                    overall, int(np.isfinite(mse[d, k]).all(-1).sum()),
-                                   int(result.count[d, k, idx].sum()), int(result.skipped[d, k, idx].sum()), roll))
+                                   int(result.count[d, k, idx].sum()), int(result.skipped[d, k, idx].sum()), roll,
+                                   pooled[d, k], _mean_finite(pooled[d, k])))
     return rows
+
+
+def _mean_finite(values) -> float:
+    values = np.asarray(values, float)
+    return float(np.mean(values[np.isfinite(values)])) if np.isfinite(values).any() else float("nan")
 
 
 def finger_table(row: SummaryRow, state_names: Sequence[str], which: str = "mean") -> dict:

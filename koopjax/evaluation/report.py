@@ -14,7 +14,7 @@ from typing import Sequence
 import numpy as np
 
 from koopjax.data.dataset import to_jsonable
-from koopjax.evaluation.metrics import SummaryRow, finger_groups
+from koopjax.evaluation.metrics import SummaryRow, common_unit, finger_groups, mse_units
 
 
 def _num(v):
@@ -23,13 +23,18 @@ def _num(v):
 
 
 def rows_to_records(rows: Sequence[SummaryRow], state_names: Sequence[str]) -> list[dict]:
-    """JSON-ready records: one per (design, ``N_T``) with per-finger ``[x, y, z]`` mean/std."""
+    """JSON-ready records: one per (design, ``N_T``) with the mean/std over trials and the
+    pooled MSE per column group (per finger ``[x, y, z]`` for a gripper, else per state)."""
+    groups = finger_groups(state_names)
     out = []
     for r in rows:
+        pooled = r.pooled if r.pooled is not None else np.full(len(state_names), np.nan)
         rec = {"design": r.design, "method": r.method, "n_t": r.n_t, "overall_mse": _num(r.overall),
+               "pooled_overall_mse": _num(r.pooled_overall),
                "trials": r.trials, "rows": r.rows, "skipped": r.skipped,
-               "mse_mean": {g: [_num(r.mean[i]) for i in idx] for g, idx in finger_groups(state_names)},
-               "mse_std": {g: [_num(r.std[i]) for i in idx] for g, idx in finger_groups(state_names)}}
+               "mse_mean": {g: [_num(r.mean[i]) for i in idx] for g, idx in groups},
+               "mse_std": {g: [_num(r.std[i]) for i in idx] for g, idx in groups},
+               "mse_pooled": {g: [_num(pooled[i]) for i in idx] for g, idx in groups}}
         if r.rollout is not None:
             rec["rollout_mse"] = [_num(v) for v in r.rollout]
         out.append(rec)
@@ -57,19 +62,40 @@ def write_json(path, obj) -> pathlib.Path:
     return path
 
 
-def write_csv(path, rows: Sequence[SummaryRow], state_names: Sequence[str], extra: dict | None = None) -> pathlib.Path:
-    """Long-format CSV: one line per (design, ``N_T``, coordinate) with mean, std, counts."""
+def write_csv(path, rows: Sequence[SummaryRow], state_names: Sequence[str], extra: dict | None = None,
+              units: dict | None = None) -> pathlib.Path:
+    """Long-format CSV: one line per (design, ``N_T``, coordinate) with the mean and std over
+    trials, the pooled MSE, the MSE's unit (from the dataset's ``units``) and counts."""
     path = pathlib.Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     extra = dict(extra or {})
+    unit = mse_units(state_names, units)
     with open(path, "w", newline="") as fh:
         w = csv.writer(fh)
-        w.writerow([*extra, "method", "design", "n_t", "coordinate", "mse_mean", "mse_std", "trials", "rows", "skipped"])
+        w.writerow([*extra, "method", "design", "n_t", "coordinate", "mse_mean", "mse_std", "mse_pooled", "unit",
+                    "trials", "rows", "skipped"])
         for r in rows:
+            pooled = r.pooled if r.pooled is not None else np.full(len(state_names), np.nan)
             for i, name in enumerate(state_names):
                 w.writerow([*extra.values(), r.method, r.design, r.n_t, name, f"{r.mean[i]:.6g}", f"{r.std[i]:.6g}",
-                            r.trials, r.rows, r.skipped])
+                            f"{pooled[i]:.6g}", unit[i], r.trials, r.rows, r.skipped])
     return path
+
+
+def unit_phrase(state_names: Sequence[str], units: dict | None) -> str:
+    """``"mm²"`` when every state column shares a unit, else ``"each column's unit squared"``."""
+    shared = common_unit(state_names, units)
+    return shared if shared is not None else "each column's unit squared"
+
+
+def _group_header(name: str, idx, state_names, units) -> str:
+    if units is None:
+        return f"MSE {name}"
+    unit = mse_units(state_names, units)
+    if len(idx) == 1:
+        return f"MSE {name} [{unit[idx[0]]}]"
+    found = {unit[i] for i in idx}
+    return f"MSE {name} [{found.pop()}]" if len(found) == 1 else f"MSE {name}"
 
 
 def fmt_triple(values, scale: float | None = None) -> str:
@@ -79,10 +105,14 @@ def fmt_triple(values, scale: float | None = None) -> str:
 
 
 def markdown_table(rows: Sequence[SummaryRow], state_names: Sequence[str], *, label: str = "",
-                   with_std: bool = True) -> str:
-    """Table I layout: method, design, ``N_T``, ``[x, y, z]`` MSE per finger, skipped rows."""
+                   with_std: bool = True, units: dict | None = None) -> str:
+    """Table I layout: method, design, ``N_T``, MSE per column group (``[x, y, z]`` per finger
+    for a gripper, one column per state otherwise) as mean ± 1σ over trials, the pooled MSE
+    averaged over coordinates, trials and skipped rows. Units come from ``units`` (the
+    dataset's column -> unit map)."""
     groups = finger_groups(state_names)
-    head = ["method", "design", "N_T"] + [f"MSE {g}" for g, _ in groups] + ["trials", "skipped"]
+    head = (["method", "design", "N_T"] + [_group_header(g, idx, state_names, units) for g, idx in groups]
+            + ["pooled MSE (mean over columns)", "trials", "skipped"])
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for r in rows:
         cells = [r.method, r.design, "offline" if r.n_t == 0 else str(r.n_t)]
@@ -91,14 +121,16 @@ def markdown_table(rows: Sequence[SummaryRow], state_names: Sequence[str], *, la
             if with_std:
                 cell += " ± " + fmt_triple(r.std[idx])
             cells.append(cell)
-        cells += [str(r.trials), str(r.skipped)]
+        cells += [fmt_triple([r.pooled_overall])[1:-1], str(r.trials), str(r.skipped)]
         lines.append("| " + " | ".join(cells) + " |")
-    title = f"**{label}** (MSE in mm², mean ± 1σ over trials)\n\n" if label else ""
+    title = (f"**{label}** (MSE in {unit_phrase(state_names, units)}; mean ± 1σ of the per-trial MSEs, "
+             f"and the pooled MSE over all evaluated rows)\n\n" if label else "")
     return title + "\n".join(lines) + "\n"
 
 
 def error_bar_figure(rows: Sequence[SummaryRow], state_names: Sequence[str], path, *,
-                     title: str = "One-step prediction MSE, mean ± 1σ over trials") -> pathlib.Path:
+                     title: str = "One-step prediction MSE, mean ± 1σ over trials",
+                     units: dict | None = None) -> pathlib.Path:
     """The paper's error-bar figure: one row of panels per method, one panel per finger,
     MSE of ``x, y, z`` against ``N_T`` with 1-σ error bars (log scale).
 
@@ -110,6 +142,7 @@ def error_bar_figure(rows: Sequence[SummaryRow], state_names: Sequence[str], pat
     import matplotlib.pyplot as plt
 
     groups = finger_groups(state_names)
+    unit = unit_phrase(state_names, units) if common_unit(state_names, units) else "unit²"
     methods = list(dict.fromkeys(r.design for r in rows))
     fig, axes = plt.subplots(len(methods), len(groups), figsize=(3.2 * len(groups), 2.4 * len(methods)),
                              squeeze=False, sharex=True)
@@ -130,7 +163,7 @@ def error_bar_figure(rows: Sequence[SummaryRow], state_names: Sequence[str], pat
             if i == 0:
                 ax.set_title(g)
             if j == 0:
-                ax.set_ylabel(f"{design}\nMSE (mm²)", fontsize=8)
+                ax.set_ylabel(f"{design}\nMSE ({unit})", fontsize=8)
             if i == len(methods) - 1:
                 ax.set_xlabel("N_T")
             ax.legend(fontsize=6, loc="best")
@@ -166,14 +199,20 @@ def prediction_figure(result, X, path, *, design: int = 0, n_t: int = 0, trial: 
 
 
 def write_tables(out_dir, name: str, rows: Sequence[SummaryRow], state_names: Sequence[str], *,
-                 label: str = "", meta: dict | None = None) -> dict:
-    """Writes ``name.json``, ``name.csv`` and ``name.md`` under ``out_dir``; returns the paths."""
+                 label: str = "", meta: dict | None = None, units: dict | None = None) -> dict:
+    """Writes ``name.json``, ``name.csv`` and ``name.md`` under ``out_dir``; returns the paths.
+
+    The JSON's ``meta`` gains ``units`` (state column -> unit of its MSE) when ``units`` is given.
+    """
     out_dir = pathlib.Path(out_dir)
+    meta = dict(meta or {})
+    if units is not None:
+        meta.setdefault("mse_units", dict(zip(state_names, mse_units(state_names, units))))
     paths = {
-        "json": write_json(out_dir / f"{name}.json", {"meta": meta or {}, "rows": rows_to_records(rows, state_names)}),
-        "csv": write_csv(out_dir / f"{name}.csv", rows, state_names),
+        "json": write_json(out_dir / f"{name}.json", {"meta": meta, "rows": rows_to_records(rows, state_names)}),
+        "csv": write_csv(out_dir / f"{name}.csv", rows, state_names, units=units),
     }
     md = out_dir / f"{name}.md"
-    md.write_text(markdown_table(rows, state_names, label=label))
+    md.write_text(markdown_table(rows, state_names, label=label, units=units))
     paths["md"] = md
     return paths

@@ -25,7 +25,8 @@ from koopjax.evaluation import metrics as M
 from koopjax.evaluation import report as R
 from koopjax.evaluation.designs import designs_from_config
 from koopjax.evaluation.selection import select_design
-from koopjax.evaluation.sweep import run_sweep, select_columns, stack_trials, check_windows
+from koopjax.evaluation.sweep import (SweepInterrupted, check_windows, run_sweep, select_columns, split_short_trials,
+                                      stack_trials)
 
 
 def base_config() -> ml_collections.ConfigDict:
@@ -42,14 +43,16 @@ def base_config() -> ml_collections.ConfigDict:
     c.methods = ("acd_edmd", "sindy", "lstm", "persistence")
     c.acd_edmd = ml_collections.ConfigDict(dict(dictionary=("gripper",), order=(1,), coordinate=("z",),
                                                 cross_terms=(True,), degree=(2,), n_centers=(10,), seed=(0,),
-                                                ridge=(0.0,), prior=("none",)))
+                                                ridge=(0.0,), prior=("none",), rcond=(None,),
+                                                solver=("auto",)))
     c.edmdc = ml_collections.ConfigDict(dict(dictionary=("polynomial",), degree=(2,), n_centers=(10,), seed=(0,),
-                                             ridge=(1e-6,)))
+                                             ridge=(1e-6,), rcond=(None,), solver=("auto",)))
     c.sindy = ml_collections.ConfigDict(dict(alpha=(1e-3,)))
     c.lstm = ml_collections.ConfigDict(dict(hidden=(20,), num_steps=(100,)))
     c.persistence = ml_collections.ConfigDict()
-    c.input_bounds = (0.20, 0.35)  # PWM duty range: the inputs' normalisation box
-    c.state_bounds = ()            # (lo, hi) in mm; empty: the data's range plus 10 %
+    c.input_bounds = ()            # (lo, hi) in the inputs' units; empty: the data's range plus 10 %
+    c.state_bounds = ()            # (lo, hi) in the states' units; empty: the data's range plus 10 %
+    c.skip_short_trials = False    # drop (and list) trials too short for max(N_T) instead of failing
     c.dtype = "float32"
     c.chunk_size = 0               # items per compiled call (0: a whole group at once)
     c.kernel = True                # kernel route for ACD-EDMD with ridge > 0 (online, horizon 1)
@@ -77,14 +80,26 @@ def _check_keys(config) -> None:
         raise ConfigError(f"config.dtype must be 'float32' or 'float64'; got {config.dtype!r}")
     if int(config.horizon) < 1:
         raise ConfigError(f"config.horizon must be >= 1; got {config.horizon}")
+    for key in ("input_bounds", "state_bounds"):
+        value = tuple(config[key])
+        if value and len(value) != 2:
+            raise ConfigError(f"config.{key} must be empty (the data's range) or (lo, hi); got {value!r}")
+        if value:
+            try:
+                lo, hi = (np.asarray(v, float) for v in value)
+            except (TypeError, ValueError):
+                raise ConfigError(f"config.{key} must hold numbers; got {value!r}") from None
+            if np.any(~np.isfinite(lo)) or np.any(~np.isfinite(hi)) or np.any(hi <= lo):
+                raise ConfigError(f"config.{key} needs finite lo < hi; got {value!r}")
 
 
 class Prepared:
     """Everything validated and loaded, before any computation (see :func:`prepare`)."""
 
-    def __init__(self, config, designs, data, train, data_dir, train_dir):
+    def __init__(self, config, designs, data, train, data_dir, train_dir, skipped_trials=()):
         self.config, self.designs, self.data, self.train = config, designs, data, train
         self.data_dir, self.train_dir = data_dir, train_dir
+        self.skipped_trials = list(skipped_trials)  # evaluation trials too short for max(N_T)
 
 
 def prepare(config, data_dir=None, train_dir=None) -> Prepared:
@@ -97,6 +112,7 @@ def prepare(config, data_dir=None, train_dir=None) -> Prepared:
 
     _check_keys(config)
     designs = designs_from_config(config)
+    skipped: list = []
     data_dir = data_dir or config.data
     if not data_dir:
         raise ConfigError("no evaluation dataset: pass --data DIR (or set config.data)")
@@ -117,10 +133,15 @@ def prepare(config, data_dir=None, train_dir=None) -> Prepared:
             n_t = tuple(int(v) for v in n_t)
         except (TypeError, ValueError):
             raise ConfigError(f"config.n_t must be integers; got {config.n_t!r}") from None
+        if bool(config.skip_short_trials):
+            data, skipped = split_short_trials(data, n_t)
+            if skipped:
+                print(f"koopjax evaluate: skipping {len(skipped)} trial(s) shorter than max(N_T) + 2 = "
+                      f"{max(n_t) + 2} samples: {', '.join(skipped)}", file=sys.stderr)
         check_windows(data, n_t)
     if config.selection.enabled and len(data.names) < 2:
         raise DataError("model selection needs at least 2 evaluation trials (train and held-out)")
-    return Prepared(config, designs, data, train, data_dir, train_dir)
+    return Prepared(config, designs, data, train, data_dir, train_dir, skipped)
 
 
 def _progress(label: str, enabled: bool):
@@ -147,74 +168,121 @@ def _progress(label: str, enabled: bool):
     return fn
 
 
+def _bounds(value):
+    return tuple(np.asarray(b, float) for b in value) if len(value) else None
+
+
 def evaluate(prepared: Prepared, out_dir, *, progress: bool = True) -> dict:
     """Runs the sweeps of a prepared evaluation and writes tables and figures under ``out_dir``.
 
     Writes ``<name>_<mode>.{json,csv,md}``, ``<name>_<mode>_errorbars.png`` (online),
-    ``<name>_selection.json`` (when selection is enabled) and ``<name>_summary.md``.
+    ``<name>_selection.json`` (when selection is enabled) and ``<name>_summary.md``. Column
+    names and units come from the dataset; every table has the mean of per-trial MSEs and the
+    pooled MSE. If a sweep is interrupted (an exception or Ctrl-C) after some design groups
+    finished, their tables are written with ``"partial": true`` in the JSON meta, the summary
+    says which designs are missing, and the exception is re-raised.
 
     Returns:
       ``{"online": rows, "offline": rows, "results": {mode: SweepResult}, "paths": [...],
-      "selection": Selection or None, "seconds": float}``.
+      "selection": Selection or None, "seconds": float, "partial": bool, "units": str}``.
     """
     import jax
     import jax.numpy as jnp
 
     c = prepared.config
+    data = prepared.data
     out_dir = pathlib.Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     if c.dtype == "float64" and not jax.config.jax_enable_x64:
         raise ConfigError("config.dtype='float64' needs JAX_ENABLE_X64=1 in the environment")
     dtype = jnp.float64 if c.dtype == "float64" else jnp.float32
-    common = dict(horizon=int(c.horizon), input_bounds=tuple(c.input_bounds),
-                  state_bounds=tuple(np.asarray(b, float) for b in c.state_bounds) if len(c.state_bounds) else None,
+    units = data.units
+    unit = R.unit_phrase(data.state_names, units) if units is not None else "state units²"
+    common = dict(horizon=int(c.horizon), input_bounds=_bounds(c.input_bounds), state_bounds=_bounds(c.state_bounds),
                   dtype=dtype, chunk_size=int(c.chunk_size) or None, kernel=bool(c.kernel),
                   inner_batch=int(c.inner_batch))
     modes = ["offline", "online"] if c.mode == "both" else [c.mode]
-    out = {"results": {}, "paths": [], "selection": None}
+    out = {"results": {}, "paths": [], "selection": None, "partial": False, "units": unit}
     t0 = time.perf_counter()
-    md = [f"# {c.name}\n", f"evaluation data: `{prepared.data_dir}` ({len(prepared.data.names)} trials)"]
+    md = [f"# {c.name}\n", f"evaluation data: `{prepared.data_dir}` ({len(data.names)} trials)"]
     if prepared.train is not None:
         md.append(f"; offline training data: `{prepared.train_dir}` ({len(prepared.train.names)} trials)")
     md.append("\n\n")
-    for mode in modes:
-        kw = dict(common, mode=mode, progress_fn=_progress(f"{c.name} {mode}", progress))
-        if mode == "online":
-            kw["common_rows"] = bool(c.common_rows)
-            kw["n_t"] = tuple(int(v) for v in (_names(c.n_t) if isinstance(c.n_t, str) else c.n_t))
-        else:
-            kw["train"] = prepared.train
-        result = run_sweep(prepared.designs, prepared.data, **kw)
-        rows = M.summarize(result)
-        out["results"][mode], out[mode] = result, rows
-        meta = {"mode": mode, "data": str(prepared.data_dir), "train": str(prepared.train_dir or ""),
-                "trials": list(result.trials), "n_t": list(result.n_t), "train_pairs": result.train,
-                "groups": result.groups, "devices": [str(d) for d in jax.devices()]}
-        paths = R.write_tables(out_dir, f"{c.name}_{mode}", rows, result.state_names,
-                               label=f"{c.name}, {mode}", meta=meta)
-        out["paths"] += list(paths.values())
-        md.append(R.markdown_table(rows, result.state_names, label=f"{mode} mode") + "\n")
-        if c.figures and mode == "online":
-            fig = R.error_bar_figure(rows, result.state_names, out_dir / f"{c.name}_online_errorbars.png")
-            out["paths"].append(fig)
-            md.append(f"![error bars]({fig.name})\n\n")
-        if c.selection.enabled and mode == "online":
-            sel = select_design(result, held_out=c.selection.held_out, seed=int(c.selection.seed),
-                                methods=_names(c.selection.methods) or None)
-            out["selection"] = sel
-            p = R.write_json(out_dir / f"{c.name}_selection.json", {
-                "train_trials": sel.train_trials, "held_out_trials": sel.test_trials,
-                "chosen": {"design": sel.chosen.design, "n_t": sel.chosen.n_t,
-                           "design_fields": prepared.designs[sel.chosen.design_index].to_dict(),
-                           "train_mse": sel.chosen.overall},
-                "held_out": R.rows_to_records([sel.held_out], result.state_names)[0],
-                "ranking": [{"design": r.design, "n_t": r.n_t, "train_mse": r.overall} for r in sel.ranking[:20]]})
-            out["paths"].append(p)
-            md.append(f"**Model selection** on {len(sel.train_trials)} training trials: `{sel.chosen.design}`, "
-                      f"N_T = {sel.chosen.n_t} (train MSE {sel.chosen.overall:.4g} mm²); on "
-                      f"{len(sel.test_trials)} held-out trials: {sel.held_out.overall:.4g} mm².\n\n")
+    if prepared.skipped_trials:
+        md.append(f"Skipped {len(prepared.skipped_trials)} trial(s) shorter than the largest N_T + 2 samples: "
+                  f"{', '.join(prepared.skipped_trials)}.\n\n")
     summary = out_dir / f"{c.name}_summary.md"
+    try:
+        for mode in modes:
+            kw = dict(common, mode=mode, progress_fn=_progress(f"{c.name} {mode}", progress))
+            if mode == "online":
+                kw["common_rows"] = bool(c.common_rows)
+                kw["n_t"] = tuple(int(v) for v in (_names(c.n_t) if isinstance(c.n_t, str) else c.n_t))
+            else:
+                kw["train"] = prepared.train
+            try:
+                result = run_sweep(prepared.designs, data, **kw)
+            except SweepInterrupted as stop:
+                result = stop.partial
+                out["partial"] = True
+                md.append(f"**PARTIAL RESULTS** ({mode} mode): the evaluation stopped "
+                          f"({type(stop.cause).__name__}: {stop.cause}) before these designs were evaluated: "
+                          f"{', '.join(stop.missing)}.\n\n")
+                _write_mode(out, md, prepared, out_dir, mode, result, units, unit, figures=False)
+                raise stop.cause from None
+            _write_mode(out, md, prepared, out_dir, mode, result, units, unit, figures=bool(c.figures))
+            if c.selection.enabled and mode == "online":
+                _write_selection(out, md, prepared, out_dir, result, unit)
+    except BaseException as err:
+        if not out["partial"]:
+            out["partial"] = True
+            md.append(f"**PARTIAL RESULTS**: the evaluation stopped ({type(err).__name__}: {err}); only the "
+                      f"tables listed above were written.\n\n")
+        summary.write_text("".join(md))
+        raise
     summary.write_text("".join(md))
     out["paths"].append(summary)
     out["seconds"] = time.perf_counter() - t0
     return out
+
+
+def _write_mode(out, md, prepared, out_dir, mode, result, units, unit, *, figures: bool) -> None:
+    """Writes one mode's tables (and error-bar figure) and records them in ``out`` and ``md``."""
+    import jax
+
+    c = prepared.config
+    rows = M.summarize(result)
+    out["results"][mode], out[mode] = result, rows
+    meta = {"mode": mode, "data": str(prepared.data_dir), "train": str(prepared.train_dir or ""),
+            "trials": list(result.trials), "skipped_trials": list(prepared.skipped_trials),
+            "n_t": list(result.n_t), "train_pairs": result.train,
+            "units": dict(units) if units is not None else None, "normalisation": result.normalisation,
+            "partial": bool(result.partial), "groups": result.groups,
+            "devices": [str(d) for d in jax.devices()]}
+    paths = R.write_tables(out_dir, f"{c.name}_{mode}", rows, result.state_names,
+                           label=f"{c.name}, {mode}" + (" (PARTIAL)" if result.partial else ""), meta=meta,
+                           units=units)
+    out["paths"] += list(paths.values())
+    md.append(R.markdown_table(rows, result.state_names, label=f"{mode} mode", units=units) + "\n")
+    if figures and mode == "online":
+        fig = R.error_bar_figure(rows, result.state_names, out_dir / f"{c.name}_online_errorbars.png", units=units)
+        out["paths"].append(fig)
+        md.append(f"![error bars]({fig.name})\n\n")
+
+
+def _write_selection(out, md, prepared, out_dir, result, unit) -> None:
+    c = prepared.config
+    sel = select_design(result, held_out=c.selection.held_out, seed=int(c.selection.seed),
+                        methods=_names(c.selection.methods) or None)
+    out["selection"] = sel
+    p = R.write_json(out_dir / f"{c.name}_selection.json", {
+        "train_trials": sel.train_trials, "held_out_trials": sel.test_trials,
+        "chosen": {"design": sel.chosen.design, "n_t": sel.chosen.n_t,
+                   "design_fields": prepared.designs[sel.chosen.design_index].to_dict(),
+                   "train_mse": sel.chosen.overall},
+        "held_out": R.rows_to_records([sel.held_out], result.state_names)[0],
+        "ranking": [{"design": r.design, "n_t": r.n_t, "train_mse": r.overall} for r in sel.ranking[:20]]})
+    out["paths"].append(p)
+    md.append(f"**Model selection** on {len(sel.train_trials)} training trials: `{sel.chosen.design}`, "
+              f"N_T = {sel.chosen.n_t} (train MSE {sel.chosen.overall:.4g} {unit}); on "
+              f"{len(sel.test_trials)} held-out trials: {sel.held_out.overall:.4g} {unit}.\n\n")

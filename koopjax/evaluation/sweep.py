@@ -12,8 +12,18 @@ Designs (:mod:`koopjax.evaluation.designs`) are grouped by their static structur
 the design arrays (normalisation, RBF centres, ridge) are stacked and the whole group —
 every (design, ``N_T``, trial) *item* — is one ``vmap`` inside one ``jit``; groups are looped
 over. The item axis is sharded over the devices (:mod:`koopjax.evaluation.sharding`).
-Trials of different lengths are padded with NaN, which the masks already handle; the
-padding never counts as skipped.
+Every item is one trial, so a window never spans two trials (no NaN separators are needed).
+Trials of different lengths are padded with NaN past their end, which the masks already
+handle; the padding never counts as skipped.
+
+Normalisation: unless fixed by the caller, the state and input boxes of the dictionaries are
+the data's per-column ``[min, max]`` widened by 10 % on each side (:func:`data_bounds`),
+taken from the training trials in offline mode and from the evaluated trials online — never
+a rig's nominal range (so a 0–7 psi input is not scaled as a 20–35 % PWM duty).
+
+Interruption: if a group raises (or ``KeyboardInterrupt`` arrives) after at least one group
+finished, :class:`SweepInterrupted` carries the finished designs' results and the cause, so a
+caller can write partial tables before re-raising.
 
 Metrics are accumulated inside the compiled call: per item, the one-step squared error
 summed per state coordinate over the evaluated rows, the number of rows evaluated and the
@@ -27,6 +37,7 @@ Not jittable: host-side orchestration (the per-group cores are pure and jitted).
 from __future__ import annotations
 
 import time
+import warnings
 from functools import partial
 from typing import Callable, NamedTuple, Sequence
 
@@ -49,10 +60,11 @@ class TrialBatch(NamedTuple):
 
     Attributes:
       names: ``B`` trial names.
-      X: ``(B, L, n)`` states, NaN-padded past each trial's end (mm).
-      U: ``(B, L - 1, m)`` inputs, NaN-padded (duty fractions).
+      X: ``(B, L, n)`` states, NaN-padded past each trial's end (the dataset's units).
+      U: ``(B, L - 1, m)`` inputs, NaN-padded.
       lengths: ``(B,)`` number of real rows of each trial.
       state_names, input_names: column names.
+      units: column name -> unit string, from the dataset's ``dataset.json`` (or None).
     """
 
     names: tuple
@@ -61,6 +73,7 @@ class TrialBatch(NamedTuple):
     lengths: np.ndarray
     state_names: tuple
     input_names: tuple
+    units: dict | None = None
 
 
 def select_columns(dataset, states: Sequence[str] | None = None, inputs: Sequence[str] | None = None,
@@ -98,18 +111,57 @@ def stack_trials(dataset, names: Sequence[str] | None = None) -> TrialBatch:
         Xt, Ut = t.pairs()
         X[i, : Xt.shape[0]] = Xt
         U[i, : Ut.shape[0]] = Ut
+    units = dict(dataset.units) if getattr(dataset, "units", None) else None
     return TrialBatch(tuple(t.name for t in trials), X, U, np.array([t.num_samples for t in trials]),
-                      tuple(dataset.state_names), tuple(dataset.input_names))
+                      tuple(dataset.state_names), tuple(dataset.input_names), units)
+
+
+def split_short_trials(batch: TrialBatch, n_t: Sequence[int]) -> tuple[TrialBatch, list[str]]:
+    """Drops the trials too short to score the largest ``N_T`` (see :func:`check_windows`).
+
+    Returns:
+      ``(kept, skipped)``: the batch without those trials and their names.
+
+    Raises:
+      DataError: no trial is long enough.
+    """
+    need = max(int(v) for v in n_t) + 2  # N_T pairs to fit, one more step to predict
+    keep = [i for i, rows in enumerate(batch.lengths) if int(rows) >= need]
+    skipped = [batch.names[i] for i in range(len(batch.names)) if i not in keep]
+    if not keep:
+        raise DataError(f"every trial is shorter than N_T + 2 = {need} samples (N_T = {max(n_t)}); "
+                        f"lower --config.n_t")
+    L = max(int(batch.lengths[i]) for i in keep)
+    kept = batch._replace(names=tuple(batch.names[i] for i in keep), X=batch.X[keep, :L], U=batch.U[keep, :L - 1],
+                          lengths=batch.lengths[keep])
+    return kept, skipped
+
+
+def data_bounds(*batches: TrialBatch, field: str = "X", margin: float = 0.1):
+    """Per-column box ``(lo, hi)`` of the data (NaN ignored), widened by ``margin`` of its span.
+
+    Args:
+      batches: trial batches whose rows are pooled.
+      field: ``"X"`` (states) or ``"U"`` (inputs).
+      margin: fraction of the span added on each side (a column with no spread gets a
+        span of ``max(1e-6, 1e-6·|value|)``; a column with no finite value ``[-1, 1]``).
+
+    Returns:
+      ``(lo, hi)``, each ``(n,)`` (or ``(m,)``), in the data's units.
+    """
+    A = np.concatenate([np.asarray(getattr(b, field)).reshape(-1, getattr(b, field).shape[-1]) for b in batches])
+    with np.errstate(all="ignore"), warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN columns are handled below
+        lo, hi = np.nanmin(A, axis=0), np.nanmax(A, axis=0)
+    lo = np.where(np.isfinite(lo), lo, -1.0)
+    hi = np.where(np.isfinite(hi), hi, 1.0)
+    span = np.maximum(hi - lo, np.maximum(1e-6, 1e-6 * np.abs(lo)))
+    return lo - margin * span, hi + margin * span
 
 
 def workspace_bounds(*batches: TrialBatch, margin: float = 0.1):
-    """Per-coordinate state box ``(lo, hi)`` of the data (NaN ignored), widened by ``margin``."""
-    X = np.concatenate([b.X.reshape(-1, b.X.shape[-1]) for b in batches])
-    lo, hi = np.nanmin(X, axis=0), np.nanmax(X, axis=0)
-    lo = np.where(np.isfinite(lo), lo, -1.0)
-    hi = np.where(np.isfinite(hi), hi, 1.0)
-    span = np.maximum(hi - lo, 1e-6)
-    return lo - margin * span, hi + margin * span
+    """Per-coordinate state box ``(lo, hi)`` of the data: :func:`data_bounds` of the states."""
+    return data_bounds(*batches, field="X", margin=margin)
 
 
 class SweepResult(NamedTuple):
@@ -129,6 +181,10 @@ class SweepResult(NamedTuple):
       rollout_count: ``(D, K, B, H)`` rollouts evaluated per horizon, or None.
       train: offline only: ``{"pairs": valid training pairs, "skipped": non-finite ones}``.
       groups: one record per compiled group (designs, route, items, seconds).
+      units: the data's column -> unit map (or None).
+      normalisation: the boxes used, ``{"state": (lo, hi), "input": (lo, hi), "state_source",
+        "input_source"}`` (``"training data"``, ``"evaluation data"`` or ``"given"``).
+      partial: True when only some designs were evaluated (see :class:`SweepInterrupted`).
     """
 
     mode: str
@@ -144,6 +200,24 @@ class SweepResult(NamedTuple):
     rollout_count: np.ndarray | None
     train: dict | None
     groups: list
+    units: dict | None = None
+    normalisation: dict | None = None
+    partial: bool = False
+
+
+class SweepInterrupted(Exception):
+    """A sweep stopped part-way; ``partial`` holds the designs whose groups finished.
+
+    Attributes:
+      partial: a :class:`SweepResult` restricted to the finished designs (``partial=True``).
+      cause: the exception (or ``KeyboardInterrupt``) that stopped the sweep.
+      missing: labels of the designs not evaluated.
+    """
+
+    def __init__(self, partial: SweepResult, cause: BaseException, missing: list):
+        super().__init__(f"sweep interrupted by {type(cause).__name__} after {len(partial.designs)} of "
+                         f"{len(partial.designs) + len(missing)} designs; not evaluated: {missing}")
+        self.partial, self.cause, self.missing = partial, cause, missing
 
 
 # ----------------------------------------------------------------------------- pure cores
@@ -327,7 +401,7 @@ def _train_window(train: TrialBatch, dtype):
 
 def run_sweep(designs: Sequence[Design], data: TrialBatch, *, mode: str = "online",
               n_t: Sequence[int] = (5,), train: TrialBatch | None = None, horizon: int = 1,
-              state_bounds=None, input_bounds=(0.20, 0.35), dtype=jnp.float32, devices=None,
+              state_bounds=None, input_bounds=None, dtype=jnp.float32, devices=None,
               chunk_size: int | None = None, kernel: bool = True, capacity: int | None = None,
               inner_batch: int = 16, common_rows: bool = False, progress_fn: Callable[[int, int, str], None] | None = None) -> SweepResult:
     """Evaluates every design × ``N_T`` × trial (see module docstring).
@@ -339,8 +413,8 @@ def run_sweep(designs: Sequence[Design], data: TrialBatch, *, mode: str = "onlin
       n_t: window lengths (online).
       train: training trials (offline).
       horizon: rollout length ``H``; 1 computes one-step errors only.
-      state_bounds: ``(lo, hi)`` normalisation box of the states (default: the data's, see
-        :func:`workspace_bounds`); input_bounds: that of the inputs (PWM duty range).
+      state_bounds, input_bounds: ``(lo, hi)`` normalisation boxes of the states and inputs
+        (default: the data's, :func:`data_bounds` — of ``train`` offline, of ``data`` online).
       dtype: computation dtype (float32; float64 needs ``jax_enable_x64``).
       devices: devices to shard the item axis over (default ``jax.devices()``).
       chunk_size: items per compiled call (default: a whole group at once); equal-size chunks
@@ -358,7 +432,8 @@ def run_sweep(designs: Sequence[Design], data: TrialBatch, *, mode: str = "onlin
 
     Raises:
       ConfigError: an invalid design. DataError: ``N_T`` too large for a trial, or a mode or
-      training set that does not fit.
+      training set that does not fit. SweepInterrupted: a later group failed or was
+      interrupted after earlier groups finished (it carries their results).
     """
     if mode not in MODES:
         raise DataError(f"mode must be one of {MODES}; got {mode!r}")
@@ -376,8 +451,14 @@ def run_sweep(designs: Sequence[Design], data: TrialBatch, *, mode: str = "onlin
             raise DatasetFormatError(f"training and evaluation datasets have different columns: "
                                      f"{train.state_names + train.input_names} vs {data.state_names + data.input_names}")
         n_t = (0,)
-    if state_bounds is None:
-        state_bounds = workspace_bounds(data, *([train] if train is not None else []))
+    source = train if mode == "offline" else data
+    from_data = "training data" if mode == "offline" else "evaluation data"
+    norm = {"state_source": from_data if state_bounds is None else "given",
+            "input_source": from_data if input_bounds is None else "given"}
+    state_bounds = data_bounds(source, field="X") if state_bounds is None else state_bounds
+    input_bounds = data_bounds(source, field="U") if input_bounds is None else input_bounds
+    norm.update(state=tuple(np.broadcast_to(np.asarray(b, float), (n,)) for b in state_bounds),
+                input=tuple(np.broadcast_to(np.asarray(b, float), (m,)) for b in input_bounds))
     use_kernel = kernel and mode == "online" and horizon == 1
     built = [build_design(d, n, m, state_bounds=state_bounds, input_bounds=input_bounds, dtype=dtype,
                           kernel=use_kernel) for d in designs]
@@ -407,8 +488,33 @@ def run_sweep(designs: Sequence[Design], data: TrialBatch, *, mode: str = "onlin
         capacity = int(window.X.shape[0])
     groups = group_designs(built)
     total = D * K * B
-    done = 0
     records = []
+    finished: list[int] = []
+    try:
+        _run_groups(groups, built, designs, data, mode, dtype, capacity, window, lanes, inner, mesh, K, B,
+                    chunk_size, horizon, (Xd, Ud, lengths, n_ts, score_from), out, records, finished,
+                    progress_fn, total)
+    except BaseException as err:  # noqa: BLE001 - re-raised, with the finished part attached
+        if not finished:
+            raise
+        keep = sorted(finished)
+        part = SweepResult(mode, [designs[i] for i in keep], n_t, data.names, data.state_names, out["sse"][keep],
+                           out["count"][keep], out["skipped"][keep], out["P"][keep],
+                           out["rollout_sse"][keep] if "rollout_sse" in out else None,
+                           out["rollout_count"][keep] if "rollout_count" in out else None,
+                           train_info, records, data.units, norm, True)
+        missing = [designs[i].label for i in range(D) if i not in set(keep)]
+        raise SweepInterrupted(part, err, missing) from err
+    return SweepResult(mode, designs, n_t, data.names, data.state_names, out["sse"], out["count"],
+                       out["skipped"], out["P"], out.get("rollout_sse"), out.get("rollout_count"),
+                       train_info, records, data.units, norm)
+
+
+def _run_groups(groups, built, designs, data, mode, dtype, capacity, window, lanes, inner, mesh, K, B, chunk_size,
+                horizon, device_data, out, records, finished, progress_fn, total):
+    """The group loop of :func:`run_sweep`: fills ``out``, ``records`` and ``finished`` in place."""
+    Xd, Ud, lengths, n_ts, score_from = device_data
+    done = 0
     for members in groups:
         first = built[members[0]]
         t0 = time.perf_counter()
@@ -444,9 +550,7 @@ def run_sweep(designs: Sequence[Design], data: TrialBatch, *, mode: str = "onlin
                 progress_fn(done, total, first.design.label)
         records.append({"designs": [designs[i].label for i in members], "route": first.route,
                         "items": len(items), "seconds": time.perf_counter() - t0})
-    return SweepResult(mode, designs, n_t, data.names, data.state_names, out["sse"], out["count"],
-                       out["skipped"], out["P"], out.get("rollout_sse"), out.get("rollout_count"),
-                       train_info, records)
+        finished.extend(members)
 
 
 def evaluate_loop(designs: Sequence[Design], data: TrialBatch, **kwargs) -> SweepResult:
@@ -461,15 +565,17 @@ def evaluate_loop(designs: Sequence[Design], data: TrialBatch, **kwargs) -> Swee
     n_t = tuple(kwargs.pop("n_t", (5,))) if mode == "online" else (0,)
     if mode == "online":
         kwargs.setdefault("capacity", max(n_t))
+    source = kwargs.get("train") if mode == "offline" else data
     if kwargs.get("state_bounds") is None:
-        train = kwargs.get("train")
-        kwargs["state_bounds"] = workspace_bounds(data, *([train] if train is not None else []))
+        kwargs["state_bounds"] = data_bounds(source, field="X")
+    if kwargs.get("input_bounds") is None:
+        kwargs["input_bounds"] = data_bounds(source, field="U")
     parts = {}
     for di, d in enumerate(designs):
         for ki, k in enumerate(n_t):
             for bi, name in enumerate(data.names):
-                one = TrialBatch((name,), data.X[bi:bi + 1], data.U[bi:bi + 1], data.lengths[bi:bi + 1],
-                                 data.state_names, data.input_names)
+                one = data._replace(names=(name,), X=data.X[bi:bi + 1], U=data.U[bi:bi + 1],
+                                    lengths=data.lengths[bi:bi + 1])
                 if mode == "online":
                     r = run_sweep([d], one, n_t=(k,), **kwargs)
                 else:
@@ -488,4 +594,4 @@ def evaluate_loop(designs: Sequence[Design], data: TrialBatch, **kwargs) -> Swee
         if H is not None:
             rs[di, ki, bi], rc[di, ki, bi] = r.rollout_sse[0, 0, 0], r.rollout_count[0, 0, 0]
     return SweepResult(first.mode, designs, n_t, data.names, data.state_names, sse, count, skipped, P, rs, rc,
-                       first.train, [])
+                       first.train, [], data.units, first.normalisation)

@@ -7,18 +7,26 @@ holds at least one valid pair and ``x_t``, ``u_t`` are finite; elsewhere the out
 
 The loop is one jitted ``lax.scan`` whose carry is the estimator's parameters (so warm starts
 and priors toward the previous model work); ``N_T`` is a traced value inside a static-capacity
-window, so a sequence of ``N_T`` values is one ``vmap`` of the same compiled scan.
+window, so a sequence of ``N_T`` values is one ``vmap`` of the same compiled scan, and a batch
+of equal-length trials ``(B, T + 1, n)`` one more ``vmap``. Each trial is its own trajectory:
+a window never spans two trials.
+
+Per-call cost: :func:`online_predictions` checks its arguments on the host in NumPy (shapes,
+window lengths, at least one finite pair per trial) and then makes exactly one jitted call
+that builds the pair buffer, the initial parameters and every window inside the compiled
+program — no eager JAX operations and no host round trips before it. Calls with the same
+shapes, dtypes, options and dictionary spec reuse one compilation (``TRACE_COUNT``).
 """
 
 from __future__ import annotations
 
+from functools import partial
 from typing import Sequence
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from koopjax import _validation as V
 from koopjax.dictionaries.base import Dictionary
 from koopjax.errors import DataError, ShapeError
 from koopjax.estimators.base import Estimator
@@ -69,23 +77,6 @@ def online_scan(fit, predict, X, U, n_t, params0, *, capacity: int, method: str 
     return jnp.concatenate([jnp.full((1, X.shape[1]), jnp.nan, P.dtype), P], axis=0)
 
 
-def _online_many(fit, predict, X, U, n_ts, params0, capacity, method):
-    return jax.vmap(lambda nt: online_scan(fit, predict, X, U, nt, params0,
-                                           capacity=capacity, method=method))(n_ts)
-
-
-_online_jit = jax.jit(_online_many, static_argnums=(0, 1, 6, 7))
-
-
-def _kernel_many(dictionary, X, U, n_ts, prior_readout, capacity, ridge):
-    TRACE_COUNT["online"] += 1
-    return jax.vmap(lambda nt: kernel_online_predictions(dictionary, X, U, nt, capacity=capacity, ridge=ridge,
-                                                         prior_readout=prior_readout))(n_ts)
-
-
-_kernel_jit = jax.jit(_kernel_many, static_argnums=(5, 6))
-
-
 def _as_estimator(model, rcond, ridge, prior, solver) -> Estimator:
     if isinstance(model, Dictionary):
         return edmd_estimator(model, rcond=rcond, ridge=ridge, prior=prior, solver=solver)
@@ -97,6 +88,103 @@ def _as_estimator(model, rcond, ridge, prior, solver) -> Estimator:
     raise TypeError(f"online_predictions: model must be a Dictionary or an Estimator; got {type(model).__name__}")
 
 
+def _predict_many(fit, predict, params0, X, U, n_ts, capacity, method):
+    """``(K, T + 1, n)`` predictions of one trajectory for every ``N_T`` in ``n_ts``."""
+    return jax.vmap(lambda nt: online_scan(fit, predict, X, U, nt, params0, capacity=capacity, method=method))(n_ts)
+
+
+def _init_params(init, X, U, capacity):
+    return init(sliding_window(pair_arrays(X, U, capacity), 0, capacity, capacity))
+
+
+def _online_many(fit, predict, X, U, n_ts, params0, capacity, method):
+    return _predict_many(fit, predict, params0, X, U, n_ts, capacity, method)
+
+
+# Kept for callers that fit their own estimator (benchmarks): params0 given, one trajectory.
+_online_jit = jax.jit(_online_many, static_argnums=(0, 1, 6, 7))
+
+
+@partial(jax.jit, static_argnames=("options", "capacity", "method"))
+def _dictionary_call(dictionary, prior, X, U, n_ts, *, options, capacity, method):
+    """EDMD on ``dictionary`` for a batch ``X (B, T + 1, n)``: ``(B, K, T + 1, n)`` (one program)."""
+    TRACE_COUNT["online"] += 1
+    rcond, ridge, prior_mode, solver = options
+    dictionary = jax.tree_util.tree_map(lambda a: jnp.asarray(a, X.dtype), dictionary)
+    prior_arg = "previous" if prior_mode == "previous" else prior
+    est = edmd_estimator(dictionary, rcond=rcond, ridge=ridge, prior=prior_arg, solver=solver)
+
+    def _one(x, u):
+        return _predict_many(est.fit, est.predict, _init_params(est.init, x, u, capacity), x, u, n_ts, capacity, method)
+
+    return jax.vmap(_one)(X, U)
+
+
+@partial(jax.jit, static_argnames=("init", "fit", "predict", "capacity", "method"))
+def _estimator_call(X, U, n_ts, *, init, fit, predict, capacity, method):
+    """Any estimator for a batch ``X (B, T + 1, n)``: ``(B, K, T + 1, n)`` (one program)."""
+    TRACE_COUNT["online"] += 1
+
+    def _one(x, u):
+        return _predict_many(fit, predict, _init_params(init, x, u, capacity), x, u, n_ts, capacity, method)
+
+    return jax.vmap(_one)(X, U)
+
+
+@partial(jax.jit, static_argnames=("capacity", "ridge"))
+def _kernel_call(dictionary, prior_readout, X, U, n_ts, *, capacity, ridge):
+    """The kernel route for a batch ``X (B, T + 1, n)``: ``(B, K, T + 1, n)`` (one program)."""
+    TRACE_COUNT["online"] += 1
+    dictionary = jax.tree_util.tree_map(lambda a: jnp.asarray(a, X.dtype), dictionary)
+    readout = None if prior_readout is None else prior_readout.astype(X.dtype)
+
+    def _one(x, u):
+        return jax.vmap(lambda nt: kernel_online_predictions(dictionary, x, u, nt, capacity=capacity, ridge=ridge,
+                                                             prior_readout=readout))(n_ts)
+
+    return jax.vmap(_one)(X, U)
+
+
+def _float_array(value, dtype=None):
+    """``value`` as a floating NumPy array on the host (integers become the default float)."""
+    a = np.asarray(value) if dtype is None else np.asarray(value, dtype)
+    if a.dtype.kind not in "f":
+        a = a.astype(jnp.result_type(float))
+    return a
+
+
+def _check_inputs(X, U, window, capacity):
+    """Host-side (NumPy) checks of :func:`online_predictions`; returns the normalised arguments."""
+    where = "online_predictions"
+    if np.ndim(X) not in (2, 3):
+        raise ShapeError(f"X in {where} must be (T + 1, n) or a batch (B, T + 1, n) of equal-length trials; "
+                         f"got shape {np.shape(X)}")
+    batched = np.ndim(X) == 3
+    X = _float_array(X)
+    U = _float_array(U, X.dtype)
+    Xb, Ub = (X, U) if batched else (X[None], U[None])
+    if U.ndim != X.ndim or Ub.ndim != 3 or Ub.shape[0] != Xb.shape[0] or Ub.shape[1] != Xb.shape[1] - 1:
+        want = f"({Xb.shape[0]}, {Xb.shape[1] - 1}, m)" if batched else f"({Xb.shape[1] - 1}, m)"
+        raise ShapeError(f"U in {where} must have shape {want} (one row less than X per trial); got {np.shape(U)}")
+    T = Ub.shape[1]
+    scalar = np.ndim(window) == 0
+    n_ts = np.atleast_1d(np.asarray(window))
+    if n_ts.dtype.kind not in "iu" or n_ts.ndim != 1 or len(n_ts) == 0:
+        raise ShapeError(f"{where}: window must be an int or a sequence of ints; got {window!r}")
+    if n_ts.min() < 1 or n_ts.max() > T:
+        raise DataError(f"{where}: every window N_T must satisfy 1 <= N_T <= T = {T} "
+                        f"(the number of pairs); got {n_ts.tolist()}")
+    capacity = int(n_ts.max()) if capacity is None else int(capacity)
+    if capacity < n_ts.max():
+        raise ShapeError(f"{where}: capacity {capacity} is smaller than the largest window {n_ts.max()}")
+    with np.errstate(invalid="ignore"):
+        finite = (np.isfinite(Xb[:, :-1]).all(-1) & np.isfinite(Ub).all(-1) & np.isfinite(Xb[:, 1:]).all(-1)).any(-1)
+    if not finite.all():
+        which = "" if not batched else f" of trial(s) {np.flatnonzero(~finite).tolist()}"
+        raise DataError(f"{where}: no snapshot pair{which} is finite; check the data for NaN/inf")
+    return Xb, Ub, n_ts.astype(np.int32), capacity, scalar, batched
+
+
 def online_predictions(model, X, U, window: int | Sequence[int], *, capacity: int | None = None,
                        rcond=None, ridge: float = 0.0, prior=None, solver: str = "auto",
                        method: str = "scan"):
@@ -105,9 +193,10 @@ def online_predictions(model, X, U, window: int | Sequence[int], *, capacity: in
     Args:
       model: a :class:`~koopjax.dictionaries.Dictionary` (ACD-EDMD with the options below)
         or any :class:`~koopjax.estimators.base.Estimator` (EDMDc, SINDy, LSTM, ...).
-      X: ``(T + 1, n)`` states, NaN for occluded samples (such pairs are masked out).
-      U: ``(T, m)`` inputs.
-      window: ``N_T``, or a sequence of ``N_T`` values evaluated together by ``vmap``.
+      X: ``(T + 1, n)`` states, NaN for occluded samples (such pairs are masked out), or a
+        batch ``(B, T + 1, n)`` of equal-length trials (each its own trajectory).
+      U: ``(T, m)`` inputs, or ``(B, T, m)`` with a batch.
+      window: ``N_T``, or a sequence of ``K`` values of ``N_T`` evaluated together by ``vmap``.
       capacity: static window capacity (default ``max(window)``); keep it fixed across calls
         to reuse one compilation.
       rcond, ridge, prior, solver: EDMD options, see :func:`koopjax.estimators.edmd.edmd_estimator`.
@@ -117,50 +206,39 @@ def online_predictions(model, X, U, window: int | Sequence[int], *, capacity: in
         Dictionary, ``ridge > 0`` and no ``"previous"`` prior).
 
     Returns:
-      ``(T + 1, n)`` — or ``(len(window), T + 1, n)`` for a sequence — with NaN where no
+      ``([B,] [K,] T + 1, n)``: ``(T + 1, n)`` for one trajectory and an int window, with a
+      leading ``B`` for a batch and a ``K`` axis for a sequence of windows; NaN where no
       prediction exists yet (``t + 1 <= N_T``) or could not be made.
 
     Raises:
-      ShapeError: bad shapes or lengths. DataError: a window longer than the data, or no
-      finite pair at all.
+      ShapeError: bad shapes or lengths. DataError: a window longer than the data, or a
+      trajectory without any finite pair.
     """
-    n = V.check_matrix("X", X, where="online_predictions")[1]
-    T, _ = V.check_matrix("U", U, rows=np.shape(X)[0] - 1, where="online_predictions (U has one row less than X)")
-    scalar = np.ndim(window) == 0
-    n_ts = np.atleast_1d(np.asarray(window))
-    if n_ts.dtype.kind not in "iu" or n_ts.ndim != 1 or len(n_ts) == 0:
-        raise ShapeError(f"online_predictions: window must be an int or a sequence of ints; got {window!r}")
-    if n_ts.min() < 1 or n_ts.max() > T:
-        raise DataError(f"online_predictions: every window N_T must satisfy 1 <= N_T <= T = {T} "
-                        f"(the number of pairs); got {n_ts.tolist()}")
-    capacity = int(n_ts.max()) if capacity is None else int(capacity)
-    if capacity < n_ts.max():
-        raise ShapeError(f"online_predictions: capacity {capacity} is smaller than the largest window {n_ts.max()}")
-    X = jnp.asarray(X)
-    if not jnp.issubdtype(X.dtype, jnp.floating):
-        X = X.astype(jnp.result_type(float))
-    U = jnp.asarray(U, X.dtype)
-    if not bool(jnp.any(jnp.all(jnp.isfinite(X[:-1]), 1) & jnp.all(jnp.isfinite(U), 1)
-                        & jnp.all(jnp.isfinite(X[1:]), 1))):
-        raise DataError("online_predictions: no snapshot pair is finite; check the data for NaN/inf")
+    Xb, Ub, n_ts, capacity, scalar, batched = _check_inputs(X, U, window, capacity)
+    n, m = Xb.shape[-1], Ub.shape[-1]
     if method not in METHODS:
         raise ValueError(f"online_predictions: method must be one of {METHODS}; got {method!r}")
+    if isinstance(model, Dictionary) and (model.state_dim != n or model.input_dim not in (0, m)
+                                          or (method == "kernel" and model.input_dim != m)):
+        raise ShapeError(f"online_predictions: the dictionary expects {model.state_dim} states and "
+                         f"{model.input_dim} inputs; data have {n} and {m}")
     if method == "kernel":
         if not isinstance(model, Dictionary) or ridge <= 0 or isinstance(prior, str):
             raise ValueError("online_predictions: method='kernel' needs a Dictionary, ridge > 0 and "
                              "prior=None or a fitted EDMDModel (not 'previous'); use method='scan'")
-        if model.state_dim != n or model.input_dim != U.shape[1]:
-            raise ShapeError(f"online_predictions: the dictionary expects {model.state_dim} states and "
-                             f"{model.input_dim} inputs; data have {n} and {U.shape[1]}")
-        d = jax.tree_util.tree_map(lambda a: jnp.asarray(a, X.dtype), model)
-        prior_readout = None if prior is None else jnp.asarray(prior.readout, X.dtype)
-        P = _kernel_jit(d, X, U, jnp.asarray(n_ts, jnp.int32), prior_readout, capacity, float(ridge))
-        return P[0] if scalar else P
-    est = _as_estimator(model, rcond, ridge, prior, solver)
-    if isinstance(model, Dictionary) and (model.state_dim != n or model.input_dim not in (0, U.shape[1])):
-        raise ShapeError(f"online_predictions: the dictionary expects {model.state_dim} states and "
-                         f"{model.input_dim} inputs; data have {n} and {U.shape[1]}")
-    pairs = pair_arrays(X, U, capacity)
-    params0 = est.init(sliding_window(pairs, 0, capacity, capacity))
-    P = _online_jit(est.fit, est.predict, X, U, jnp.asarray(n_ts, jnp.int32), params0, capacity, method)
-    return P[0] if scalar else P
+        readout = None if prior is None else prior.readout
+        P = _kernel_call(model, readout, Xb, Ub, n_ts, capacity=capacity, ridge=float(ridge))
+    elif isinstance(model, Dictionary):
+        if isinstance(prior, str) and prior != "previous":
+            raise ValueError(f"online_predictions: prior must be None, 'previous' or an EDMDModel; got {prior!r}")
+        mode = "previous" if isinstance(prior, str) else ("zero" if prior is None else "fixed")
+        options = (None if rcond is None else float(rcond), float(ridge), mode, solver)
+        P = _dictionary_call(model, None if mode != "fixed" else prior, Xb, Ub, n_ts, options=options,
+                             capacity=capacity, method=method)
+    else:
+        est = _as_estimator(model, rcond, ridge, prior, solver)
+        P = _estimator_call(Xb, Ub, n_ts, init=est.init, fit=est.fit, predict=est.predict, capacity=capacity,
+                            method=method)
+    if scalar:
+        P = P[:, 0]
+    return P if batched else P[0]

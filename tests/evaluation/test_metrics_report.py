@@ -8,7 +8,7 @@ import pytest
 
 from koopjax.errors import ConfigError
 from koopjax.evaluation.designs import Design
-from koopjax.evaluation.metrics import finger_groups, mean_std, summarize, trial_mse
+from koopjax.evaluation.metrics import finger_groups, mean_std, mse_units, squared_unit, summarize, trial_mse
 from koopjax.evaluation.report import error_bar_figure, markdown_table, write_tables
 from koopjax.evaluation.selection import select_design, split_trials
 from koopjax.evaluation.sweep import SweepResult
@@ -44,7 +44,53 @@ def test_summary_against_numpy(rng):
 
 def test_finger_groups():
     assert finger_groups(NAMES) == [("finger1", [0, 1, 2]), ("finger2", [3, 4, 5]), ("finger3", [6, 7, 8])]
-    assert finger_groups(("a", "b1")) == [("a", [0]), ("finger1", [1])]
+    # finger grouping only for fingertip names; anything else is one column per state
+    assert finger_groups(("a", "b1")) == [("a", [0]), ("b1", [1])]
+    assert finger_groups(("y", "d")) == [("y", [0]), ("d", [1])]
+    assert finger_groups(("x1", "y1", "q1")) == [("x1", [0]), ("y1", [1]), ("q1", [2])]
+
+
+def test_pooled_mse_beside_mean_of_trials(rng):
+    res = fake_result(rng)
+    for r in summarize(res):
+        d, k = r.design_index, res.n_t.index(r.n_t)
+        pooled = res.sse[d, k].sum(0) / res.count[d, k].sum()
+        np.testing.assert_allclose(r.pooled, pooled)
+        assert r.pooled_overall == pytest.approx(pooled.mean())
+    # unequal trial lengths: the pooled MSE weights rows, the mean weights trials
+    res = fake_result(rng)
+    two = res._replace(designs=res.designs[:1], n_t=(3,), trials=("long", "short"),
+                       sse=np.ones((1, 1, 2, 9)) * np.array([10.0, 1.0])[:, None],
+                       count=np.array([[[10, 1]]]), skipped=np.zeros((1, 1, 2), int))
+    row = summarize(two)[0]
+    assert row.overall == pytest.approx(1.0) and row.pooled_overall == pytest.approx(11 / 11)
+    two = two._replace(sse=np.ones((1, 1, 2, 9)) * np.array([10.0, 4.0])[:, None])
+    row = summarize(two)[0]
+    assert row.overall == pytest.approx((1.0 + 4.0) / 2) and row.pooled_overall == pytest.approx(14 / 11)
+
+
+def test_units_come_from_the_dataset(tmp_path, rng):
+    assert squared_unit("mm") == "mm²" and squared_unit("unitless") == "1" and squared_unit("N m") == "(N m)²"
+    assert mse_units(("y", "d"), {"y": "unitless", "d": "mm"}) == ["1", "mm²"]
+    assert mse_units(("y",), {}) == ["?"]
+    names, units = ("y", "d"), {"t": "s", "y": "unitless", "d": "mm", "u": "V"}
+    res = fake_result(rng)._replace(state_names=names)
+    res = res._replace(sse=res.sse[..., :2])
+    rows = summarize(res)
+    md = markdown_table(rows, names, label="faster", units=units)
+    assert "MSE y [1]" in md and "MSE d [mm²]" in md and "finger" not in md
+    assert "MSE in mm²" not in md and "each column's unit squared" in md
+    paths = write_tables(tmp_path, "f", rows, names, label="faster", units=units)
+    data = json.loads(paths["json"].read_text())
+    assert data["meta"]["mse_units"] == {"y": "1", "d": "mm²"}
+    assert set(data["rows"][0]["mse_pooled"]) == {"y", "d"}
+    assert data["rows"][0]["pooled_overall_mse"] == pytest.approx(rows[0].pooled_overall)
+    with open(paths["csv"]) as fh:
+        lines = list(csv.DictReader(fh))
+    assert [ln["unit"] for ln in lines[:2]] == ["1", "mm²"]
+    assert float(lines[1]["mse_pooled"]) == pytest.approx(rows[0].pooled[1], rel=1e-5)
+    gripper = markdown_table(summarize(fake_result(rng)), NAMES, label="g", units={n: "mm" for n in NAMES})
+    assert "MSE in mm²" in gripper and "MSE finger1 [mm²]" in gripper
 
 
 def test_selection_uses_only_training_trials(rng):

@@ -57,7 +57,7 @@ def test_online_matches_core_online_predictions(batch):
     """Each design's sweep predictions equal koopjax.online_predictions on the same dictionary."""
     designs = [Design("acd_edmd", "gripper", ridge=1e-3), Design("acd_edmd", "gripper", ridge=1e-3, prior="previous")]
     bounds = workspace_bounds(batch)
-    res = run_sweep(designs, batch, n_t=(4,), state_bounds=bounds)
+    res = run_sweep(designs, batch, n_t=(4,), state_bounds=bounds, input_bounds=(0.2, 0.35))
     for d_i, d in enumerate(designs):
         dic = build_dictionary(d, 9, 2).with_bounds(bounds, (0.2, 0.35))
         for b in range(len(batch.names)):
