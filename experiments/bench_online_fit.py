@@ -6,11 +6,17 @@ Prints, for N_T = 3, 5, 10 and the paper's 29-term gripper dictionary:
 * per-step time of a NumPy float64 loop doing the same fits (``pinv(G) @ A`` per window),
 * the same for the sliding-window kernel route (``method="kernel"``, ridge > 0),
 * vmapped throughput in window-fits per second over many trajectories, for the exact
-  pseudo-inverse route (``solver="dual"``, eigh per window) and the kernel route.
+  pseudo-inverse route (``solver="dual"``, eigh per window) and the kernel route;
+
+and first, the per-call cost of the public API (issue 14 §2): a whole
+``koopjax.online_predictions`` call on one trajectory of 60 and of 200 steps, exact route
+(ridge = 0, ``method="scan"`` and ``"vmap"``), host-side checks included, against the NumPy
+float64 per-window ``pinv`` loop on the same trajectory, side by side; and one batched call on
+``B`` equal-length trials ``(B, T + 1, n)`` per trial.
 
 Usage::
 
-    python experiments/bench_online_fit.py [--steps 200] [--trials 256] [--repeats 5]
+    python experiments/bench_online_fit.py [--steps 200] [--trials 256] [--repeats 5] [--calls-only]
 
 Not a test: wall-clock numbers depend on the machine and its load.
 """
@@ -51,12 +57,41 @@ def best_time(fn, repeats):
     return min(times)
 
 
+def per_call_table(d, n_t: int, repeats: int, batch: int):
+    """Whole-call API time vs the NumPy float64 loop on 60- and 200-step trajectories."""
+    shift, scale = np.asarray(d.params["shift"]), np.asarray(d.params["scale"])
+    print(f"Per call, exact route (ridge = 0), N_T = {n_t}: koopjax.online_predictions (float32, checks "
+          f"included) vs NumPy float64 pinv loop; best of {repeats}")
+    head = (f"{'T':>4} | {'numpy call':>10} | {'scan call':>9} | {'vmap call':>9} | {'numpy/scan':>10} | "
+            f"{'numpy/vmap':>10} | {'batch/trial':>11} | {'numpy/batch':>11}")
+    print(head)
+    print("-" * len(head))
+    for T in (60, 200):
+        X, U = trajectory(np.random.default_rng(T), T)
+        X32, U32 = X.astype(np.float32), U.astype(np.float32)
+        t_np = best_time(lambda: online_predictions_numpy(gripper_lift, X, U, n_t, rcond=1e-12, shift=shift,
+                                                          scale=scale), max(1, repeats // 2))
+        t_scan = best_time(lambda: kj.online_predictions(d, X32, U32, n_t).block_until_ready(), repeats)
+        t_vmap = best_time(lambda: kj.online_predictions(d, X32, U32, n_t, method="vmap").block_until_ready(),
+                           repeats)
+        Xb = np.stack([trajectory(np.random.default_rng(T + s), T)[0] for s in range(batch)]).astype(np.float32)
+        Ub = np.stack([trajectory(np.random.default_rng(T + s), T)[1] for s in range(batch)]).astype(np.float32)
+        t_batch = best_time(lambda: kj.online_predictions(d, Xb, Ub, n_t, method="vmap").block_until_ready(),
+                            repeats) / batch
+        print(f"{T:>4} | {t_np * 1e3:>7.2f} ms | {t_scan * 1e3:>6.3f} ms | {t_vmap * 1e3:>6.3f} ms | "
+              f"{t_np / t_scan:>9.0f}× | {t_np / t_vmap:>9.0f}× | {t_batch * 1e3:>8.3f} ms | {t_np / t_batch:>10.0f}×")
+    print("(per-step ratios equal the per-call ratios: both sides evaluate the same T steps)")
+    print()
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--steps", type=int, default=200)
     ap.add_argument("--trials", type=int, default=256)
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--numpy-steps", type=int, default=60)
+    ap.add_argument("--batch", type=int, default=16, help="equal-length trials in one batched API call")
+    ap.add_argument("--calls-only", action="store_true", help="only the per-call table")
     args = ap.parse_args()
     rng = np.random.default_rng(0)
     d = kj.gripper_dictionary().with_bounds((-100, 100), (0.2, 0.35))
@@ -68,6 +103,9 @@ def main():
     print(f"dictionary: {d.dim} terms; trajectory of {args.steps} steps; "
           f"throughput batch = {args.trials} trajectories")
     print()
+    per_call_table(d, 5, args.repeats, args.batch)
+    if args.calls_only:
+        return
     header = (f"{'N_T':>4} | {'scan pinv /step':>15} | {'kernel /step':>12} | {'API /step':>10} | "
               f"{'numpy /step':>11} | {'numpy/scan':>10} | {'numpy/kernel':>12} | "
               f"{'vmap pinv fits/s':>16} | {'kernel fits/s':>14}")
