@@ -118,7 +118,7 @@ def test_offline_matches_fit_edmd(batch, synthetic, x64):
     d = Design("acd_edmd", "gripper", ridge=1e-4)
     bounds = workspace_bounds(test, train)
     res = run_sweep([d, Design("persistence")], test, mode="offline", train=train, state_bounds=bounds,
-                    dtype=jnp.float64)
+                    input_bounds=(0.2, 0.35), dtype=jnp.float64)
     dic = build_dictionary(d, 9, 2).with_bounds(bounds, (0.2, 0.35))
     Xs, Us, Xn = [], [], []
     for i in range(2):
