@@ -179,3 +179,41 @@ def test_kernel_route_rejects_what_it_cannot_do(trajectory):
         kj.online_predictions(_dictionary(), X, U, 3, method="kernel")
     with pytest.raises(ValueError, match="method must be one of"):
         kj.online_predictions(_dictionary(), X, U, 3, method="magic")
+
+
+def test_batch_of_trials_equals_separate_calls_for_every_route(x64, rng):
+    """``(B, T + 1, n)`` in one call equals B calls; each trial starts its own window."""
+    trials = [gripper_like_trajectory(np.random.default_rng(s), T=30, noise=0.1) for s in range(3)]
+    Xb, Ub = np.stack([t[0] for t in trials]), np.stack([t[1] for t in trials])
+    Xb[1, 12] = np.nan
+    d = _dictionary()
+    sindy = kj.sindy_estimator(alpha=1e-3)
+    for kw, model in ((dict(), d), (dict(method="vmap"), d), (dict(ridge=1e-4, method="kernel"), d),
+                      (dict(ridge=1e-3, prior="previous"), d), (dict(), sindy)):
+        batched = np.asarray(kj.online_predictions(model, Xb, Ub, [3, 5], **kw))
+        assert batched.shape == (3, 2, 31, 9)
+        for b in range(3):
+            alone = np.asarray(kj.online_predictions(model, Xb[b], Ub[b], [3, 5], **kw))
+            np.testing.assert_allclose(batched[b], alone, rtol=1e-9, atol=1e-9, equal_nan=True)
+    np.testing.assert_allclose(np.asarray(kj.online_predictions(d, Xb, Ub, 5)),
+                               np.asarray(kj.online_predictions(d, Xb, Ub, [5]))[:, 0], equal_nan=True)
+
+
+def test_batched_calls_trace_once_and_check_on_the_host():
+    d = _dictionary()
+    Xb = np.stack([gripper_like_trajectory(np.random.default_rng(s), T=20)[0] for s in range(2)]).astype(np.float32)
+    Ub = np.stack([gripper_like_trajectory(np.random.default_rng(s), T=20)[1] for s in range(2)]).astype(np.float32)
+    kj.online_predictions(d, Xb, Ub, 4)
+    before = TRACE_COUNT["online"]
+    for seed in range(3):
+        kj.online_predictions(d.with_bounds((-90 - seed, 90)), Xb + seed, Ub, 4)
+    assert TRACE_COUNT["online"] == before
+    with pytest.raises(ShapeError, match=r"\(2, 20, m\)"):
+        kj.online_predictions(d, Xb, Ub[:, :-1], 4)
+    with pytest.raises(ShapeError, match="one row less"):
+        kj.online_predictions(d, Xb[0], Ub, 4)
+    bad = Xb.copy()
+    bad[1] = np.nan
+    with pytest.raises(DataError, match=r"trial\(s\) \[1\]"):
+        kj.online_predictions(d, bad, Ub, 4)
+    assert TRACE_COUNT["online"] == before  # refused calls never reach the compiled program
