@@ -26,6 +26,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--config", required=True, help="configs/table1.py, errorbars.py, design_sweep.py or a path")
     parser.add_argument("--out", required=True, help="output directory (created)")
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
+    parser.add_argument("--distributed", action="store_true",
+                        help="join a multi-process JAX run first (SLURM/Open MPI detected; else give the next three); "
+                             "process 0 writes the results")
+    parser.add_argument("--coordinator", default=None, help="host:port of process 0 (with --distributed)")
+    parser.add_argument("--num-processes", type=int, default=None, help="number of processes (with --distributed)")
+    parser.add_argument("--process-id", type=int, default=None, help="this process's index (with --distributed)")
     parser.add_argument("--one-core", action="store_true",
                         help="run on one core with synchronous dispatch (koopjax.runtime.low_latency); works around an XLA CPU thread-pool deadlock that hangs the EDMDc design-sweep group with jax 0.10.2 on a 2-core machine")
 
@@ -38,6 +44,16 @@ def run(args) -> int:
         from koopjax.runtime import low_latency
 
         print(f"koopjax: {low_latency(strict=False).note}", file=sys.stderr, flush=True)
+    if getattr(args, "distributed", False):
+        import tempfile
+
+        import jax
+
+        from koopjax.evaluation.sharding import initialize_distributed
+
+        initialize_distributed(args.coordinator, args.num_processes, args.process_id)
+        if jax.process_index() != 0:  # every process computes its share; process 0 alone writes --out
+            args.out = tempfile.mkdtemp(prefix=f"koopjax-evaluate-p{jax.process_index()}-")
     from koopjax.config import load_config
     from koopjax.evaluation.runner import evaluate, prepare
 

@@ -7,7 +7,12 @@ one CPU, several GPUs, or several hosts after ``jax.distributed.initialize`` —
 to the numerical code. Arrays are built with :func:`jax.make_array_from_callback`, which each
 process fills from the (identical) host copy, so the same code is multi-host safe.
 
-Not jittable: places arrays on devices.
+Several processes (hosts, or several processes on one host): every process runs the same
+program after :func:`initialize_distributed`; the mesh then spans every process's devices,
+each process computes its share of the items and :func:`gather` brings the whole result to
+every process. Tested with two processes on localhost (``tests/evaluation/test_distributed.py``).
+
+Not jittable: places arrays on devices; :func:`initialize_distributed` joins a runtime.
 """
 
 from __future__ import annotations
@@ -19,6 +24,28 @@ import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 BATCH_AXIS = "batch"
+
+
+def initialize_distributed(coordinator_address: str | None = None, num_processes: int | None = None,
+                           process_id: int | None = None, *, timeout_s: int = 300) -> None:
+    """Joins JAX's multi-controller runtime; call it first, before any JAX computation.
+
+    With no arguments JAX detects SLURM, Open MPI or a TPU pod from the environment. On a
+    plain host list give all three: the same ``coordinator_address`` (``"host:port"`` of
+    process 0) everywhere, ``num_processes`` and each process's own ``process_id``. CPU
+    devices exchange data over Gloo (TCP); GPUs use NCCL without any setting here.
+
+    Args:
+      coordinator_address: ``"host:port"`` of process 0, or None to detect.
+      num_processes: total number of processes, or None to detect.
+      process_id: this process's index in ``0 .. num_processes - 1``, or None to detect.
+      timeout_s: seconds to wait for every process to join before raising.
+
+    Not jittable: impure (network, global runtime state).
+    """
+    jax.config.update("jax_cpu_collectives_implementation", "gloo")
+    jax.distributed.initialize(coordinator_address=coordinator_address, num_processes=num_processes,
+                               process_id=process_id, initialization_timeout=int(timeout_s))
 
 
 def batch_mesh(devices: Sequence | None = None) -> Mesh:

@@ -6,7 +6,7 @@ one-dimensional mesh (one CPU device per process), run :func:`run_sweep` with th
 sharded across both processes and gather the result on every host. Every process must end
 with the result of a plain one-process sweep. Each worker has a bounded wall-clock limit and
 the JAX runtime's own initialisation/shutdown timeouts are short, so a lost peer fails the
-test instead of hanging it.
+test instead of hanging it (the pytest-side limit kills both workers).
 """
 
 import os
@@ -34,9 +34,8 @@ import jax
 import numpy as np
 
 coordinator, process_id, out = sys.argv[1], int(sys.argv[2]), sys.argv[3]
-jax.config.update("jax_cpu_collectives_implementation", "gloo")
-jax.distributed.initialize(coordinator_address=coordinator, num_processes=2, process_id=process_id,
-                           initialization_timeout=120, heartbeat_timeout_seconds=30, shutdown_timeout_seconds=30)
+from koopjax.evaluation.sharding import initialize_distributed
+initialize_distributed(coordinator, 2, process_id, timeout_s=120)
 from tests.evaluation.conftest import synthetic_dataset
 from tests.evaluation.test_distributed import DESIGNS, N_T
 from koopjax.evaluation.sweep import run_sweep, stack_trials
@@ -85,3 +84,63 @@ def test_two_process_sweep_equals_single_process(tmp_path, synthetic, x64):
         np.testing.assert_array_equal(got["skipped"], ref.skipped)
         np.testing.assert_allclose(got["sse"], ref.sse, rtol=1e-9, atol=1e-9)
         np.testing.assert_allclose(got["predictions"], ref.predictions, rtol=1e-9, atol=1e-8, equal_nan=True)
+
+
+CONFIG = """
+from koopjax.evaluation.runner import base_config
+
+
+def get_config():
+    c = base_config()
+    c.name = "dist"
+    c.methods = ("acd_edmd", "persistence")
+    c.acd_edmd.ridge = (1e-3,)
+    c.n_t = (3, 5)
+    c.figures = False
+    return c
+"""
+
+
+@pytest.mark.slow
+def test_two_process_cli_evaluate_equals_single_process(tmp_path, synthetic):
+    """``koopjax evaluate --distributed`` on two local processes writes process 0's tables, equal
+    to a one-process ``koopjax evaluate``."""
+    import json
+
+    from koopjax.data.dataset import write_dataset
+
+    write_dataset(tmp_path / "data", synthetic)
+    (tmp_path / "dist.py").write_text(CONFIG)
+    env = dict(os.environ, JAX_PLATFORMS="cpu", PYTHONPATH=str(ROOT), XLA_FLAGS="--xla_force_host_platform_device_count=1")
+    base = [sys.executable, "-m", "koopjax.cli.main", "evaluate", "--data", str(tmp_path / "data"),
+            "--config", str(tmp_path / "dist.py"), "--quiet"]
+    coordinator = f"127.0.0.1:{_free_port()}"
+    procs = [subprocess.Popen(base + ["--out", str(tmp_path / f"out{i}"), "--distributed", "--coordinator", coordinator,
+                                      "--num-processes", "2", "--process-id", str(i)],
+                              env=env, cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+             for i in range(2)]
+    logs = []
+    try:
+        for p in procs:
+            logs.append(p.communicate(timeout=WORKER_TIMEOUT_S)[0])
+    except subprocess.TimeoutExpired:
+        pytest.fail(f"two-process koopjax evaluate did not finish within {WORKER_TIMEOUT_S} s (killed)")
+    finally:
+        for p in procs:
+            if p.poll() is None:
+                p.kill()
+    for i, p in enumerate(procs):
+        assert p.returncode == 0, f"process {i} failed:\n{logs[i][-3000:]}"
+    single = subprocess.run(base + ["--out", str(tmp_path / "single")], env=env, cwd=tmp_path, capture_output=True,
+                            text=True, timeout=WORKER_TIMEOUT_S)
+    assert single.returncode == 0, single.stderr[-3000:]
+    assert not (tmp_path / "out1").exists()  # only process 0 writes under --out
+    got = json.loads((tmp_path / "out0" / "dist_online.json").read_text())
+    ref = json.loads((tmp_path / "single" / "dist_online.json").read_text())
+    assert got["meta"]["devices"] != ref["meta"]["devices"] and len(got["meta"]["devices"]) == 2
+    assert len(got["rows"]) == len(ref["rows"]) == 4
+    for a, b in zip(got["rows"], ref["rows"]):
+        assert (a["design"], a["n_t"], a["rows"], a["skipped"]) == (b["design"], b["n_t"], b["rows"], b["skipped"])
+        for g in b["mse_mean"]:
+            np.testing.assert_allclose(a["mse_mean"][g], b["mse_mean"][g], rtol=1e-5)
+            np.testing.assert_allclose(a["mse_pooled"][g], b["mse_pooled"][g], rtol=1e-5)
