@@ -54,28 +54,31 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
-@pytest.mark.slow
-def test_two_process_sweep_equals_single_process(tmp_path, synthetic, x64):
-    env = dict(os.environ, JAX_PLATFORMS="cpu", JAX_ENABLE_X64="1", PYTHONPATH=str(ROOT),
-               XLA_FLAGS="--xla_force_host_platform_device_count=1")
-    coordinator = f"127.0.0.1:{_free_port()}"
-    outs = [tmp_path / f"process{i}.npz" for i in range(2)]
-    procs = [subprocess.Popen([sys.executable, "-c", WORKER, coordinator, str(i), str(outs[i])], env=env, cwd=ROOT,
-                              stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True) for i in range(2)]
+def _run_both(commands, env, cwd) -> None:
+    """Runs the two process commands concurrently; fails (killing both) past the time limit."""
+    procs = [subprocess.Popen(cmd, env=env, cwd=cwd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+             for cmd in commands]
     logs = []
     try:
         for p in procs:
             logs.append(p.communicate(timeout=WORKER_TIMEOUT_S)[0])
     except subprocess.TimeoutExpired:
-        for p in procs:
-            p.kill()
-        pytest.fail(f"two-process sweep did not finish within {WORKER_TIMEOUT_S} s (killed)")
+        pytest.fail(f"the two processes did not finish within {WORKER_TIMEOUT_S} s (killed)")
     finally:
         for p in procs:
             if p.poll() is None:
                 p.kill()
     for i, p in enumerate(procs):
         assert p.returncode == 0, f"process {i} failed:\n{logs[i][-3000:]}"
+
+
+@pytest.mark.slow
+def test_two_process_sweep_equals_single_process(tmp_path, synthetic, x64):
+    env = dict(os.environ, JAX_PLATFORMS="cpu", JAX_ENABLE_X64="1", PYTHONPATH=str(ROOT),
+               XLA_FLAGS="--xla_force_host_platform_device_count=1")
+    coordinator = f"127.0.0.1:{_free_port()}"
+    outs = [tmp_path / f"process{i}.npz" for i in range(2)]
+    _run_both([[sys.executable, "-c", WORKER, coordinator, str(i), str(outs[i])] for i in range(2)], env, ROOT)
     ref = run_sweep(DESIGNS, stack_trials(synthetic), n_t=N_T, dtype=np.float64)
     for path in outs:
         got = np.load(path)
@@ -115,22 +118,8 @@ def test_two_process_cli_evaluate_equals_single_process(tmp_path, synthetic):
     base = [sys.executable, "-m", "koopjax.cli.main", "evaluate", "--data", str(tmp_path / "data"),
             "--config", str(tmp_path / "dist.py"), "--quiet"]
     coordinator = f"127.0.0.1:{_free_port()}"
-    procs = [subprocess.Popen(base + ["--out", str(tmp_path / f"out{i}"), "--distributed", "--coordinator", coordinator,
-                                      "--num-processes", "2", "--process-id", str(i)],
-                              env=env, cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
-             for i in range(2)]
-    logs = []
-    try:
-        for p in procs:
-            logs.append(p.communicate(timeout=WORKER_TIMEOUT_S)[0])
-    except subprocess.TimeoutExpired:
-        pytest.fail(f"two-process koopjax evaluate did not finish within {WORKER_TIMEOUT_S} s (killed)")
-    finally:
-        for p in procs:
-            if p.poll() is None:
-                p.kill()
-    for i, p in enumerate(procs):
-        assert p.returncode == 0, f"process {i} failed:\n{logs[i][-3000:]}"
+    _run_both([base + ["--out", str(tmp_path / f"out{i}"), "--distributed", "--coordinator", coordinator,
+                       "--num-processes", "2", "--process-id", str(i)] for i in range(2)], env, tmp_path)
     single = subprocess.run(base + ["--out", str(tmp_path / "single")], env=env, cwd=tmp_path, capture_output=True,
                             text=True, timeout=WORKER_TIMEOUT_S)
     assert single.returncode == 0, single.stderr[-3000:]
