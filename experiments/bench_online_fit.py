@@ -63,7 +63,7 @@ def per_call_table(d, n_t: int, repeats: int, batch: int):
     print(f"Per call, exact route (ridge = 0), N_T = {n_t}: koopjax.online_predictions (float32, checks "
           f"included) vs NumPy float64 pinv loop; best of {repeats}")
     head = (f"{'T':>4} | {'numpy call':>10} | {'scan call':>9} | {'vmap call':>9} | {'numpy/scan':>10} | "
-            f"{'numpy/vmap':>10} | {'batch/trial':>11} | {'numpy/batch':>11}")
+            f"{'numpy/vmap':>10} | {'batch/trial':>11} | {'numpy/batch':>11} | {'kernel λ=0':>10} | {'numpy/kernel':>12}")
     print(head)
     print("-" * len(head))
     for T in (60, 200):
@@ -78,9 +78,17 @@ def per_call_table(d, n_t: int, repeats: int, batch: int):
         Ub = np.stack([trajectory(np.random.default_rng(T + s), T)[1] for s in range(batch)]).astype(np.float32)
         t_batch = best_time(lambda: kj.online_predictions(d, Xb, Ub, n_t, method="vmap").block_until_ready(),
                             repeats) / batch
+        try:  # the exact route on the element-wise kernel solve, where this build has it
+            t_kern = best_time(lambda: kj.online_predictions(d, X32, U32, n_t, method="kernel").block_until_ready(),
+                               repeats)
+            kern = f"{t_kern * 1e3:>7.3f} ms | {t_np / t_kern:>11.0f}×"
+        except ValueError:
+            kern = f"{'n/a':>10} | {'n/a':>12}"
         print(f"{T:>4} | {t_np * 1e3:>7.2f} ms | {t_scan * 1e3:>6.3f} ms | {t_vmap * 1e3:>6.3f} ms | "
-              f"{t_np / t_scan:>9.0f}× | {t_np / t_vmap:>9.0f}× | {t_batch * 1e3:>8.3f} ms | {t_np / t_batch:>10.0f}×")
-    print("(per-step ratios equal the per-call ratios: both sides evaluate the same T steps)")
+              f"{t_np / t_scan:>9.0f}× | {t_np / t_vmap:>9.0f}× | {t_batch * 1e3:>8.3f} ms | {t_np / t_batch:>10.0f}× | "
+              + kern)
+    print("(per-step ratios equal the per-call ratios: both sides evaluate the same T steps; 'kernel λ=0' is "
+          "method='kernel' with ridge = 0, n/a where the kernel route still needs ridge > 0)")
     print()
 
 
