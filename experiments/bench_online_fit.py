@@ -10,7 +10,7 @@ Prints, for N_T = 3, 5, 10 and the paper's 29-term gripper dictionary:
 
 and first, the per-call cost of the public API (issue 14 §2): a whole
 ``koopjax.online_predictions`` call on one trajectory of 60 and of 200 steps, exact route
-(ridge = 0, ``method="scan"`` and ``"vmap"``), host-side checks included, against the NumPy
+(ridge = 0, ``method="scan"`` and the default ``"auto"``, which is ``"vmap"`` here), host-side checks included, against the NumPy
 float64 per-window ``pinv`` loop on the same trajectory, side by side; and one batched call on
 ``B`` equal-length trials ``(B, T + 1, n)`` per trial.
 
@@ -62,8 +62,8 @@ def per_call_table(d, n_t: int, repeats: int, batch: int):
     shift, scale = np.asarray(d.params["shift"]), np.asarray(d.params["scale"])
     print(f"Per call, exact route (ridge = 0), N_T = {n_t}: koopjax.online_predictions (float32, checks "
           f"included) vs NumPy float64 pinv loop; best of {repeats}")
-    head = (f"{'T':>4} | {'numpy call':>10} | {'scan call':>9} | {'vmap call':>9} | {'numpy/scan':>10} | "
-            f"{'numpy/vmap':>10} | {'batch/trial':>11} | {'numpy/batch':>11} | {'kernel λ=0':>10} | {'numpy/kernel':>12}")
+    head = (f"{'T':>4} | {'numpy call':>10} | {'scan call':>9} | {'auto call':>9} | {'numpy/scan':>10} | "
+            f"{'numpy/auto':>10} | {'batch/trial':>11} | {'numpy/batch':>11} | {'kernel λ=0':>10} | {'numpy/kernel':>12}")
     print(head)
     print("-" * len(head))
     for T in (60, 200):
@@ -71,13 +71,12 @@ def per_call_table(d, n_t: int, repeats: int, batch: int):
         X32, U32 = X.astype(np.float32), U.astype(np.float32)
         t_np = best_time(lambda: online_predictions_numpy(gripper_lift, X, U, n_t, rcond=1e-12, shift=shift,
                                                           scale=scale), max(1, repeats // 2))
-        t_scan = best_time(lambda: kj.online_predictions(d, X32, U32, n_t).block_until_ready(), repeats)
-        t_vmap = best_time(lambda: kj.online_predictions(d, X32, U32, n_t, method="vmap").block_until_ready(),
+        t_scan = best_time(lambda: kj.online_predictions(d, X32, U32, n_t, method="scan").block_until_ready(),
                            repeats)
+        t_vmap = best_time(lambda: kj.online_predictions(d, X32, U32, n_t).block_until_ready(), repeats)
         Xb = np.stack([trajectory(np.random.default_rng(T + s), T)[0] for s in range(batch)]).astype(np.float32)
         Ub = np.stack([trajectory(np.random.default_rng(T + s), T)[1] for s in range(batch)]).astype(np.float32)
-        t_batch = best_time(lambda: kj.online_predictions(d, Xb, Ub, n_t, method="vmap").block_until_ready(),
-                            repeats) / batch
+        t_batch = best_time(lambda: kj.online_predictions(d, Xb, Ub, n_t).block_until_ready(), repeats) / batch
         try:  # the exact route on the element-wise kernel solve, where this build has it
             t_kern = best_time(lambda: kj.online_predictions(d, X32, U32, n_t, method="kernel").block_until_ready(),
                                repeats)

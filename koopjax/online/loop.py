@@ -34,7 +34,7 @@ from koopjax.estimators.edmd import edmd_estimator
 from koopjax.online.kernel import kernel_online_predictions
 from koopjax.online.windows import pair_arrays, sliding_window
 
-METHODS = ("scan", "vmap", "kernel")
+METHODS = ("auto", "scan", "vmap", "kernel")
 TRACE_COUNT = {"online": 0}  # incremented at trace time; tests use it to prove no recompiles
 
 
@@ -73,7 +73,7 @@ def online_scan(fit, predict, X, U, n_t, params0, *, capacity: int, method: str 
     elif method == "vmap":
         P = jax.vmap(lambda t: _predict_at(params0, t)[1])(steps)
     else:
-        raise ValueError(f"method must be one of {METHODS}; got {method!r}")
+        raise ValueError(f"online_scan: method must be 'scan' or 'vmap'; got {method!r}")
     return jnp.concatenate([jnp.full((1, X.shape[1]), jnp.nan, P.dtype), P], axis=0)
 
 
@@ -187,7 +187,7 @@ def _check_inputs(X, U, window, capacity):
 
 def online_predictions(model, X, U, window: int | Sequence[int], *, capacity: int | None = None,
                        rcond=None, ridge: float = 0.0, prior=None, solver: str = "auto",
-                       method: str = "scan"):
+                       method: str = "auto"):
     """One-step online predictions over a whole trajectory (paper Alg. 1, modelling part).
 
     Args:
@@ -200,8 +200,10 @@ def online_predictions(model, X, U, window: int | Sequence[int], *, capacity: in
       capacity: static window capacity (default ``max(window)``); keep it fixed across calls
         to reuse one compilation.
       rcond, ridge, prior, solver: EDMD options, see :func:`koopjax.estimators.edmd.edmd_estimator`.
-      method: ``"scan"`` (default; sequential, any estimator, any prior), ``"vmap"`` (all
-        steps in parallel; estimators that ignore the previous fit) or ``"kernel"`` (the
+      method: ``"auto"`` (default: ``"vmap"`` for a Dictionary without the ``"previous"``
+        prior, whose fits ignore the previous window, else ``"scan"``; same answers),
+        ``"scan"`` (sequential, any estimator, any prior), ``"vmap"`` (all steps in
+        parallel; estimators that ignore the previous fit) or ``"kernel"`` (the
         sliding-window dual route of :mod:`koopjax.online.kernel`, fastest; needs a
         Dictionary, ``ridge > 0`` and no ``"previous"`` prior).
 
@@ -222,6 +224,8 @@ def online_predictions(model, X, U, window: int | Sequence[int], *, capacity: in
                                           or (method == "kernel" and model.input_dim != m)):
         raise ShapeError(f"online_predictions: the dictionary expects {model.state_dim} states and "
                          f"{model.input_dim} inputs; data have {n} and {m}")
+    if method == "auto":
+        method = "vmap" if isinstance(model, Dictionary) and not isinstance(prior, str) else "scan"
     if method == "kernel":
         if not isinstance(model, Dictionary) or ridge <= 0 or isinstance(prior, str):
             raise ValueError("online_predictions: method='kernel' needs a Dictionary, ridge > 0 and "
