@@ -111,6 +111,7 @@ class SummaryRow(NamedTuple):
       rollout: ``(H,)`` mean-over-coordinates MSE of the ``h``-step rollout, or None.
       pooled: ``(n,)`` pooled MSE per coordinate, ``Σ_trials sse / Σ_trials count``.
       pooled_overall: mean of ``pooled`` over coordinates.
+      per_trial: ``{trial name: (n,) MSE}`` of every summarised trial (NaN: nothing evaluated).
     """
 
     design: str
@@ -126,6 +127,7 @@ class SummaryRow(NamedTuple):
     rollout: np.ndarray | None
     pooled: np.ndarray | None = None
     pooled_overall: float = float("nan")
+    per_trial: dict | None = None
 
 
 def summarize(result, trials: Sequence[int] | None = None) -> list[SummaryRow]:
@@ -154,7 +156,8 @@ def summarize(result, trials: Sequence[int] | None = None) -> list[SummaryRow]:
             rows.append(SummaryRow(design.label, design.display_method, d, int(nt), mean[d, k], std[d, k],
                                    overall, int(np.isfinite(mse[d, k]).all(-1).sum()),
                                    int(result.count[d, k, idx].sum()), int(result.skipped[d, k, idx].sum()), roll,
-                                   pooled[d, k], _mean_finite(pooled[d, k])))
+                                   pooled[d, k], _mean_finite(pooled[d, k]),
+                                   {result.trials[i]: mse[d, k, j] for j, i in enumerate(idx)}))
     return rows
 
 

@@ -23,8 +23,9 @@ def _num(v):
 
 
 def rows_to_records(rows: Sequence[SummaryRow], state_names: Sequence[str]) -> list[dict]:
-    """JSON-ready records: one per (design, ``N_T``) with the mean/std over trials and the
-    pooled MSE per column group (per finger ``[x, y, z]`` for a gripper, else per state)."""
+    """JSON-ready records: one per (design, ``N_T``) with the mean/std over trials, the pooled
+    MSE and every trial's MSE per column group (per finger ``[x, y, z]`` for a gripper, else
+    per state)."""
     groups = finger_groups(state_names)
     out = []
     for r in rows:
@@ -34,7 +35,9 @@ def rows_to_records(rows: Sequence[SummaryRow], state_names: Sequence[str]) -> l
                "trials": r.trials, "rows": r.rows, "skipped": r.skipped,
                "mse_mean": {g: [_num(r.mean[i]) for i in idx] for g, idx in groups},
                "mse_std": {g: [_num(r.std[i]) for i in idx] for g, idx in groups},
-               "mse_pooled": {g: [_num(pooled[i]) for i in idx] for g, idx in groups}}
+               "mse_pooled": {g: [_num(pooled[i]) for i in idx] for g, idx in groups},
+               "mse_per_trial": {name: {g: [_num(v[i]) for i in idx] for g, idx in groups}
+                                 for name, v in (r.per_trial or {}).items()}}
         if r.rollout is not None:
             rec["rollout_mse"] = [_num(v) for v in r.rollout]
         out.append(rec)

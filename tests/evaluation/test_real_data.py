@@ -168,6 +168,9 @@ def test_units_and_pooled_mse_in_the_written_tables(tmp_path):
         assert r["mse_pooled"]["d"] == pytest.approx([pooled[1]], rel=1e-9)
         assert r["mse_mean"]["y"] == pytest.approx([per_trial[0]], rel=1e-9)
         assert r["pooled_overall_mse"] == pytest.approx(pooled.mean(), rel=1e-9)
+        assert list(r["mse_per_trial"]) == ["run0", "run1", "run2"]
+        for b, name in enumerate(("run0", "run1", "run2")):
+            assert r["mse_per_trial"][name]["d"] == pytest.approx([res.sse[d, 0, b, 1] / res.count[d, 0, b]], rel=1e-9)
     assert out["units"] == "each column's unit squared"
 
 
