@@ -35,6 +35,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "rows) held out from the offline fit (default 0.25)")
     parser.add_argument("--out", required=True, help="output directory (created)")
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
+    parser.add_argument("--distributed", action="store_true",
+                        help="join a multi-process JAX run first (SLURM/Open MPI detected; else give the next three); "
+                             "process 0 writes the results")
+    parser.add_argument("--coordinator", default=None, help="host:port of process 0 (with --distributed)")
+    parser.add_argument("--num-processes", type=int, default=None, help="number of processes (with --distributed)")
+    parser.add_argument("--process-id", type=int, default=None, help="this process's index (with --distributed)")
     parser.add_argument("--one-core", action="store_true",
                         help="run on one core with synchronous dispatch (koopjax.runtime.low_latency); works around an XLA CPU thread-pool deadlock that hangs the EDMDc design-sweep group with jax 0.10.2 on a 2-core machine")
 
@@ -47,12 +53,21 @@ def run(args) -> int:
         from koopjax.runtime import low_latency
 
         print(f"koopjax: {low_latency(strict=False).note}", file=sys.stderr, flush=True)
+    if getattr(args, "distributed", False):
+        import tempfile
+
+        import jax
+
+        from koopjax.evaluation.sharding import initialize_distributed
+
+        initialize_distributed(args.coordinator, args.num_processes, args.process_id)
+        if jax.process_index() != 0:  # every process computes its share; process 0 alone writes --out
+            args.out = tempfile.mkdtemp(prefix=f"koopjax-evaluate-p{jax.process_index()}-")
     from koopjax.config import load_config
     from koopjax.evaluation.runner import evaluate, prepare
 
     config = load_config(args.config or "generic", args.overrides)
     generic = not len(config.input_bounds)  # data-derived boxes: the generic config or a copy of it
-    unit = "mm²"
     if generic:  # the generic evaluation: dataset-dependent keys filled from the data
         from koopjax.evaluation.generic import HELD_OUT, prepare_generic
 
@@ -63,7 +78,6 @@ def run(args) -> int:
         held_out = HELD_OUT if args.held_out is None else args.held_out
         prepared, split = prepare_generic(config, args.data, args.train, out_dir=args.out, held_out=held_out)
         print(f"koopjax evaluate: generic config; {split.describe()}")
-        unit = "(state units)²"
     else:
         prepared = prepare(config, args.data, args.train)
     out = evaluate(prepared, args.out, progress=not args.quiet)
@@ -72,10 +86,11 @@ def run(args) -> int:
             best = min((r for r in out[mode] if r.overall == r.overall), key=lambda r: r.overall, default=None)
             if best is not None:
                 print(f"koopjax evaluate: {mode}: {len(out[mode])} rows; best {best.design} "
-                      f"(N_T {best.n_t or 'offline'}) MSE {best.overall:.4g} {unit}")
+                      f"(N_T {best.n_t or 'offline'}) MSE {best.overall:.4g} (pooled {best.pooled_overall:.4g}) "
+                      f"{out['units']}")
     if out["selection"] is not None:
         s = out["selection"]
         print(f"koopjax evaluate: selected {s.chosen.design}, N_T {s.chosen.n_t} on {len(s.train_trials)} "
-              f"training trials; held-out MSE {s.held_out.overall:.4g} mm²")
+              f"training trials; held-out MSE {s.held_out.overall:.4g} {out['units']}")
     print(f"koopjax evaluate: {len(out['paths'])} files in {out['seconds']:.1f} s under {args.out}")
     return 0
