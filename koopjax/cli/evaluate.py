@@ -67,7 +67,7 @@ def run(args) -> int:
     from koopjax.evaluation.runner import evaluate, prepare
 
     config = load_config(args.config or "generic", args.overrides)
-    generic = not len(config.input_bounds)  # data-derived boxes: the generic config or a copy of it
+    generic = bool(config.get("generic", False))  # the generic config or a copy of it
     if generic:  # the generic evaluation: dataset-dependent keys filled from the data
         from koopjax.evaluation.generic import HELD_OUT, prepare_generic
 

@@ -12,9 +12,12 @@ What ``koopjax evaluate --data DIR [--train DIR]`` runs when no ``--config`` is 
 * normalisation boxes from the data (states and inputs: their range plus 10 %).
 
 Every key can be overridden as usual, e.g. ``--config.acd_edmd.order=2 --config.n_t=3,5``.
+The adaptive estimators (``acd_edmd_prior``, ``acd_edmd_gated``, ``acd_edmd_kalman``) run
+online on the same dictionary, their prior fitted on the training part.
+
 Copy this file to start a config of your own for a new system: ``koopjax evaluate`` treats
-any config whose ``input_bounds`` is empty as generic (boxes, ``spaces`` and the split are
-filled from the dataset).
+any config with ``generic = True`` as generic (boxes, ``spaces`` and the split are filled
+from the dataset).
 """
 
 from koopjax.evaluation.runner import base_config
@@ -25,16 +28,16 @@ def get_config():
     c.name = "generic"
     c.mode = "both"
     c.n_t = (5, 10, 20)
-    c.methods = ("acd_edmd", "edmdc", "sindy", "lstm", "persistence")
-    # --- adaptive online estimators -----------------------------------------------------------
-    # ADAPTIVE METHODS GO HERE: once koopjax.evaluation.designs lists "acd_edmd_prior",
-    # "acd_edmd_gated" and "acd_edmd_kalman", append them to c.methods above and give each a
-    # grid over the same dictionary, e.g. c.acd_edmd_prior = ml_collections.ConfigDict(
-    # dict(dictionary=("acd",), order=c.acd_edmd.order, ...)); generic.prepare_generic fills
-    # their "spaces" from the dataset like acd_edmd's.
+    c.generic = True
+    c.methods = ("acd_edmd", "edmdc", "sindy", "lstm", "persistence",
+                 "acd_edmd_prior", "acd_edmd_gated", "acd_edmd_kalman")
     c.acd_edmd.dictionary = ("acd",)
     c.acd_edmd.order = (1,)
     c.acd_edmd.spaces = ("",)         # filled from the dataset's periodic_states
+    for name in ("acd_edmd_prior", "acd_edmd_gated", "acd_edmd_kalman"):
+        c[name].dictionary = ("acd",)
+        c[name].order = c.acd_edmd.order
+        c[name].spaces = ("",)
     c.edmdc.dictionary = ("polynomial",)
     c.edmdc.degree = (2,)
     c.input_bounds = ()               # empty: the data's range plus 10 % (filled per dataset)

@@ -159,8 +159,9 @@ def prepare_generic(config, data_dir, train_dir=None, *, out_dir, held_out: floa
     else:
         train = None
         split = SplitInfo("none", "", str(data_dir), (), tuple(t.name for t in data.trials))
-    if "acd_edmd" in config and tuple(config.acd_edmd.get("spaces", ("",))) in ((), ("",)):
-        config.acd_edmd.spaces = (dataset_spaces(states, periodic),)
+    for name in ("acd_edmd", "acd_edmd_prior", "acd_edmd_gated", "acd_edmd_kalman"):
+        if name in config and tuple(config[name].get("spaces", ("",))) in ((), ("",)):
+            config[name].spaces = (dataset_spaces(states, periodic),)
     sets = [d for d in (data, train) if d is not None and all(n in d.state_names for n in states)
             and all(n in d.input_names for n in inputs)]  # prepare() reports a training set that lacks some
     if not len(config.state_bounds):

@@ -58,6 +58,7 @@ def base_config() -> ml_collections.ConfigDict:
     c.acd_edmd_kalman = ml_collections.ConfigDict(dict(adaptive, ridge=(3.0,), prior_weight=(0.0,), process_noise=(0.1,),
                                                        noise=(0.0,), forgetting=(1.0,)))
     c.input_bounds = ()            # (lo, hi) in the inputs' units; empty: the data's range plus 10 %
+    c.generic = False              # True: dataset-dependent keys (boxes, spaces, split) filled from the data
     c.state_bounds = ()            # (lo, hi) in the states' units; empty: the data's range plus 10 %
     c.skip_short_trials = False    # drop (and list) trials too short for max(N_T) instead of failing
     c.dtype = "float32"
