@@ -10,10 +10,10 @@ installs and tests without ROS; :class:`SimulatedArm` stands in for it on the em
 
 from __future__ import annotations
 
-import time
 from typing import Callable, NamedTuple, Protocol, runtime_checkable
 
 from koopjax.errors import HardwareError
+from koopjax.hardware.clock import WALL_CLOCK, Clock
 
 
 class Pose(NamedTuple):
@@ -103,7 +103,9 @@ class SimulatedArm:
     Args:
       on_move: called as ``on_move(phase, lift_mm)`` after every move (the emulated rig moves
         the plate in the mocap scene and the simulator accordingly).
-      moving_time: seconds each move takes (wall clock; 0 in tests).
+      moving_time: seconds each move takes on ``clock`` (0 in tests).
+      clock: the :class:`~koopjax.hardware.clock.Clock` moves take their time on (the
+        emulated rig's clock; the wall clock by default).
 
     Attributes:
       phase: ``"sleep"``, ``"home"``, ``"pre_grasp"`` or ``"lifted"``.
@@ -111,20 +113,24 @@ class SimulatedArm:
       moves: the history of phases.
     """
 
-    def __init__(self, on_move: Callable[[str, float], None] | None = None, moving_time: float = 0.0):
+    def __init__(self, on_move: Callable[[str, float], None] | None = None, moving_time: float = 0.0,
+                 clock: Clock | None = None):
         self.on_move = on_move
         self.moving_time = float(moving_time)
+        self.clock = WALL_CLOCK if clock is None else clock
         self.phase = "sleep"
         self.lift_mm = 0.0
         self.moves: list[str] = []
 
-    def _move(self, phase: str, lift_mm: float) -> None:
-        if self.moving_time:
-            time.sleep(self.moving_time)
+    def _arrive(self, phase: str, lift_mm: float) -> None:
         self.phase, self.lift_mm = phase, lift_mm
         self.moves.append(phase)
         if self.on_move is not None:
             self.on_move(phase, lift_mm)
+
+    def _move(self, phase: str, lift_mm: float) -> None:
+        self.clock.sleep(self.moving_time)
+        self._arrive(phase, lift_mm)
 
     def home(self) -> None:
         self._move("home", 0.0)
@@ -132,10 +138,36 @@ class SimulatedArm:
     def pre_grasp(self) -> None:
         self._move("pre_grasp", 0.0)
 
-    def lift(self, height_mm: float) -> None:
+    def _lift_target(self, height_mm: float) -> float:
         if self.phase not in ("pre_grasp", "lifted"):
             raise HardwareError(f"arm: lift requested from phase {self.phase!r}; move to pre-grasp first")
-        self._move("lifted", self.lift_mm + float(height_mm))
+        return self.lift_mm + float(height_mm)
+
+    def lift(self, height_mm: float) -> None:
+        self._move("lifted", self._lift_target(height_mm))
+
+    def start_lift(self, height_mm: float) -> Callable[[], bool]:
+        """Starts a lift without blocking; the caller keeps time moving (it runs the sample clock).
+
+        Returns:
+          ``finished()``: False until ``moving_time`` has passed on the arm's clock; the first
+          call after that completes the move (``on_move`` runs in the caller's thread) and
+          returns True, as does every later call.
+
+        Raises:
+          HardwareError: not at pre-grasp or already lifted.
+        """
+        target = self._lift_target(height_mm)
+        arrival = self.clock.now() + self.moving_time
+        done = [False]
+
+        def finished() -> bool:
+            if not done[0] and self.clock.now() >= arrival:
+                done[0] = True
+                self._arrive("lifted", target)
+            return done[0]
+
+        return finished
 
     def sleep(self) -> None:
         self._move("sleep", 0.0)

@@ -48,7 +48,7 @@ from __future__ import annotations
 import socket
 import struct
 import time
-from typing import NamedTuple, Sequence
+from typing import Callable, NamedTuple, Sequence
 
 import numpy as np
 
@@ -313,12 +313,17 @@ class NatNetClient:
       stall_timeout: seconds without a frame after which :meth:`latest` raises.
       connect_timeout: seconds to wait for SERVERINFO.
       keepalive_period: seconds between KEEPALIVE packets.
+      clock: zero-argument time function of the stall limit and the keep-alives, seconds
+        (``time.monotonic``; the emulated rig passes its simulated clock). The connect wait
+        is always wall-clock time (it waits for a packet).
 
     Not jittable: socket I/O.
     """
 
     def __init__(self, server: tuple[str, int], *, local: tuple[str, int] = ("127.0.0.1", 0),
-                 stall_timeout: float = 0.25, connect_timeout: float = 2.0, keepalive_period: float = 1.0):
+                 stall_timeout: float = 0.25, connect_timeout: float = 2.0, keepalive_period: float = 1.0,
+                 clock: Callable[[], float] = time.monotonic):
+        self.clock = clock
         self.server = (str(server[0]), int(server[1]))
         self.stall_timeout = float(stall_timeout)
         self.keepalive_period = float(keepalive_period)
@@ -375,7 +380,7 @@ class NatNetClient:
                 if self.version not in SUPPORTED_VERSIONS:
                     raise HardwareError(f"NatNet server {self.server} streams bitstream {nn[0]}.{nn[1]}; this "
                                         "client decodes 3.0/3.1: set Motive > Streaming > Bitstream Version to 3.1")
-                self._last_rx = time.monotonic()
+                self._last_rx = self.clock()
                 self._last_keepalive = self._last_rx
                 return
         raise HardwareError(f"NatNet: no SERVERINFO from {self.server} within {timeout} s; is Motive "
@@ -383,7 +388,7 @@ class NatNetClient:
 
     def poll(self, now: float | None = None) -> Frame | None:
         """Drains the socket and returns the newest frame seen so far (``None`` if none yet)."""
-        now = time.monotonic() if now is None else now
+        now = self.clock() if now is None else now
         if now - self._last_keepalive >= self.keepalive_period:
             self._send(NAT_KEEPALIVE)
             self._last_keepalive = now
@@ -431,7 +436,7 @@ class NatNetClient:
         Raises:
           SafetyError: no frame for longer than ``stall_timeout`` (a stalled stream).
         """
-        now = time.monotonic() if now is None else now
+        now = self.clock() if now is None else now
         self.poll(now)
         age = now - self._last_rx
         if self._frame is None or age > self.stall_timeout:

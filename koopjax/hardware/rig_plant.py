@@ -8,6 +8,10 @@ with its :class:`~koopjax.hardware.natnet.TipTracker`, and an arm. It keeps the 
 (``t_k = t_0 + k T``, so controller time never accumulates as drift), then reads the newest
 mocap frame. A step that starts after its tick has passed is a deadline miss; it is counted
 and the schedule re-anchors instead of bursting to catch up.
+
+The plant reads one :class:`~koopjax.hardware.clock.Clock` (the wall clock on the rig; the
+emulated rig can hand it a :class:`~koopjax.hardware.clock.SimulatedClock`, which makes a trial
+independent of machine load).
 """
 
 from __future__ import annotations
@@ -19,6 +23,7 @@ from typing import Callable
 import numpy as np
 
 from koopjax.errors import HardwareError, SafetyError
+from koopjax.hardware.clock import WALL_CLOCK, Clock
 from koopjax.hardware.natnet import NatNetClient, TipTracker
 from koopjax.hardware.programmable_air import PneumaticBank
 from koopjax.plants.interface import INPUT_NAMES, STATE_NAMES, GraspOutcome, Observation
@@ -80,6 +85,8 @@ class RigPlant:
       lift_mm: lift height of the lift test, mm.
       lift_tolerance_mm: how far below the arm's rise the object may end and still be held.
       settle_s: wait after the pre-grasp move before the first sample.
+      clock: the :class:`~koopjax.hardware.clock.Clock` of the sample schedule, the settle wait
+        and the lift (the wall clock unless the whole rig is simulated).
 
     Attributes:
       io_time: seconds spent in board and mocap I/O during the last :meth:`step` (no sleep).
@@ -92,13 +99,14 @@ class RigPlant:
     def __init__(self, bank: PneumaticBank, mocap: NatNetClient, tracker: TipTracker, arm, *,
                  sample_time: float = 0.5, max_occluded_steps: int = 6, lift_mm: float = 100.0,
                  lift_tolerance_mm: float = 20.0, settle_s: float = 0.0,
-                 on_close: Callable[[], None] | None = None):
+                 on_close: Callable[[], None] | None = None, clock: Clock = WALL_CLOCK):
+        self.clock = clock
         self.bank, self.mocap, self.tracker, self.arm = bank, mocap, tracker, arm
         self.sample_time = float(sample_time)
         self.max_occluded_steps = int(max_occluded_steps)
         self.lift_mm, self.lift_tolerance_mm = float(lift_mm), float(lift_tolerance_mm)
         self.settle_s = float(settle_s)
-        self.ticker = Ticker(self.sample_time)
+        self.ticker = Ticker(self.sample_time, clock=clock.now, sleep=clock.sleep)
         self.io_time = 0.0
         self._armed = False
         self._occluded_run = np.zeros(len(tracker.tip_ids), dtype=int)
@@ -136,7 +144,7 @@ class RigPlant:
         self._armed = False
         self.arm.pre_grasp()
         if self.settle_s:
-            time.sleep(self.settle_s)
+            self.clock.sleep(self.settle_s)
         pressures = np.array([b.read_pressure() for b in self.bank.boards])
         self._occluded_run[:] = 0
         self.ticker.start()
@@ -166,10 +174,40 @@ class RigPlant:
         """Lifts by ``lift_mm`` while holding ``duty`` (boards fed every period), then holds.
 
         Success: one settling period after the move, the object's tracked height has risen
-        with the arm (within ``lift_tolerance_mm``) and stays there for every sample of the hold. Without an object rigid body in the
-        tracker the outcome cannot be judged and ``success`` is False with that reason.
+        with the arm (within ``lift_tolerance_mm``) and stays there for every sample of the hold.
+        Without an object rigid body in the tracker the outcome cannot be judged and ``success``
+        is False with that reason.
+
+        An arm with ``start_lift`` (the simulated one) moves in this plant's clock and the
+        plant steps until it reports the move done; any other arm's blocking ``lift`` runs in
+        a thread while the plant keeps stepping.
         """
         h0 = self.tracker.object_height(self.mocap.latest())
+        start_lift = getattr(self.arm, "start_lift", None)
+        if start_lift is not None:
+            finished = start_lift(self.lift_mm)  # raises HardwareError when the arm cannot lift
+            while not finished():
+                self.step(duty)
+        else:
+            self._lift_in_thread(duty)
+        if not np.isfinite(h0):
+            return GraspOutcome(False, float("nan"), 0.0, "object not tracked (no object rigid body "
+                                                           "configured or visible): judge by eye")
+        self.step(duty)  # one period for the object to settle (and the mocap to show the move)
+        held, lifted = 0.0, float("nan")
+        need = self.lift_mm - self.lift_tolerance_mm
+        while True:
+            obs = self.step(duty)
+            lifted = obs.info["object_height_mm"] - h0
+            if not np.isfinite(lifted) or lifted < need:
+                reason = "slipped during lift" if held == 0.0 else f"slipped after {held:.1f} s of hold"
+                return GraspOutcome(False, float(lifted), held, reason)
+            if held >= hold_s:
+                return GraspOutcome(True, float(lifted), held, "held")
+            held += self.sample_time
+
+    def _lift_in_thread(self, duty) -> None:
+        """A blocking ``arm.lift`` in a thread, the boards fed every period until it returns."""
         done = threading.Event()
         failure: list[BaseException] = []
 
@@ -188,21 +226,6 @@ class RigPlant:
         mover.join()
         if failure:
             raise HardwareError(f"arm: lift failed ({failure[0]})") from failure[0]
-        if not np.isfinite(h0):
-            return GraspOutcome(False, float("nan"), 0.0, "object not tracked (no object rigid body "
-                                                           "configured or visible): judge by eye")
-        self.step(duty)  # one period for the object to settle (and the mocap to show the move)
-        held, lifted = 0.0, float("nan")
-        need = self.lift_mm - self.lift_tolerance_mm
-        while True:
-            obs = self.step(duty)
-            lifted = obs.info["object_height_mm"] - h0
-            if not np.isfinite(lifted) or lifted < need:
-                reason = "slipped during lift" if held == 0.0 else f"slipped after {held:.1f} s of hold"
-                return GraspOutcome(False, float(lifted), held, reason)
-            if held >= hold_s:
-                return GraspOutcome(True, float(lifted), held, "held")
-            held += self.sample_time
 
     def safe_stop(self) -> list[str]:
         """Pumps off and vent on every board; never raises. Returns unconfirmed-stop messages."""

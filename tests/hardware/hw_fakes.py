@@ -3,12 +3,32 @@ trivial controllers (constant, proportional) standing in for the MPC."""
 
 from __future__ import annotations
 
+import time
+
 import numpy as np
 
 from koopjax.control.interface import Controller
 from koopjax.hardware.emulators.rig import PhysicsSample
 
-TIME_SCALE = 10.0  # 0.5 s sample period -> 0.05 s of wall clock
+TIME_SCALE = 10.0  # 0.5 s sample period -> 0.05 s of the rig's clock
+
+WAIT_S = 30.0  # wall-clock bound of wait_until: reached only when something is broken
+
+
+def wait_until(condition, timeout: float = WAIT_S, poll: float = 0.002) -> bool:
+    """Polls ``condition()`` until it holds (True) or ``timeout`` wall seconds pass (False).
+
+    For what another thread or process does at its own pace (a board's watchdog thread, a
+    child process writing a log): the bound is generous, so a loaded machine only makes the
+    wait longer, never the outcome different.
+    """
+    end = time.monotonic() + timeout
+    while True:
+        if condition():
+            return True
+        if time.monotonic() > end:
+            return False
+        time.sleep(poll)
 
 
 class FirstOrderFingers:

@@ -1,7 +1,8 @@
 """End to end: the real driver, NatNet client and run loop grasp a simulated object.
 
 The MuJoCo ``GripperSim`` feeds the firmware emulators (pressures) and the NatNet emulator
-(tips, plate, object); the run loop only sees the wire protocols.
+(tips, plate, object); the run loop only sees the wire protocols. The rig runs on a simulated
+clock, so the physics between two samples is the same on a loaded machine as on an idle one.
 """
 
 import numpy as np
@@ -9,6 +10,7 @@ import pytest
 
 from hw_fakes import constant_controller
 from koopjax.data.dataset import read_dataset
+from koopjax.hardware.clock import SimulatedClock
 from koopjax.hardware.emulators.rig import EmulatedRig, SimPhysics
 from koopjax.hardware.runloop import run_trial
 
@@ -18,7 +20,8 @@ sim_module = pytest.importorskip("koopjax.plants.sim")
 @pytest.fixture
 def sim_rig():
     sim = sim_module.GripperSim(occlusion_rate=0.0)
-    rig = EmulatedRig(SimPhysics(sim, object_id=1, seed=3), time_scale=5.0, natnet_rate=60.0)
+    rig = EmulatedRig(SimPhysics(sim, object_id=1, seed=3), time_scale=5.0, natnet_rate=60.0,
+                      clock=SimulatedClock())
     plant = rig.make_plant(watchdog_ms=600)
     yield rig, plant, sim
     plant.close()

@@ -2,12 +2,11 @@
 
 Each fault test checks, on the emulator side, that pumps are off and the boards vented; that
 the log is a valid dataset holding every sample measured before the fault; and the message.
+The rig runs on a simulated clock (``conftest.py``): a slow controller is one that sleeps on
+``rig.clock``, and every deadline, watchdog and stall limit is judged in that clock's time.
 """
 
-import os
 import signal
-import threading
-import time
 
 import jax
 import jax.numpy as jnp
@@ -19,9 +18,10 @@ from koopjax.data.dataset import read_dataset
 from koopjax.errors import HardwareError
 from koopjax.plants.interface import Plant
 from koopjax.hardware.runloop import RunAborted, run_trial
+from koopjax.hardware.clock import SimulatedClock
 from koopjax.hardware.rig_plant import Ticker
 
-from hw_fakes import constant_controller, proportional_controller
+from hw_fakes import constant_controller, proportional_controller, wait_until
 
 STEPS = 12
 
@@ -108,8 +108,9 @@ def test_serial_unplugged_mid_trial(rig, plant, tmp_path):
     assert "board 2" in str(err) and ("lost" in str(err) or "no reply" in str(err))
     assert err.result.rows == 6
     assert _rows(tmp_path).num_samples == 6
-    time.sleep(0.5)  # board 2 cannot hear STOP any more: its own watchdog (400 ms) must act
-    assert rig.boards[1].core.watchdog_trips == 1
+    assert rig.boards[1].core.watchdog_trips == 0  # no rig time has passed since the unplug
+    rig.clock.sleep(0.5)  # board 2 cannot hear STOP any more: its own watchdog (400 ms) must act
+    assert wait_until(lambda: rig.boards[1].core.watchdog_trips == 1)  # its thread notices
     assert rig.all_safe
     assert err.result.unconfirmed_stops and "watchdog" in err.result.unconfirmed_stops[0]
 
@@ -190,7 +191,7 @@ def test_stalled_stream(rig, plant, tmp_path):
 def test_watchdog_expiry_when_the_loop_is_too_slow(rig, plant, tmp_path):
     def slow(x):
         if float(x) >= 3:
-            time.sleep(0.6)  # longer than the 400 ms firmware watchdog
+            rig.clock.sleep(0.6)  # longer than the 400 ms firmware watchdog
         return np.float32(0.0)
 
     def step(state, x):
@@ -199,17 +200,20 @@ def test_watchdog_expiry_when_the_loop_is_too_slow(rig, plant, tmp_path):
 
     err = _abort(plant, Controller(lambda k: jnp.array(-2.0, jnp.float32), step), tmp_path)
     assert "watchdog" in str(err) and rig.all_safe
-    assert sum(b.core.watchdog_trips for b in rig.boards) >= 1
+    # both boards went silent for the same 0.6 s: both watchdogs fired. The state counts up from
+    # -2, so step 5 stalls; its row is logged before the SET that finds the boards disarmed.
+    assert [b.core.watchdog_trips for b in rig.boards] == [1, 1]
+    assert "at step 5" in str(err) and err.result.rows == 6
 
 
 def test_sigint_stops_safely(rig, plant, tmp_path):
     def progress(k, obs):
         if k == 3:
-            threading.Timer(0.01, os.kill, (os.getpid(), signal.SIGINT)).start()
+            signal.raise_signal(signal.SIGINT)  # to this thread: handled before progress returns
 
     err = _abort(plant, constant_controller(), tmp_path, progress=progress)
-    assert "interrupted (SIGINT)" in str(err) and rig.all_safe
-    assert _rows(tmp_path).num_samples == err.result.rows
+    assert "interrupted (SIGINT) at step 3" in str(err) and rig.all_safe
+    assert _rows(tmp_path).num_samples == err.result.rows == 4
 
 
 def test_lift_test_judged_from_mocap(rig, plant, tmp_path):
@@ -237,7 +241,7 @@ def test_out_of_box_controller_outputs_are_clamped_and_logged_as_applied(rig, pl
 def test_deadline_misses_are_counted(rig, plant, tmp_path):
     def slow(x):
         if float(x) in (2.0, 5.0):
-            time.sleep(2.0 * plant.sample_time)  # late, yet inside the 400 ms watchdog
+            rig.clock.sleep(2.0 * plant.sample_time)  # late, yet inside the 400 ms watchdog
         return np.float32(0.0)
 
     def step(state, x):
@@ -246,7 +250,7 @@ def test_deadline_misses_are_counted(rig, plant, tmp_path):
 
     res = run_trial(plant, Controller(lambda k: jnp.array(-2.0, jnp.float32), step), steps=10,
                     log_dir=tmp_path, trial="t0")
-    assert res.deadline_misses >= 2 and res.fault is None and rig.all_safe
+    assert res.deadline_misses == 2 and res.fault is None and rig.all_safe
     t = _rows(tmp_path).t
     assert np.all(np.diff(t) > 0) and np.max(np.diff(t)) > 1.5 * plant.sample_time
 
@@ -254,7 +258,7 @@ def test_deadline_misses_are_counted(rig, plant, tmp_path):
 def test_pty_transport_runs_a_trial(fingers, tmp_path):
     from koopjax.hardware.emulators.rig import EmulatedRig
 
-    rig = EmulatedRig(fingers, transport="pty", time_scale=10.0, natnet_rate=100.0)
+    rig = EmulatedRig(fingers, transport="pty", time_scale=10.0, natnet_rate=100.0, clock=SimulatedClock())
     try:
         plant = rig.make_plant(watchdog_ms=400)
         assert plant.bank.boards[0].url.startswith("/dev/")

@@ -189,6 +189,7 @@ class FirmwareEmulator:
       board_id: identity the board reports.
       transport: ``"socket"`` or ``"pty"``.
       boot_delay: seconds between a connection and the ``BOOT`` event (the Nano's reset).
+      clock: the core's time function (watchdog), seconds; ``time.monotonic`` by default.
 
     Attributes:
       url: what to give ``serial.serial_for_url`` (``socket://127.0.0.1:PORT`` or a pty path).
@@ -198,8 +199,9 @@ class FirmwareEmulator:
       partial_every: every n-th reply is cut short and never completed (0: never).
     """
 
-    def __init__(self, board_id: int, *, transport: str = "socket", boot_delay: float = 0.02):
-        self.core = FirmwareCore(board_id)
+    def __init__(self, board_id: int, *, transport: str = "socket", boot_delay: float = 0.02,
+                 clock=time.monotonic):
+        self.core = FirmwareCore(board_id, clock=clock)
         self.transport = transport
         self.boot_delay = boot_delay
         self.mute = False
@@ -288,6 +290,10 @@ class FirmwareEmulator:
         self._buffer += data
         while b"\n" in self._buffer:
             line, self._buffer = self._buffer.split(b"\n", 1)
+            # the sketch loops far faster than commands arrive: an expired watchdog has always
+            # fired before the next command is handled, whatever this thread's scheduling
+            for event in self.core.tick():
+                self._send(write, event)
             self._send(write, self.core.handle(line + b"\n"))
         if len(self._buffer) > P.MAX_LINE:  # an endless line: the firmware drops it
             self._buffer = b""

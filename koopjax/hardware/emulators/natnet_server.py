@@ -9,6 +9,12 @@ as rigid bodies, all in world coordinates, metres, as Motive streams them.
 
 Faults for tests: ``drop_probability`` (packet loss, seeded), :meth:`occlude` (markers flagged
 occluded, e.g. a burst), :meth:`stall` / :meth:`resume` (no frames at all).
+
+Time: on the wall clock (default) a thread streams the frames. Given a
+:class:`~koopjax.hardware.clock.SimulatedClock`, frames are sent by that clock instead, one
+every ``1 / rate_hz`` simulated seconds from inside whoever advances it (loopback UDP delivers
+a datagram before ``sendto`` returns, so a frame is in the client's socket when the clock
+stops); the thread then only answers requests (CONNECT, KEEPALIVE, DISCONNECT).
 """
 
 from __future__ import annotations
@@ -21,6 +27,7 @@ from typing import NamedTuple
 import numpy as np
 
 from koopjax.hardware import natnet as N
+from koopjax.hardware.clock import SimulatedClock
 
 TIP_MODEL_ID = 1
 PLATE_BODY_ID = 1
@@ -54,6 +61,8 @@ class NatNetEmulator:
     Args:
       rate_hz: frame rate (Motive runs 100-240 Hz; tests use less to spare the CPU).
       seed: RNG seed of the packet-loss draw.
+      clock: ``None`` (wall clock, frames from a thread) or a
+        :class:`~koopjax.hardware.clock.SimulatedClock` that sends the frames as it advances.
 
     Attributes:
       address: ``("127.0.0.1", command_port)`` to give the client.
@@ -61,30 +70,34 @@ class NatNetEmulator:
       sent, dropped: frames sent and dropped.
     """
 
-    def __init__(self, *, rate_hz: float = 60.0, seed: int = 0, n_fingers: int = 3):
+    def __init__(self, *, rate_hz: float = 60.0, seed: int = 0, n_fingers: int = 3,
+                 clock: SimulatedClock | None = None):
         self.rate_hz = float(rate_hz)
+        self._now = time.monotonic if clock is None else clock.now
         self.tip_ids = np.array(default_tip_ids(n_fingers))
         self.scene = Scene(np.zeros((n_fingers, 3)), np.array([0.0, 0.0, 0.3]), np.array([0.0, 0.0, 0.0, 1.0]))
         self.drop_probability = 0.0
         self.sent = self.dropped = 0
-        self._occluded: dict[int, float] = {}  # finger -> monotonic time the occlusion ends
+        self._occluded: dict[int, float] = {}  # finger -> clock time the occlusion ends
         self._stalled = False
         self._rng = np.random.default_rng(seed)
         self._subscribers: dict[tuple, float] = {}
         self._frame = 0
-        self._t0 = time.monotonic()
+        self._t0 = self._now()
         self._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self._sock.bind(("127.0.0.1", 0))
         self._sock.settimeout(0.002)
         self.address = self._sock.getsockname()
+        self._send_lock = threading.Lock()
+        self._timer = None if clock is None else clock.every(1.0 / self.rate_hz, self.send_frame)
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._serve, name="natnet-emulator", daemon=True)
         self._thread.start()
 
     # -- faults -----------------------------------------------------------------------------
     def occlude(self, fingers, duration: float = float("inf")) -> None:
-        """Marks the markers of ``fingers`` (0-based) occluded for ``duration`` seconds."""
-        end = time.monotonic() + duration
+        """Marks the markers of ``fingers`` (0-based) occluded for ``duration`` seconds (of its clock)."""
+        end = self._now() + duration
         for f in np.atleast_1d(fingers):
             self._occluded[int(f)] = end
 
@@ -96,6 +109,8 @@ class NatNetEmulator:
         self._stalled = False
 
     def close(self) -> None:
+        if self._timer is not None:
+            self._timer.cancel()
         self._stop.set()
         self._thread.join(timeout=2.0)
         self._sock.close()
@@ -104,7 +119,7 @@ class NatNetEmulator:
     def build_frame(self) -> N.Frame:
         """The frame for the current scene (world coordinates, metres)."""
         scene = self.scene
-        now = time.monotonic()
+        now = self._now()
         T = N.pose_matrix(scene.plate_pos, scene.plate_quat)
         tips_m = np.asarray(scene.tips_mm, dtype=float) / 1000.0
         world = tips_m @ T[:3, :3].T + T[:3, 3]
@@ -128,6 +143,22 @@ class NatNetEmulator:
         return N.Frame(self._frame, {"gripper": pos}, np.zeros((0, 3)), bodies, [], labeled,
                        timestamp=now - self._t0)
 
+    def send_frame(self) -> None:
+        """Sends one frame of the current scene now, to every subscriber (unless stalled or dropped)."""
+        if self._stalled or not self._subscribers:
+            return
+        with self._send_lock:
+            packet = N.encode_frame(self.build_frame())
+            if self.drop_probability and self._rng.random() < self.drop_probability:
+                self.dropped += 1
+                return
+            for addr in list(self._subscribers):
+                try:
+                    self._sock.sendto(packet, addr)
+                except OSError:
+                    self._subscribers.pop(addr, None)
+            self.sent += 1
+
     def _serve(self) -> None:
         period = 1.0 / self.rate_hz
         next_frame = time.monotonic()
@@ -136,29 +167,21 @@ class NatNetEmulator:
                 packet, addr = self._sock.recvfrom(65536)
                 mid, _ = N.split_packet(packet)
                 if mid == N.NAT_CONNECT:
-                    self._subscribers[addr] = time.monotonic()
-                    self._sock.sendto(N.encode_server_info(), addr)
+                    self._subscribers[addr] = self._now()
+                    with self._send_lock:
+                        self._sock.sendto(N.encode_server_info(), addr)
                 elif mid == N.NAT_KEEPALIVE:
-                    self._subscribers[addr] = time.monotonic()
+                    self._subscribers[addr] = self._now()
                 elif mid == N.NAT_DISCONNECT:
                     self._subscribers.pop(addr, None)
             except (socket.timeout, BlockingIOError):
                 pass
             except Exception:  # noqa: BLE001 - a bad request must not kill the stream
                 pass
+            if self._timer is not None:
+                continue  # the simulated clock sends the frames
             now = time.monotonic()
             if now < next_frame:
                 continue
             next_frame = max(next_frame + period, now)
-            if self._stalled or not self._subscribers:
-                continue
-            packet = N.encode_frame(self.build_frame())
-            if self.drop_probability and self._rng.random() < self.drop_probability:
-                self.dropped += 1
-                continue
-            for addr in list(self._subscribers):
-                try:
-                    self._sock.sendto(packet, addr)
-                except OSError:
-                    self._subscribers.pop(addr, None)
-            self.sent += 1
+            self.send_frame()

@@ -1,17 +1,27 @@
 """The emulated rig: two firmware emulators and a NatNet stream, driven by a physics model.
 
-Not jittable: threads, sockets, a pty, and a physics engine stepping in wall-clock time.
+Not jittable: threads, sockets, a pty, and a physics engine stepping in (wall or simulated) time.
 
-A physics thread advances the physics by one of its periods every ``period / time_scale``
-wall seconds, with the pump duties the firmware emulators are *actually* applying (0 when a
+The physics advances by one of its periods every ``period / time_scale`` seconds of the rig's
+clock, with the pump duties the firmware emulators are *actually* applying (0 when a
 board is stopped, vented or disarmed), and publishes the result: tip positions and the object
 to the NatNet emulator, chamber pressures to the firmware emulators. The real host driver,
 NatNet client and run loop then talk to it exactly as to the rig (:meth:`EmulatedRig.make_plant`).
 
 Physics is anything with :class:`Physics`'s three methods (``advance``, ``arm_moved``,
-``current``); :class:`SimPhysics` adapts the MuJoCo ``GripperSim``. Time in the emulated rig is
-wall-clock time scaled by ``time_scale``; an arm move is instantaneous (the sim's lift runs at
-once and the cameras see the result on the next frame).
+``current``); :class:`SimPhysics` adapts the MuJoCo ``GripperSim``. An arm move is
+instantaneous (the sim's lift runs at once and the cameras see the result on the next frame;
+on a simulated clock a frame is sent at once, since that clock stands still until the plant
+sleeps).
+
+Time. ``time_scale`` physics seconds pass per second of the rig's clock. On the wall clock
+(``clock=None``, what ``koopjax run --plant emulated`` uses) the physics and the mocap stream
+run in threads against real time, so how much physics happens between two samples depends on
+how busy the machine is. With a :class:`~koopjax.hardware.clock.SimulatedClock` the rig has no
+physics thread: the physics step and the mocap frames are periodic jobs of that clock, the
+boards' watchdogs, the NatNet client's stall limit and the plant's sample schedule all read it,
+and a trial is the same sequence of events however loaded the machine is (the wire protocols
+still run over real sockets; only their reply timeouts are wall-clock).
 """
 
 from __future__ import annotations
@@ -23,6 +33,7 @@ from typing import NamedTuple, Protocol
 import numpy as np
 
 from koopjax.hardware.arm import SimulatedArm
+from koopjax.hardware.clock import WALL_CLOCK, SimulatedClock
 from koopjax.hardware.emulators.firmware import FirmwareEmulator
 from koopjax.hardware.emulators.natnet_server import (OBJECT_BODY_ID, PLATE_BODY_ID, NatNetEmulator, Scene,
                                                       default_tip_ids)
@@ -133,39 +144,53 @@ class EmulatedRig:
       time_scale: simulated seconds per wall second (tests run the 0.5 s period faster).
       natnet_rate: mocap frame rate, Hz.
       seed: packet-loss RNG seed.
+      boot_delay: wall seconds between a board connection and its ``BOOT`` event.
+      clock: ``None`` for the wall clock, or a :class:`~koopjax.hardware.clock.SimulatedClock`
+        (see the module docstring); :meth:`make_plant` gives the plant the same clock.
 
     Attributes:
       boards: the two :class:`FirmwareEmulator` (index 0: board 1).
       natnet: the :class:`NatNetEmulator`.
       arm: the :class:`SimulatedArm` to give the plant.
-      wall_period: seconds of wall clock per physics advance.
-      sample_period: the control sample period in wall seconds (plant's ``sample_time``).
+      wall_period: seconds of the rig's clock per physics advance.
+      sample_period: the control sample period in clock seconds (plant's ``sample_time``).
+      clock: the rig's :class:`~koopjax.hardware.clock.Clock`.
     """
 
     def __init__(self, physics: Physics, *, transport: str = "socket", time_scale: float = 1.0,
-                 natnet_rate: float = 60.0, seed: int = 0, boot_delay: float = 0.02):
+                 natnet_rate: float = 60.0, seed: int = 0, boot_delay: float = 0.02,
+                 clock: SimulatedClock | None = None):
         self.physics = physics
+        self.clock = WALL_CLOCK if clock is None else clock
         self.wall_period = physics.sample_time / float(time_scale)
-        # the rig's sample period in wall seconds (a SimPhysics sub-steps each period)
+        # the rig's sample period in clock seconds (a SimPhysics sub-steps each period)
         self.sample_period = getattr(physics, "substeps", 1) * self.wall_period
-        self.boards = [FirmwareEmulator(1, transport=transport, boot_delay=boot_delay),
-                       FirmwareEmulator(2, transport=transport, boot_delay=boot_delay)]
-        self.natnet = NatNetEmulator(rate_hz=natnet_rate, seed=seed)
-        self.arm = SimulatedArm(on_move=self._arm_moved)
+        self.boards = [FirmwareEmulator(i, transport=transport, boot_delay=boot_delay, clock=self.clock.now)
+                       for i in (1, 2)]
         self.lift_mm = 0.0
         self.steps = 0
         self.error: BaseException | None = None
         self._lock = threading.Lock()
-        self._publish(physics.advance(np.zeros(2), ("VENT", "VENT")))
         self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._run, name="emulated-rig-physics", daemon=True)
-        self._thread.start()
+        self._timer = self._thread = None
+        if clock is not None:
+            # registered before the mocap stream's job: a frame due at the same instant as a
+            # physics step shows the state after that step
+            self._timer = clock.every(self.wall_period, self._advance)
+        self.natnet = NatNetEmulator(rate_hz=natnet_rate, seed=seed, clock=clock)
+        self.arm = SimulatedArm(on_move=self._arm_moved, clock=self.clock)
+        self._publish(physics.advance(np.zeros(2), ("VENT", "VENT")))
+        if clock is None:
+            self._thread = threading.Thread(target=self._run, name="emulated-rig-physics", daemon=True)
+            self._thread.start()
 
     def _arm_moved(self, phase: str, lift_mm: float) -> None:
         with self._lock:
             self.physics.arm_moved(phase, lift_mm)
             self.lift_mm = lift_mm
             self._publish(self.physics.current())  # the cameras see the move at once
+        if self._timer is not None:
+            self.natnet.send_frame()  # simulated time stands still until the plant sleeps
 
     def _publish(self, sample: PhysicsSample) -> None:
         for board, p in zip(self.boards, sample.pressures_kpa):
@@ -183,16 +208,24 @@ class EmulatedRig:
                 self._stop.wait(delay)
                 continue
             next_t += self.wall_period
-            duty = np.array([b.core.duty for b in self.boards])
-            valves = tuple(b.core.valve for b in self.boards)
-            try:
-                with self._lock:
-                    sample = self.physics.advance(duty, valves)
-                self._publish(sample)
-                self.steps += 1
-            except Exception as err:  # noqa: BLE001 - surfaced by tests through .error
-                self.error = err
+            if not self._advance():
                 return
+
+    def _advance(self) -> bool:
+        """One physics period with the duties the boards apply now; False (and ``error``) on failure."""
+        duty = np.array([b.core.duty for b in self.boards])
+        valves = tuple(b.core.valve for b in self.boards)
+        try:
+            with self._lock:
+                sample = self.physics.advance(duty, valves)
+            self._publish(sample)
+            self.steps += 1
+            return True
+        except Exception as err:  # noqa: BLE001 - surfaced by tests through .error
+            self.error = err
+            if self._timer is not None:
+                self._timer.cancel()
+            return False
 
     @property
     def all_safe(self) -> bool:
@@ -229,16 +262,21 @@ class EmulatedRig:
             raise
         bank = PneumaticBank(boards, (0, 1), duty_min, duty_max)
         stall = stall_timeout if stall_timeout is not None else max(0.25, 0.5 * self.wall_period)
-        client = NatNetClient(self.natnet.address, stall_timeout=stall)
+        client = NatNetClient(self.natnet.address, stall_timeout=stall, clock=self.clock.now)
+        if self._timer is not None:
+            self.natnet.send_frame()  # the client is subscribed: it has a frame before time moves
         tracker = TipTracker(self.tip_ids(), plate_body_id=PLATE_BODY_ID, object_body_id=OBJECT_BODY_ID)
         if lift_mm is None:
             lift_mm = getattr(self.physics, "lift_mm", 80.0)
         return RigPlant(bank, client, tracker, self.arm, sample_time=self.sample_period,
-                        max_occluded_steps=max_occluded_steps, lift_mm=lift_mm)
+                        max_occluded_steps=max_occluded_steps, lift_mm=lift_mm, clock=self.clock)
 
     def close(self) -> None:
+        if self._timer is not None:
+            self._timer.cancel()
         self._stop.set()
-        self._thread.join(timeout=2.0)
+        if self._thread is not None:
+            self._thread.join(timeout=2.0)
         for b in self.boards:
             b.close()
         self.natnet.close()
