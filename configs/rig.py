@@ -73,4 +73,5 @@ def get_config():
     c.emulator.transport = "socket"       # socket | pty
     c.emulator.natnet_rate = 120.0
     c.emulator.occlusion_rate = 0.0       # the simulator's mocap occlusion rate
+    c.emulator.clock = "wall"             # wall | simulated (as fast as the CPU allows, load-independent)
     return c

@@ -55,13 +55,19 @@ def _open_plant(kind: str, config):
         sim = GripperSim(occlusion_rate=config.emulator.occlusion_rate)
         return sim, lambda: None
     if kind == "emulated":
+        from koopjax.errors import ConfigError
+        from koopjax.hardware.clock import SimulatedClock
         from koopjax.hardware.emulators.rig import EmulatedRig, SimPhysics
         from koopjax.plants.sim import GripperSim
 
+        clock = config.emulator.get("clock", "wall")
+        if clock not in ("wall", "simulated"):
+            raise ConfigError(f"emulator.clock {clock!r}: choose 'wall' (real time) or 'simulated'")
         sim = GripperSim(occlusion_rate=config.emulator.occlusion_rate)
         rig = EmulatedRig(SimPhysics(sim, object_id=config.object_id, plate=config.plate, seed=config.seed),
                           time_scale=config.emulator.time_scale, transport=config.emulator.transport,
-                          natnet_rate=config.emulator.natnet_rate, seed=config.seed)
+                          natnet_rate=config.emulator.natnet_rate, seed=config.seed,
+                          clock=SimulatedClock() if clock == "simulated" else None)
         hw = config.hardware
         try:
             plant = rig.make_plant(duty_min=hw.duty_min, duty_max=hw.duty_max, reply_timeout=hw.reply_timeout,

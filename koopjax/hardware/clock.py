@@ -65,6 +65,7 @@ class Timer:
         self.period, self.fn, self.first = period, fn, first
         self.calls = 0
         self.cancelled = False
+        self.order = 0
 
     @property
     def due(self) -> float:
@@ -110,7 +111,8 @@ class SimulatedClock:
             raise ConfigError(f"SimulatedClock.every: period must be a positive number of seconds, got {period}")
         with self._lock:
             timer = Timer(period, fn, self._t + period if first is None else float(first))
-            heapq.heappush(self._heap, (timer.due, next(self._order), timer))
+            timer.order = next(self._order)  # ties between jobs go by registration, always
+            heapq.heappush(self._heap, (timer.due, timer.order, timer))
         return timer
 
     def advance(self, seconds: float) -> None:
@@ -130,7 +132,7 @@ class SimulatedClock:
                     continue
                 self._t = max(self._t, due)
                 timer.calls += 1
-                heapq.heappush(self._heap, (timer.due, next(self._order), timer))
+                heapq.heappush(self._heap, (timer.due, timer.order, timer))
                 timer.fn()
             self._t = max(self._t, end)
 

@@ -1,4 +1,8 @@
-"""`koopjax run` end to end on the emulated rig and on the simulator (tiny configs)."""
+"""`koopjax run` end to end on the emulated rig and on the simulator (tiny configs).
+
+The emulated rig runs on its simulated clock here (``emulator.clock=simulated``), so the result
+does not depend on machine load; ``test_realtime.py`` runs the same command on the wall clock.
+"""
 
 import pytest
 
@@ -11,7 +15,8 @@ pytest.importorskip("koopjax.plants.sim")
 @pytest.mark.parametrize("plant", ["emulated", "sim"])
 def test_run_writes_a_dataset_and_reports(plant, tmp_path, capsys):
     code = main(["run", "--plant", plant, "--config", "configs/emulated.py", "--config.steps=4",
-                 "--config.emulator.time_scale=10", f"--config.out_dir={tmp_path}", "--config.hold_s=1.0"])
+                 "--config.emulator.time_scale=10", "--config.emulator.clock=simulated",
+                 f"--config.out_dir={tmp_path}", "--config.hold_s=1.0"])
     out = capsys.readouterr().out
     assert code == 0, out
     run_dir = next(tmp_path.glob("run_*"))
@@ -24,6 +29,12 @@ def test_run_rejects_unknown_controller(tmp_path, capsys):
     code = main(["run", "--plant", "sim", "--config", "configs/emulated.py", "--config.controller.name=pid",
                  f"--config.out_dir={tmp_path}"])
     assert code == 1 and "controller.name 'pid'" in capsys.readouterr().err
+
+
+def test_run_rejects_unknown_emulator_clock(tmp_path, capsys):
+    code = main(["run", "--plant", "emulated", "--config", "configs/emulated.py", "--config.emulator.clock=fast",
+                 f"--config.out_dir={tmp_path}"])
+    assert code == 1 and "emulator.clock 'fast'" in capsys.readouterr().err
 
 
 def test_run_on_hardware_without_devices_is_a_clear_error(tmp_path, capsys):

@@ -7,6 +7,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+from hw_fakes import wait_until
 from koopjax.errors import HardwareError, SafetyError
 from koopjax.hardware import protocol as P
 from koopjax.hardware.emulators.firmware import FirmwareEmulator
@@ -85,8 +86,8 @@ def test_reply_that_never_comes_is_a_clear_error_and_watchdog_vents(emu):
     with pytest.raises(HardwareError, match=r"no reply to SET within 0.100 s .*after 3 attempts"):
         b.set_duty(0.3)
     assert time.monotonic() - t0 < 1.0
-    time.sleep(0.35)  # the host is silent now: the firmware watchdog must act
-    assert emu.core.is_safe and emu.core.watchdog_trips == 1
+    assert wait_until(lambda: emu.core.is_safe)  # the host is silent now: the firmware watchdog must act
+    assert emu.core.watchdog_trips == 1
     b.close()
 
 
@@ -100,8 +101,7 @@ def test_unplug_then_reconnect():
         with pytest.raises(HardwareError, match="lost|no reply"):
             for _ in range(5):
                 b.set_duty(0.3)
-        time.sleep(0.3)
-        assert emu.core.is_safe  # watchdog on the board side
+        assert wait_until(lambda: emu.core.is_safe)  # watchdog on the board side
         emu.replug()
         b.reconnect()
         assert emu.connections == 2 and b.read_pressure() == 0.0

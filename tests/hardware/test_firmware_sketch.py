@@ -14,6 +14,7 @@ import tty
 
 import pytest
 
+from hw_fakes import wait_until
 from koopjax.errors import HardwareError
 from koopjax.hardware import protocol as P
 from koopjax.hardware.programmable_air import ProgrammableAirBoard
@@ -42,6 +43,7 @@ class Board:
         self.proc = subprocess.Popen([str(binary)], stdin=master, stdout=master, stderr=subprocess.PIPE, env=env)
         os.close(master)
         self.state = {}
+        self.history = []  # every state reported, in order
         self._reader = threading.Thread(target=self._read, daemon=True)
         self._reader.start()
 
@@ -50,6 +52,7 @@ class Board:
             words = line.decode().split()
             if words and words[0] == "STATE":
                 self.state = dict(w.split("=") for w in words[1:])
+                self.history.append(self.state)
 
     @property
     def safe(self):
@@ -79,11 +82,9 @@ def test_sketch_handshake_set_and_stop(board):
     host.arm()
     kpa = host.set_duty(0.30)
     assert kpa == pytest.approx((560 - 508) * 0.122, abs=0.06)
-    time.sleep(0.05)
-    assert board.state == {"pump": str(300 * 255 // 1000), "vacuum": "0", "valve": "BLOW"}
+    assert wait_until(lambda: board.state == {"pump": str(300 * 255 // 1000), "vacuum": "0", "valve": "BLOW"})
     host.stop()
-    time.sleep(0.05)
-    assert board.safe
+    assert wait_until(lambda: board.safe)
     host.close()
 
 
@@ -116,10 +117,10 @@ def test_sketch_garbage_overlong_and_bad_checksum_stop(board):
     lines = [P.parse_reply(host._readline(time.monotonic() + 0.5)) for _ in range(2)]
     assert [r.fields[1] for r in lines] == ["CHECKSUM", "TOO_LONG"]
     assert host.set_duty(0.25) is not None  # still alive after the noise
+    assert wait_until(lambda: board.state.get("valve") == "BLOW")
     os.write(host._port.fileno(), b"7 STOP*00\n")  # wrong checksum, still honoured
     assert P.parse_reply(host._readline(time.monotonic() + 0.5)).fields[1] == "CHECKSUM"
-    time.sleep(0.05)
-    assert board.safe
+    assert wait_until(lambda: board.safe)
     host.close()
 
 
@@ -127,8 +128,7 @@ def test_sketch_watchdog_vents_when_the_host_goes_silent(board):
     host = _open(board, watchdog_ms=200)
     host.arm()
     host.set_duty(0.3)
-    time.sleep(0.4)
-    assert board.safe
+    assert wait_until(lambda: any(st.get("valve") == "BLOW" for st in board.history) and board.safe)
     line = host._readline(time.monotonic() + 0.5)
     assert P.parse_reply(line) == P.Reply(0, "EVT", ("WDOG",))
     host.close()

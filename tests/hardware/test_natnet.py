@@ -1,6 +1,8 @@
-"""NatNet 3.x codec (against the `natnet` package as an independent decoder), client and tracker."""
+"""NatNet 3.x codec (against the `natnet` package as an independent decoder), client and tracker.
 
-import time
+The client tests run the emulator on a simulated clock (frames, occlusions, the stall limit);
+one test checks the wall-clock stream thread on its own.
+"""
 
 import numpy as np
 import pytest
@@ -9,7 +11,9 @@ from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
 
 from koopjax.errors import HardwareError, SafetyError
+from hw_fakes import wait_until
 from koopjax.hardware import natnet as N
+from koopjax.hardware.clock import SimulatedClock
 from koopjax.hardware.emulators.natnet_server import NatNetEmulator, Scene, default_tip_ids
 
 
@@ -103,44 +107,72 @@ def test_tracker_markerset_form():
     assert np.all(np.isnan(tips[1]))
 
 
-def _until(cond, timeout=2.0):
-    end = time.monotonic() + timeout
-    while time.monotonic() < end:
-        if cond():
-            return True
-        time.sleep(0.005)
-    return False
-
-
 def test_client_stream_loss_occlusion_and_stall():
-    emu = NatNetEmulator(rate_hz=200.0, seed=1)
+    # frames, losses, occlusion bursts and the stall limit all run on one simulated clock: the
+    # stream sends a frame every 5 ms of it, and nothing happens while it stands still
+    clock = SimulatedClock()
+    emu = NatNetEmulator(rate_hz=200.0, seed=1, clock=clock)
     emu.scene = Scene(np.array([[10.0, 0, -50], [0, 10, -50], [-10, 0, -50]]), np.array([0.1, 0, 0.3]),
                       np.array([0, 0, 0, 1.0]))
-    client = N.NatNetClient(emu.address, stall_timeout=0.1)
+    client = N.NatNetClient(emu.address, stall_timeout=0.1, clock=clock.now)
     tracker = N.TipTracker(default_tip_ids(), plate_body_id=1)
     try:
-        assert _until(lambda: client.poll() is not None)
+        assert client.poll() is None  # subscribed, but no time has passed: no frame yet
+        clock.sleep(0.005)
+        assert emu.sent == 1
         np.testing.assert_allclose(tracker.tips(client.latest()).reshape(3, 3), emu.scene.tips_mm, atol=1e-3)
         emu.drop_probability = 0.5
-        assert _until(lambda: emu.dropped >= 5)
+        clock.sleep(0.1)  # 20 frames, each dropped with probability 1/2 (seeded)
         emu.drop_probability = 0.0
-        sent = emu.sent
-        assert _until(lambda: emu.sent > sent + 2)  # a frame after the losses closes the last gap
-        time.sleep(0.02)
+        clock.sleep(0.005)  # a frame after the losses closes the last gap
         client.latest()
-        assert client.stats.lost > 0 and client.stats.lost == pytest.approx(emu.dropped, abs=1)
+        assert emu.dropped > 0 and client.stats.lost == emu.dropped
+        assert client.stats.received == emu.sent == 22 - emu.dropped
         emu.occlude([1], duration=0.3)
-        assert _until(lambda: np.isnan(tracker.tips(client.latest())).any())
+        clock.sleep(0.005)
         tips = tracker.tips(client.latest()).reshape(3, 3)
         assert np.isnan(tips[1]).all() and np.isfinite(tips[[0, 2]]).all()
-        assert _until(lambda: np.isfinite(tracker.tips(client.latest())).all())  # the burst ends
+        clock.sleep(0.29)
+        assert np.isnan(tracker.tips(client.latest())).any()  # 0.295 s into a 0.3 s burst
+        clock.sleep(0.01)
+        assert np.isfinite(tracker.tips(client.latest())).all()  # the burst is over
         emu.stall()
-        time.sleep(0.15)  # frames already queued do not hide the stall
+        clock.sleep(0.1)  # exactly the limit since the last frame: not yet a stall
+        client.latest()
+        clock.sleep(0.001)
         with pytest.raises(SafetyError, match="mocap stream stalled"):
             client.latest()
         emu.resume()
-        assert _until(lambda: client.poll() is not None and client._last_rx > time.monotonic() - 0.05)
+        clock.sleep(0.005)
         client.latest()
+    finally:
+        client.close()
+        emu.close()
+
+
+def test_frames_queued_while_nobody_polls_do_not_hide_a_stall():
+    clock = SimulatedClock()
+    emu = NatNetEmulator(rate_hz=100.0, clock=clock)
+    client = N.NatNetClient(emu.address, stall_timeout=0.05, clock=clock.now)
+    try:
+        clock.sleep(0.01)
+        client.latest()  # the client learns the offset between its clock and the stream's
+        clock.sleep(0.2)  # 20 frames wait in the socket, the newest sent at t = 0.21
+        emu.stall()
+        clock.sleep(0.1)
+        with pytest.raises(SafetyError, match=r"for 0\.100 s \(limit 0\.05 s\)"):
+            client.latest()  # dated by the stream's own clock, not by when they were drained
+    finally:
+        client.close()
+        emu.close()
+
+
+def test_wall_clock_stream_reaches_the_client():
+    emu = NatNetEmulator(rate_hz=200.0)
+    client = N.NatNetClient(emu.address, stall_timeout=5.0)
+    try:
+        assert wait_until(lambda: client.poll() is not None)
+        assert client.latest().frame_number >= 1
     finally:
         client.close()
         emu.close()
