@@ -8,7 +8,7 @@ process talking to the rig, the real-time checks marked ``realtime``).
 
 import pytest
 
-from hw_fakes import TIME_SCALE, FirstOrderFingers
+from hw_fakes import REPLY_TIMEOUT, TIME_SCALE, FirstOrderFingers
 from koopjax.hardware.clock import SimulatedClock
 from koopjax.hardware.emulators.rig import EmulatedRig
 
@@ -34,6 +34,6 @@ def wall_rig(fingers):
 
 @pytest.fixture
 def plant(rig):
-    p = rig.make_plant(watchdog_ms=400)
+    p = rig.make_plant(watchdog_ms=400, reply_timeout=REPLY_TIMEOUT)
     yield p
     p.close()

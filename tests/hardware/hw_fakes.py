@@ -13,6 +13,10 @@ from koopjax.hardware.emulators.rig import PhysicsSample
 TIME_SCALE = 10.0  # 0.5 s sample period -> 0.05 s of the rig's clock
 
 WAIT_S = 30.0  # wall-clock bound of wait_until: reached only when something is broken
+# Replies come over real sockets and ptys, so their timeout is wall-clock. A reply that a busy
+# machine delivers late must be retried, not become a fault: 3 attempts of 0.5 s each need 1.5 s
+# of starvation to fail (0.1-0.2 s did fail under a CPU hog).
+REPLY_TIMEOUT = 0.5
 
 
 def wait_until(condition, timeout: float = WAIT_S, poll: float = 0.002) -> bool:

@@ -6,6 +6,7 @@ does not depend on machine load; ``test_realtime.py`` runs the same command on t
 
 import pytest
 
+from hw_fakes import REPLY_TIMEOUT
 from koopjax.cli.main import main
 from koopjax.data.dataset import read_dataset
 
@@ -16,6 +17,7 @@ pytest.importorskip("koopjax.plants.sim")
 def test_run_writes_a_dataset_and_reports(plant, tmp_path, capsys):
     code = main(["run", "--plant", plant, "--config", "configs/emulated.py", "--config.steps=4",
                  "--config.emulator.time_scale=10", "--config.emulator.clock=simulated",
+                 f"--config.hardware.reply_timeout={REPLY_TIMEOUT}",
                  f"--config.out_dir={tmp_path}", "--config.hold_s=1.0"])
     out = capsys.readouterr().out
     assert code == 0, out

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from hw_fakes import TIME_SCALE, FirstOrderFingers, constant_controller
+from hw_fakes import REPLY_TIMEOUT, TIME_SCALE, FirstOrderFingers, constant_controller
 from koopjax.data.dataset import read_dataset
 from koopjax.errors import ConfigError, HardwareError
 from koopjax.hardware.arm import SimulatedArm
@@ -115,7 +115,7 @@ def test_a_late_command_finds_the_watchdog_already_expired():
 def _trial(tmp_path, name):
     rig = EmulatedRig(FirstOrderFingers(), time_scale=TIME_SCALE, natnet_rate=100.0, seed=4,
                       clock=SimulatedClock())
-    plant = rig.make_plant(watchdog_ms=400)
+    plant = rig.make_plant(watchdog_ms=400, reply_timeout=REPLY_TIMEOUT)
     try:
         rig.natnet.drop_probability = 0.3
 

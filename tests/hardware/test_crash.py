@@ -17,7 +17,7 @@ import sys
 
 import numpy as np
 
-from hw_fakes import WAIT_S, wait_until
+from hw_fakes import REPLY_TIMEOUT, WAIT_S, wait_until
 from koopjax.data.dataset import read_dataset
 
 WATCHDOG_MS = 1500
@@ -29,6 +29,7 @@ def test_sigkill_mid_trial_keeps_the_log_and_the_watchdog_vents(wall_rig, tmp_pa
     ports = tuple(b.url for b in rig.boards)
     cmd = [sys.executable, "-m", "koopjax.cli.main", "run", "--plant", "hardware", "--config", "configs/rig.py",
            f"--config.hardware.ports={ports!r}", f"--config.hardware.watchdog_ms={WATCHDOG_MS}",
+           f"--config.hardware.reply_timeout={REPLY_TIMEOUT}",
            "--config.hardware.boot_timeout=0.5", f"--config.mocap.server_host={host}",
            f"--config.mocap.command_port={port}", "--config.mocap.stall_timeout=2.0",
            "--config.arm.backend=simulated", "--config.arm.settle_s=0.0", "--config.sample_time=0.05",

@@ -7,7 +7,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from hw_fakes import wait_until
+from hw_fakes import REPLY_TIMEOUT, wait_until
 from koopjax.errors import HardwareError, SafetyError
 from koopjax.hardware import protocol as P
 from koopjax.hardware.emulators.firmware import FirmwareEmulator
@@ -17,7 +17,7 @@ LO, HI = 0.20, 0.35
 
 
 def _board(emu, board_id, **kw):
-    kw.setdefault("reply_timeout", 0.1)
+    kw.setdefault("reply_timeout", REPLY_TIMEOUT)
     return ProgrammableAirBoard(emu.url, board_id, duty_min=LO, duty_max=HI, boot_timeout=0.5, **kw)
 
 
@@ -78,14 +78,14 @@ def test_garbage_and_partial_lines_are_survived(emu):
 
 
 def test_reply_that_never_comes_is_a_clear_error_and_watchdog_vents(emu):
-    b = _board(emu, 1, watchdog_ms=200)
+    b = _board(emu, 1, watchdog_ms=200, reply_timeout=0.1)
     b.arm()
     b.set_duty(0.3)
     emu.mute = True
     t0 = time.monotonic()
     with pytest.raises(HardwareError, match=r"no reply to SET within 0.100 s .*after 3 attempts"):
         b.set_duty(0.3)
-    assert time.monotonic() - t0 < 1.0
+    assert time.monotonic() - t0 < 3.0  # gave up after its 3 x 0.1 s, not hung (slack for load)
     assert wait_until(lambda: emu.core.is_safe)  # the host is silent now: the firmware watchdog must act
     assert emu.core.watchdog_trips == 1
     b.close()

@@ -8,7 +8,7 @@ clock, so the physics between two samples is the same on a loaded machine as on 
 import numpy as np
 import pytest
 
-from hw_fakes import constant_controller
+from hw_fakes import REPLY_TIMEOUT, constant_controller
 from koopjax.data.dataset import read_dataset
 from koopjax.hardware.clock import SimulatedClock
 from koopjax.hardware.emulators.rig import EmulatedRig, SimPhysics
@@ -22,7 +22,7 @@ def sim_rig():
     sim = sim_module.GripperSim(occlusion_rate=0.0)
     rig = EmulatedRig(SimPhysics(sim, object_id=1, seed=3), time_scale=5.0, natnet_rate=60.0,
                       clock=SimulatedClock())
-    plant = rig.make_plant(watchdog_ms=600)
+    plant = rig.make_plant(watchdog_ms=600, reply_timeout=REPLY_TIMEOUT)
     yield rig, plant, sim
     plant.close()
     rig.close()

@@ -14,7 +14,7 @@ import tty
 
 import pytest
 
-from hw_fakes import wait_until
+from hw_fakes import REPLY_TIMEOUT, WAIT_S, wait_until
 from koopjax.errors import HardwareError
 from koopjax.hardware import protocol as P
 from koopjax.hardware.programmable_air import ProgrammableAirBoard
@@ -73,7 +73,7 @@ def board(firmware_binary):
 
 def _open(board, board_id=2, **kw):
     return ProgrammableAirBoard(board.path, board_id, duty_min=0.2, duty_max=0.35, boot_timeout=0.3,
-                                reply_timeout=0.2, **kw)
+                                reply_timeout=REPLY_TIMEOUT, **kw)
 
 
 def test_sketch_handshake_set_and_stop(board):
@@ -98,12 +98,12 @@ def test_sketch_rejects_out_of_window_and_unarmed_set(board):
     for words, code in [(("SET", 300), "NOT_ARMED"), (("LIMIT", 100, 700), "RANGE"), (("FLY",), "UNKNOWN"),
                         (("SET",), "BAD_ARG")]:
         host.send(*words)
-        line = host._readline(time.monotonic() + 0.5)
+        line = host._readline(time.monotonic() + WAIT_S)
         assert P.parse_reply(line).fields[1] == code, (words, line)
     host.arm()
     for pm in (199, 351, 600):
         seq = host.send("SET", pm)  # bypass the host clamp: the firmware must refuse on its own
-        assert P.parse_reply(host._readline(time.monotonic() + 0.5)).fields[1] == "RANGE"
+        assert P.parse_reply(host._readline(time.monotonic() + WAIT_S)).fields[1] == "RANGE"
     time.sleep(0.05)
     assert board.state.get("pump") == "0"
     host.close()
@@ -114,12 +114,12 @@ def test_sketch_garbage_overlong_and_bad_checksum_stop(board):
     host.arm()
     host.set_duty(0.3)
     os.write(host._port.fileno(), b"\x00\xffnoise\n" + b"A" * 100 + b"\n")
-    lines = [P.parse_reply(host._readline(time.monotonic() + 0.5)) for _ in range(2)]
+    lines = [P.parse_reply(host._readline(time.monotonic() + WAIT_S)) for _ in range(2)]
     assert [r.fields[1] for r in lines] == ["CHECKSUM", "TOO_LONG"]
     assert host.set_duty(0.25) is not None  # still alive after the noise
     assert wait_until(lambda: board.state.get("valve") == "BLOW")
     os.write(host._port.fileno(), b"7 STOP*00\n")  # wrong checksum, still honoured
-    assert P.parse_reply(host._readline(time.monotonic() + 0.5)).fields[1] == "CHECKSUM"
+    assert P.parse_reply(host._readline(time.monotonic() + WAIT_S)).fields[1] == "CHECKSUM"
     assert wait_until(lambda: board.safe)
     host.close()
 
@@ -129,6 +129,6 @@ def test_sketch_watchdog_vents_when_the_host_goes_silent(board):
     host.arm()
     host.set_duty(0.3)
     assert wait_until(lambda: any(st.get("valve") == "BLOW" for st in board.history) and board.safe)
-    line = host._readline(time.monotonic() + 0.5)
+    line = host._readline(time.monotonic() + WAIT_S)
     assert P.parse_reply(line) == P.Reply(0, "EVT", ("WDOG",))
     host.close()

@@ -15,7 +15,7 @@ import threading
 import numpy as np
 import pytest
 
-from hw_fakes import constant_controller
+from hw_fakes import REPLY_TIMEOUT, constant_controller
 from koopjax.data.dataset import read_dataset
 from koopjax.hardware.runloop import RunAborted, run_trial
 
@@ -27,7 +27,7 @@ MEDIAN_TOLERANCE = 0.2  # of the period
 
 @pytest.fixture
 def wall_plant(wall_rig):
-    p = wall_rig.make_plant(watchdog_ms=2000, stall_timeout=2.0)
+    p = wall_rig.make_plant(watchdog_ms=2000, stall_timeout=2.0, reply_timeout=REPLY_TIMEOUT)
     yield p
     p.close()
 
@@ -64,6 +64,7 @@ def test_koopjax_run_emulated_on_the_wall_clock(tmp_path, capsys):
 
     code = main(["run", "--plant", "emulated", "--config", "configs/emulated.py", "--config.steps=4",
                  "--config.emulator.time_scale=10", "--config.emulator.clock=wall",
+                 f"--config.hardware.reply_timeout={REPLY_TIMEOUT}",
                  f"--config.out_dir={tmp_path}", "--config.hold_s=1.0"])
     out = capsys.readouterr().out
     assert code == 0, out

@@ -21,7 +21,7 @@ from koopjax.hardware.runloop import RunAborted, run_trial
 from koopjax.hardware.clock import SimulatedClock
 from koopjax.hardware.rig_plant import Ticker
 
-from hw_fakes import constant_controller, proportional_controller, wait_until
+from hw_fakes import REPLY_TIMEOUT, constant_controller, proportional_controller, wait_until
 
 STEPS = 12
 
@@ -141,7 +141,7 @@ def test_replies_that_never_come(rig, plant, tmp_path):
 
 def test_wrong_board_identity_is_refused_before_anything_runs(rig):
     with pytest.raises(HardwareError, match="wrong board identity"):
-        rig.make_plant(swap_ports=True)
+        rig.make_plant(swap_ports=True, reply_timeout=REPLY_TIMEOUT)
     assert rig.all_safe and all(b.core.set_log == [] for b in rig.boards)
 
 
@@ -260,7 +260,7 @@ def test_pty_transport_runs_a_trial(fingers, tmp_path):
 
     rig = EmulatedRig(fingers, transport="pty", time_scale=10.0, natnet_rate=100.0, clock=SimulatedClock())
     try:
-        plant = rig.make_plant(watchdog_ms=400)
+        plant = rig.make_plant(watchdog_ms=400, reply_timeout=REPLY_TIMEOUT)
         assert plant.bank.boards[0].url.startswith("/dev/")
         res = run_trial(plant, constant_controller(), steps=6, log_dir=tmp_path, trial="t0")
         assert res.rows == 7 and rig.boards[1].core.set_log[-1] == 300
