@@ -448,6 +448,11 @@ class NatNetClient:
     def stats(self) -> StreamStats:
         return StreamStats(self._received, self._lost, self._malformed)
 
+    @property
+    def last_frame_number(self) -> int | None:
+        """Number of the newest frame received so far (``None`` before the first)."""
+        return self._last_number
+
     def close(self) -> None:
         try:
             self._send(NAT_DISCONNECT)

@@ -14,7 +14,7 @@ from koopjax.errors import HardwareError, SafetyError
 from hw_fakes import wait_until
 from koopjax.hardware import natnet as N
 from koopjax.hardware.clock import SimulatedClock
-from koopjax.hardware.emulators.natnet_server import NatNetEmulator, Scene, default_tip_ids
+from koopjax.hardware.emulators.natnet_server import LockstepClient, NatNetEmulator, Scene, default_tip_ids
 
 
 def _frame(rng, n_lab=3, with_sets=True):
@@ -114,7 +114,7 @@ def test_client_stream_loss_occlusion_and_stall():
     emu = NatNetEmulator(rate_hz=200.0, seed=1, clock=clock)
     emu.scene = Scene(np.array([[10.0, 0, -50], [0, 10, -50], [-10, 0, -50]]), np.array([0.1, 0, 0.3]),
                       np.array([0, 0, 0, 1.0]))
-    client = N.NatNetClient(emu.address, stall_timeout=0.1, clock=clock.now)
+    client = LockstepClient(emu, stall_timeout=0.1, clock=clock.now)
     tracker = N.TipTracker(default_tip_ids(), plate_body_id=1)
     try:
         assert client.poll() is None  # subscribed, but no time has passed: no frame yet
@@ -153,7 +153,7 @@ def test_client_stream_loss_occlusion_and_stall():
 def test_frames_queued_while_nobody_polls_do_not_hide_a_stall():
     clock = SimulatedClock()
     emu = NatNetEmulator(rate_hz=100.0, clock=clock)
-    client = N.NatNetClient(emu.address, stall_timeout=0.05, clock=clock.now)
+    client = LockstepClient(emu, stall_timeout=0.05, clock=clock.now)
     try:
         clock.sleep(0.01)
         client.latest()  # the client learns the offset between its clock and the stream's

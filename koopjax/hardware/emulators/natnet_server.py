@@ -12,9 +12,10 @@ occluded, e.g. a burst), :meth:`stall` / :meth:`resume` (no frames at all).
 
 Time: on the wall clock (default) a thread streams the frames. Given a
 :class:`~koopjax.hardware.clock.SimulatedClock`, frames are sent by that clock instead, one
-every ``1 / rate_hz`` simulated seconds from inside whoever advances it (loopback UDP delivers
-a datagram before ``sendto`` returns, so a frame is in the client's socket when the clock
-stops); the thread then only answers requests (CONNECT, KEEPALIVE, DISCONNECT).
+every ``1 / rate_hz`` simulated seconds from inside whoever advances it; the thread then only
+answers requests (CONNECT, KEEPALIVE, DISCONNECT). A :class:`LockstepClient` reads such a
+stream without depending on when the kernel hands a datagram over: its poll returns only once
+every frame sent so far is in.
 """
 
 from __future__ import annotations
@@ -68,6 +69,7 @@ class NatNetEmulator:
       address: ``("127.0.0.1", command_port)`` to give the client.
       scene: the current :class:`Scene` (assign a new one to move things).
       sent, dropped: frames sent and dropped.
+      last_sent: frame number of the newest frame sent (0 before the first).
     """
 
     def __init__(self, *, rate_hz: float = 60.0, seed: int = 0, n_fingers: int = 3,
@@ -77,7 +79,7 @@ class NatNetEmulator:
         self.tip_ids = np.array(default_tip_ids(n_fingers))
         self.scene = Scene(np.zeros((n_fingers, 3)), np.array([0.0, 0.0, 0.3]), np.array([0.0, 0.0, 0.0, 1.0]))
         self.drop_probability = 0.0
-        self.sent = self.dropped = 0
+        self.sent = self.dropped = self.last_sent = 0
         self._occluded: dict[int, float] = {}  # finger -> clock time the occlusion ends
         self._stalled = False
         self._rng = np.random.default_rng(seed)
@@ -158,6 +160,7 @@ class NatNetEmulator:
                 except OSError:
                     self._subscribers.pop(addr, None)
             self.sent += 1
+            self.last_sent = self._frame
 
     def _serve(self) -> None:
         period = 1.0 / self.rate_hz
@@ -185,3 +188,31 @@ class NatNetEmulator:
                 continue
             next_frame = max(next_frame + period, now)
             self.send_frame()
+
+
+class LockstepClient(N.NatNetClient):
+    """A :class:`~koopjax.hardware.natnet.NatNetClient` of a :class:`NatNetEmulator` on a simulated clock.
+
+    Its :meth:`poll` returns only once every frame the emulator has sent is in the socket
+    (waiting, on the wall clock, at most ``sync_timeout``), so which frame a sample sees never
+    depends on how soon a loaded kernel delivers a loopback datagram.
+
+    Args:
+      emulator: the stream's emulator; every other argument as for ``NatNetClient``.
+      sync_timeout: wall seconds a poll may wait for frames already sent.
+
+    Not jittable: socket I/O.
+    """
+
+    def __init__(self, emulator: NatNetEmulator, *args, sync_timeout: float = 10.0, **kwargs):
+        self.emulator = emulator
+        self.sync_timeout = float(sync_timeout)
+        super().__init__(emulator.address, *args, **kwargs)
+
+    def poll(self, now: float | None = None) -> N.Frame | None:
+        frame = super().poll(now)
+        deadline = time.monotonic() + self.sync_timeout
+        while (self.last_frame_number or 0) < self.emulator.last_sent and time.monotonic() < deadline:
+            time.sleep(0.0002)
+            frame = super().poll(now)
+        return frame

@@ -20,8 +20,9 @@ run in threads against real time, so how much physics happens between two sample
 how busy the machine is. With a :class:`~koopjax.hardware.clock.SimulatedClock` the rig has no
 physics thread: the physics step and the mocap frames are periodic jobs of that clock, the
 boards' watchdogs, the NatNet client's stall limit and the plant's sample schedule all read it,
-and a trial is the same sequence of events however loaded the machine is (the wire protocols
-still run over real sockets; only their reply timeouts are wall-clock).
+the client's poll waits for every frame already sent (``LockstepClient``), and a trial is the
+same sequence of events however loaded the machine is (the wire protocols still run over real
+sockets; only their reply timeouts are wall-clock).
 """
 
 from __future__ import annotations
@@ -35,8 +36,8 @@ import numpy as np
 from koopjax.hardware.arm import SimulatedArm
 from koopjax.hardware.clock import WALL_CLOCK, SimulatedClock
 from koopjax.hardware.emulators.firmware import FirmwareEmulator
-from koopjax.hardware.emulators.natnet_server import (OBJECT_BODY_ID, PLATE_BODY_ID, NatNetEmulator, Scene,
-                                                      default_tip_ids)
+from koopjax.hardware.emulators.natnet_server import (OBJECT_BODY_ID, PLATE_BODY_ID, LockstepClient, NatNetEmulator,
+                                                      Scene, default_tip_ids)
 
 PLATE_HOME_MM = 300.0  # plate height used when the physics has no arm, mm
 
@@ -262,8 +263,10 @@ class EmulatedRig:
             raise
         bank = PneumaticBank(boards, (0, 1), duty_min, duty_max)
         stall = stall_timeout if stall_timeout is not None else max(0.25, 0.5 * self.wall_period)
-        client = NatNetClient(self.natnet.address, stall_timeout=stall, clock=self.clock.now)
-        if self._timer is not None:
+        if self._timer is None:
+            client = NatNetClient(self.natnet.address, stall_timeout=stall)
+        else:
+            client = LockstepClient(self.natnet, stall_timeout=stall, clock=self.clock.now)
             self.natnet.send_frame()  # the client is subscribed: it has a frame before time moves
         tracker = TipTracker(self.tip_ids(), plate_body_id=PLATE_BODY_ID, object_body_id=OBJECT_BODY_ID)
         if lift_mm is None:
