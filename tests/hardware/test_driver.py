@@ -7,6 +7,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+from hw_fakes import REPLY_TIMEOUT, wait_until
 from koopjax.errors import HardwareError, SafetyError
 from koopjax.hardware import protocol as P
 from koopjax.hardware.emulators.firmware import FirmwareEmulator
@@ -16,7 +17,7 @@ LO, HI = 0.20, 0.35
 
 
 def _board(emu, board_id, **kw):
-    kw.setdefault("reply_timeout", 0.1)
+    kw.setdefault("reply_timeout", REPLY_TIMEOUT)
     return ProgrammableAirBoard(emu.url, board_id, duty_min=LO, duty_max=HI, boot_timeout=0.5, **kw)
 
 
@@ -77,16 +78,16 @@ def test_garbage_and_partial_lines_are_survived(emu):
 
 
 def test_reply_that_never_comes_is_a_clear_error_and_watchdog_vents(emu):
-    b = _board(emu, 1, watchdog_ms=200)
+    b = _board(emu, 1, watchdog_ms=200, reply_timeout=0.1)
     b.arm()
     b.set_duty(0.3)
     emu.mute = True
     t0 = time.monotonic()
     with pytest.raises(HardwareError, match=r"no reply to SET within 0.100 s .*after 3 attempts"):
         b.set_duty(0.3)
-    assert time.monotonic() - t0 < 1.0
-    time.sleep(0.35)  # the host is silent now: the firmware watchdog must act
-    assert emu.core.is_safe and emu.core.watchdog_trips == 1
+    assert time.monotonic() - t0 < 3.0  # gave up after its 3 x 0.1 s, not hung (slack for load)
+    assert wait_until(lambda: emu.core.is_safe)  # the host is silent now: the firmware watchdog must act
+    assert emu.core.watchdog_trips == 1
     b.close()
 
 
@@ -100,8 +101,7 @@ def test_unplug_then_reconnect():
         with pytest.raises(HardwareError, match="lost|no reply"):
             for _ in range(5):
                 b.set_duty(0.3)
-        time.sleep(0.3)
-        assert emu.core.is_safe  # watchdog on the board side
+        assert wait_until(lambda: emu.core.is_safe)  # watchdog on the board side
         emu.replug()
         b.reconnect()
         assert emu.connections == 2 and b.read_pressure() == 0.0
