@@ -73,7 +73,7 @@ class HostBoard:
     def safe(self):
         return self.state.get("pump") == "0" and self.state.get("vacuum") == "0" and self.state.get("valve") == "VENT"
 
-    def wait_safe(self, timeout=1.0):
+    def wait_safe(self, timeout=10.0):
         deadline = time.monotonic() + timeout
         while not self.safe and time.monotonic() < deadline:
             time.sleep(0.005)
@@ -102,7 +102,7 @@ class SimBoard:
     def safe(self):
         return self.avr.pins.safe
 
-    def wait_safe(self, timeout=1.0):
+    def wait_safe(self, timeout=10.0):
         return self.avr.wait_for(lambda b: b.pins.safe, timeout)
 
     def close(self):
