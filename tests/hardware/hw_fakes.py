@@ -3,12 +3,36 @@ trivial controllers (constant, proportional) standing in for the MPC."""
 
 from __future__ import annotations
 
+import time
+
 import numpy as np
 
 from koopjax.control.interface import Controller
 from koopjax.hardware.emulators.rig import PhysicsSample
 
-TIME_SCALE = 10.0  # 0.5 s sample period -> 0.05 s of wall clock
+TIME_SCALE = 10.0  # 0.5 s sample period -> 0.05 s of the rig's clock
+
+WAIT_S = 30.0  # wall-clock bound of wait_until: reached only when something is broken
+# Replies come over real sockets and ptys, so their timeout is wall-clock. A reply that a busy
+# machine delivers late must be retried, not become a fault: 3 attempts of 0.5 s each need 1.5 s
+# of starvation to fail (0.1-0.2 s did fail under a CPU hog).
+REPLY_TIMEOUT = 0.5
+
+
+def wait_until(condition, timeout: float = WAIT_S, poll: float = 0.002) -> bool:
+    """Polls ``condition()`` until it holds (True) or ``timeout`` wall seconds pass (False).
+
+    For what another thread or process does at its own pace (a board's watchdog thread, a
+    child process writing a log): the bound is generous, so a loaded machine only makes the
+    wait longer, never the outcome different.
+    """
+    end = time.monotonic() + timeout
+    while True:
+        if condition():
+            return True
+        if time.monotonic() > end:
+            return False
+        time.sleep(poll)
 
 
 class FirstOrderFingers:

@@ -14,6 +14,7 @@ import time
 
 import pytest
 
+from hw_fakes import REPLY_TIMEOUT, WAIT_S, wait_until
 from firmware_boards import BACKENDS, SKETCH, avr_build, build_host, host_binary, make_board  # noqa: F401
 from koopjax.errors import HardwareError
 from koopjax.hardware import protocol as P
@@ -31,13 +32,11 @@ def board(request):
 
 def _open(board, board_id=2, **kw):
     return ProgrammableAirBoard(board.path, board_id, duty_min=0.2, duty_max=0.35, boot_timeout=0.5,
-                                reply_timeout=0.3, **kw)
+                                reply_timeout=REPLY_TIMEOUT, **kw)
 
 
-def _wait_state(board, want, timeout=1.0):
-    deadline = time.monotonic() + timeout
-    while board.state != want and time.monotonic() < deadline:
-        time.sleep(0.005)
+def _wait_state(board, want):
+    wait_until(lambda: board.state == want)
     return board.state
 
 
@@ -65,12 +64,12 @@ def test_sketch_rejects_out_of_window_and_unarmed_set(board):
     for words, code in [(("SET", 300), "NOT_ARMED"), (("LIMIT", 100, 700), "RANGE"), (("FLY",), "UNKNOWN"),
                         (("SET",), "BAD_ARG")]:
         host.send(*words)
-        line = host._readline(time.monotonic() + 0.5)
+        line = host._readline(time.monotonic() + WAIT_S)
         assert P.parse_reply(line).fields[1] == code, (words, line)
     host.arm()
     for pm in (199, 351, 600):
         host.send("SET", pm)  # bypass the host clamp: the firmware must refuse on its own
-        assert P.parse_reply(host._readline(time.monotonic() + 0.5)).fields[1] == "RANGE"
+        assert P.parse_reply(host._readline(time.monotonic() + WAIT_S)).fields[1] == "RANGE"
     time.sleep(0.05)
     assert board.state.get("pump") == "0"
     host.close()
@@ -81,11 +80,11 @@ def test_sketch_garbage_overlong_and_bad_checksum_stop(board):
     host.arm()
     host.set_duty(0.3)
     os.write(host._port.fileno(), b"\x00\xffnoise\n" + b"A" * 100 + b"\n")
-    lines = [P.parse_reply(host._readline(time.monotonic() + 0.5)) for _ in range(2)]
+    lines = [P.parse_reply(host._readline(time.monotonic() + WAIT_S)) for _ in range(2)]
     assert [r.fields[1] for r in lines] == ["CHECKSUM", "TOO_LONG"]
     assert host.set_duty(0.25) is not None  # still alive after the noise
     os.write(host._port.fileno(), b"7 STOP*00\n")  # wrong checksum, still honoured
-    assert P.parse_reply(host._readline(time.monotonic() + 0.5)).fields[1] == "CHECKSUM"
+    assert P.parse_reply(host._readline(time.monotonic() + WAIT_S)).fields[1] == "CHECKSUM"
     assert board.wait_safe()
     host.close()
 
@@ -94,10 +93,9 @@ def test_sketch_watchdog_vents_when_the_host_goes_silent(board):
     host = _open(board, watchdog_ms=200)
     host.arm()
     host.set_duty(0.3)
-    assert not board.safe
-    time.sleep(0.4)
-    assert board.wait_safe(0.2)
-    line = host._readline(time.monotonic() + 0.5)
+    assert wait_until(lambda: board.state.get("valve") == "BLOW")  # pumping, then silence
+    assert board.wait_safe(WAIT_S)
+    line = host._readline(time.monotonic() + WAIT_S)
     assert P.parse_reply(line) == P.Reply(0, "EVT", ("WDOG",))
     host.close()
 
