@@ -26,7 +26,7 @@ def get_config() -> ml_collections.ConfigDict:
     c.trials = 10                      # per object and plate
     c.steps = 20                       # controller periods before the lift (10 s at 2 Hz)
     c.hold_s = 3.0                     # hold after the lift (paper: 3 s)
-    c.methods = ("online_acd_edmd", "open_loop", "offline_acd_edmd", "online_sindy")
+    c.methods = ("online_acd_edmd", "open_loop", "offline_acd_edmd", "online_sindy")  # + adaptive_acd_edmd
     c.dtype = "float32"
 
     # Desired trajectory: the PWM schedule (waypoints, linear in between) and what is tracked.
@@ -54,7 +54,19 @@ def get_config() -> ml_collections.ConfigDict:
     m.effort_weight = 0.0              # no pull toward low duty: pressing is the point of a grasp
     m.rate_weight = 0.1
     m.terminal_weight = 1.0
+    m.trust_radius = 0.0               # 0 = off; else max move from the shifted last plan, fraction of the box
+    m.rate_limit = 0.0                 # 0 = off; else max |u_t - u_{t-1}|, fraction of the box per sample
     c.mpc = m
+
+    # adaptive_acd_edmd: the online refit anchored to the offline model (fitted as
+    # offline_acd_edmd's), and its own MPC settings laid over `mpc` (the paper's rows keep theirs).
+    # Values chosen by experiments/grasp_study.py on training seeds 1-3, never on seed 0.
+    a = ml_collections.ConfigDict()
+    a.estimator = "prior"              # K = argmin |Psi K - Y|^2 + ridge |K - K_offline|^2
+    a.ridge = 1.0                      # per mean-squared residual (as edmd.ridge)
+    a.mpc = ml_collections.ConfigDict(dict(   # any key of `mpc`; these override it for this method
+        n_t=5, initial_steps=5, horizon=3, iterations=40, rate_weight=0.1, trust_radius=0.0, rate_limit=0.0))
+    c.adaptive = a
 
     # Models.
     e = ml_collections.ConfigDict()

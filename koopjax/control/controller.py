@@ -24,6 +24,10 @@ Bad input never produces a bad input to the plant (every output is finite and in
 * a model whose predictions or cost are non-finite raises ``info.nonfinite_model`` and holds
   the last input.
 
+With a trust region in the MPC (``mpc.trust_radius``), every step that does not come from the
+MPC resets the stored plan to the input applied, so the region is centred on what the plant
+last received.
+
 Holding the last input is the safe choice for a grasp: it neither drops a held object nor
 pressurises further. Before any input was applied the hold value is ``safe_input``.
 """
@@ -223,7 +227,12 @@ def online_mpc_controller(
         u = jnp.where(use_mpc, sol.U[0].astype(dtype), u)
         # Last line of defence: whatever happened above, emit a finite in-box input.
         u = jnp.clip(jnp.where(jnp.isfinite(u), u, safe), u_lo, u_hi)
-        plan = jnp.where(use_mpc, sol.U.astype(dtype), state.plan)
+        if mpc.trust_radius is None:
+            plan = jnp.where(use_mpc, sol.U.astype(dtype), state.plan)
+        else:
+            # The trust region is centred on the warm start: after a step the MPC did not plan
+            # (random phase, held input) that is the input actually applied, not a stale plan.
+            plan = jnp.where(use_mpc, sol.U.astype(dtype), jnp.broadcast_to(u, (horizon, m)))
 
         mpc_step = ~initial & observed
         info = StepInfo(

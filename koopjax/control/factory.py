@@ -2,14 +2,19 @@
 
 The defaults are those of ``configs/grasp.py`` (blocks ``mpc``, ``edmd``, ``sindy``,
 ``reference`` and ``dtype``); a controller config may override any key of those blocks and
-choose ``method`` (``online_acd_edmd``, ``online_sindy``, or ``offline_acd_edmd`` with given
-parameters). For example, in a rig config::
+choose ``method`` (``online_acd_edmd``, ``online_sindy``, or, with given parameters,
+``offline_acd_edmd`` and ``adaptive_acd_edmd``). For example, in a rig config::
 
     c.controller.name = "mpc"
     c.controller.method = "online_acd_edmd"
     c.controller.mpc = ml_collections.ConfigDict(dict(n_t=5, horizon=3))
     c.controller.reference = ml_collections.ConfigDict(dict(
         kind="waypoints", waypoint_times_s=(0.0, 6.0), waypoints_mm=((...9 values...), (...))))
+
+``adaptive_acd_edmd`` refits on every window like ``online_acd_edmd`` but anchored to a model
+fitted offline (``K = argmin ‖ΨK - Y‖² + λ‖K - K₀‖²``, ``λ = adaptive.ridge``), and runs the MPC
+of ``mpc`` with the keys of ``adaptive.mpc`` laid over it (its trust region, rate limit,
+horizon...), so the paper's rows keep their controller.
 
 Not jittable: builds closures and reads config files; jit the returned ``step`` yourself
 (once, before the actuators are enabled).
@@ -26,7 +31,9 @@ from koopjax.control.mpc import shooting_mpc
 from koopjax.control.references import tracking_weights, waypoint_reference
 from koopjax.errors import ConfigError
 
-CONTROLLER_METHODS = ("online_acd_edmd", "online_sindy", "offline_acd_edmd")
+CONTROLLER_METHODS = ("online_acd_edmd", "online_sindy", "offline_acd_edmd", "adaptive_acd_edmd")
+PRIOR_METHODS = ("offline_acd_edmd", "adaptive_acd_edmd")  # need a model fitted offline
+ADAPTIVE_ESTIMATORS = ("prior",)
 STATE_DIM, INPUT_DIM = 9, 2  # three tips (x, y, z) and two boards: what the gripper dictionary lifts
 
 
@@ -91,8 +98,64 @@ def gripper_model_dictionary(config):
     return gripper_dictionary().with_bounds((lo, hi), (config.mpc.u_min, config.mpc.u_max))
 
 
-def estimator_for(config, method: str):
-    """The estimator of ``method`` configured by ``config.edmd`` / ``config.sindy``."""
+def _fraction_or_none(block, key: str, where: str):
+    """``block[key]`` as ``None`` (0, off) or a float in ``(0, 1]``; ConfigError naming ``where.key``."""
+    value = float(block.get(key, 0.0) or 0.0)
+    if not 0.0 <= value <= 1.0:
+        raise ConfigError(f"config: {where}.{key} must be 0 (off) or in (0, 1] (fraction of the PWM box); got {value}")
+    return value if value > 0.0 else None
+
+
+def mpc_block(config, method: str):
+    """The MPC settings of ``method``: ``config.mpc``, with ``config.adaptive.mpc`` over it for the adaptive method.
+
+    Raises:
+      ConfigError: a key of ``adaptive.mpc`` that ``mpc`` does not define.
+    """
+    m = config.mpc.copy_and_resolve_references()
+    if method != "adaptive_acd_edmd" or "adaptive" not in config:
+        return m
+    overrides = config.adaptive.get("mpc", None) or {}
+    for key in overrides.keys():
+        if key not in m:
+            raise ConfigError(f"config: unknown key adaptive.mpc.{key} (it overrides mpc; known: "
+                              f"{', '.join(sorted(m.keys()))})")
+        m[key] = overrides[key]
+    return m
+
+
+def adaptive_ridge(config) -> float:
+    """``config.adaptive.ridge``, the weight ``λ`` of the pull toward the offline model (> 0)."""
+    a = config.get("adaptive", None)
+    if a is None:
+        raise ConfigError("config: adaptive_acd_edmd needs an 'adaptive' block (see configs/grasp.py)")
+    estimator = str(a.get("estimator", "prior"))
+    if estimator not in ADAPTIVE_ESTIMATORS:
+        raise ConfigError(f"config: adaptive.estimator must be one of {', '.join(ADAPTIVE_ESTIMATORS)}; "
+                          f"got {estimator!r}")
+    ridge = float(a.ridge)
+    if not ridge > 0.0:
+        raise ConfigError(f"config: adaptive.ridge must be > 0 (the pull toward the offline model); got {ridge}")
+    return ridge
+
+
+def estimator_for(config, method: str, prior_model=None):
+    """The estimator of ``method`` configured by ``config.edmd`` / ``config.sindy`` / ``config.adaptive``.
+
+    Args:
+      config: a config with the blocks of ``configs/grasp.py``.
+      method: one of :data:`CONTROLLER_METHODS`.
+      prior_model: the offline :class:`~koopjax.estimators.edmd.EDMDModel` that
+        ``adaptive_acd_edmd`` is anchored to (its readout; the plate's own is swapped in
+        through the parameters).
+    """
+    if method == "adaptive_acd_edmd":
+        from koopjax.estimators.edmd import edmd_estimator
+
+        if prior_model is None:
+            raise ConfigError("adaptive_acd_edmd needs a prior model (fitted offline, as offline_acd_edmd's)")
+        return edmd_estimator(gripper_model_dictionary(config), rcond=config.edmd.rcond,
+                              ridge=adaptive_ridge(config), prior=prior_model)
     if method in ("online_acd_edmd", "offline_acd_edmd"):
         from koopjax.estimators.edmd import edmd_estimator
 
@@ -118,23 +181,28 @@ def controller_from_config(config, method: str, reference, *, initial_params=Non
       config: a config with the blocks of ``configs/grasp.py``.
       method: one of :data:`CONTROLLER_METHODS`.
       reference: ``(T_ref, 9)`` desired tip trajectory, mm (swappable later in the state).
-      initial_params: the fixed model of ``offline_acd_edmd`` (estimator params).
+      initial_params: the model fitted offline, as estimator params (``EDMDParams`` whose
+        ``prior`` is the same model's readout): fixed for ``offline_acd_edmd``, the anchor and
+        starting point of ``adaptive_acd_edmd``.
 
     Returns:
       A :class:`Controller` (not jitted).
     """
-    est = estimator_for(config, method)
-    m, r = config.mpc, config.reference
+    if method in PRIOR_METHODS and initial_params is None:
+        raise ConfigError(f"{method} needs initial_params (a model fitted offline)")
+    where = "adaptive.mpc" if method == "adaptive_acd_edmd" else "mpc"
+    m, r = mpc_block(config, method), config.reference
+    est = estimator_for(config, method, None if initial_params is None else initial_params.model)
     q = tracking_weights(STATE_DIM, r.tracked, 1.0 / float(r.weight_mm) ** 2)
     mpc = shooting_mpc(est.predict, horizon=int(m.horizon), input_dim=INPUT_DIM, u_min=m.u_min, u_max=m.u_max,
                        state_weights=q, terminal_weight=m.terminal_weight, effort_weight=m.effort_weight,
-                       rate_weight=m.rate_weight, iterations=int(m.iterations), learning_rate=m.learning_rate)
+                       rate_weight=m.rate_weight, iterations=int(m.iterations), learning_rate=m.learning_rate,
+                       trust_radius=_fraction_or_none(m, "trust_radius", where),
+                       rate_limit=_fraction_or_none(m, "rate_limit", where))
     kw = dict(state_dim=STATE_DIM, n_t=int(m.n_t), initial_steps=int(m.initial_steps), dtype=config_dtype(config))
     if method == "offline_acd_edmd":
-        if initial_params is None:
-            raise ConfigError("offline_acd_edmd needs initial_params (a model fitted offline)")
         return online_mpc_controller(est, mpc, reference, refit=False, initial_params=initial_params, **kw)
-    return online_mpc_controller(est, mpc, reference, **kw)
+    return online_mpc_controller(est, mpc, reference, initial_params=initial_params, **kw)
 
 
 def make_controller(controller_config=None, *, state_dim: int = STATE_DIM, input_dim: int = INPUT_DIM,
@@ -164,8 +232,8 @@ def make_controller(controller_config=None, *, state_dim: int = STATE_DIM, input
     method = "online_acd_edmd"
     if controller_config is not None and "method" in controller_config:
         method = str(controller_config["method"])
-    if method == "offline_acd_edmd":
-        raise ConfigError("make_controller: offline_acd_edmd needs a fitted model; use controller_from_config")
+    if method in PRIOR_METHODS:
+        raise ConfigError(f"make_controller: {method} needs a fitted model; use controller_from_config")
     if reference is None:
         r = config.reference
         steps = int(config.steps) + 1

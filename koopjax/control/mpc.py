@@ -13,6 +13,18 @@ cube whatever the PWM range, so one learning rate suits every configuration and 
 projection is a clip to ``[0, 1]``. Effort and rate terms are measured in the same
 normalised units so their weights do not depend on the duty range either.
 
+Two optional hard constraints keep a plan from swinging between the box limits when the
+model's input gain is poorly known (both off by default, which leaves the paper's MPC as it was):
+
+* a *trust region* of radius ``ρ`` around the initial plan (the shifted previous plan):
+  ``|v_i - v_i^init| <= ρ``;
+* a *rate limit* ``δ`` per sample: ``|v_i - v_{i-1}| <= δ`` with ``v_{-1} = v(u_prev)``.
+
+The projection clips the box and the trust region coordinate-wise, then the rate limit along
+the horizon (``v_i`` into ``[v_{i-1} - δ, v_{i-1} + δ]``, in order). The rate limit and the box
+therefore always hold; the trust region holds whenever it is compatible with them (always
+when the initial plan itself satisfies the rate limit, as a shifted rate-limited plan does).
+
 The solver is a fixed number of optax updates inside :func:`jax.lax.scan` (projected after
 every update), so the solve is jittable, ``vmap``-able over problems and differentiable end to
 end. It keeps the best iterate seen (the initial guess included): a warm start from the
@@ -69,6 +81,8 @@ class ShootingMPC(NamedTuple):
       horizon: the prediction horizon ``H_p`` (static).
       u_min: ``(m,)`` lower duty bound, fractions.
       u_max: ``(m,)`` upper duty bound, fractions.
+      trust_radius: ``ρ``, fraction of the box, or ``None`` (off).
+      rate_limit: ``δ``, fraction of the box per sample, or ``None`` (off).
     """
 
     solve: Callable[..., MPCSolution]
@@ -77,6 +91,8 @@ class ShootingMPC(NamedTuple):
     horizon: int
     u_min: Array
     u_max: Array
+    trust_radius: float | None = None
+    rate_limit: float | None = None
 
 
 def shift_plan(U: Array) -> Array:
@@ -124,6 +140,8 @@ def shooting_mpc(
     iterations: int = 40,
     learning_rate: float = 0.1,
     optimizer: optax.GradientTransformation | None = None,
+    trust_radius: float | None = None,
+    rate_limit: float | None = None,
 ) -> ShootingMPC:
     """Builds a projected-gradient shooting MPC for a one-step model ``predict``.
 
@@ -143,6 +161,10 @@ def shooting_mpc(
       learning_rate: initial step of the default optimiser, fraction of the box width.
       optimizer: optional optax transformation replacing :func:`default_optimizer`; it acts on
         the normalised plan ``V (horizon, m)`` in ``[0, 1]``.
+      trust_radius: ``ρ`` in ``(0, 1]``, the largest move of any planned input away from the
+        initial plan, fraction of the box; ``None`` for no trust region.
+      rate_limit: ``δ`` in ``(0, 1]``, the largest change between consecutive inputs (the
+        first against ``u_prev``), fraction of the box per sample; ``None`` for no limit.
 
     Returns:
       A :class:`ShootingMPC`. Nothing is jitted here.
@@ -151,6 +173,9 @@ def shooting_mpc(
         raise ValueError(f"shooting_mpc: horizon must be >= 1, got {horizon}")
     if iterations < 1:
         raise ValueError(f"shooting_mpc: iterations must be >= 1, got {iterations}")
+    for name, value in (("trust_radius", trust_radius), ("rate_limit", rate_limit)):
+        if value is not None and not 0.0 < float(value) <= 1.0:
+            raise ValueError(f"shooting_mpc: {name} must be None or in (0, 1] (fraction of the box), got {value}")
     _float = jnp.result_type(float)  # float64 only when x64 is enabled
     u_lo = jnp.broadcast_to(jnp.asarray(u_min, dtype=_float), (input_dim,))
     u_hi = jnp.broadcast_to(jnp.asarray(u_max, dtype=_float), (input_dim,))
@@ -192,6 +217,21 @@ def shooting_mpc(
 
     value_and_grad = jax.value_and_grad(_cost_v, argnums=1, has_aux=True)
 
+    def project(V, V_center, v_prev):
+        """Box, then trust region around ``V_center``, then the rate limit from ``v_prev``."""
+        V = jnp.clip(V, 0.0, 1.0)
+        if trust_radius is not None:
+            V = jnp.clip(V, V_center - trust_radius, V_center + trust_radius)
+        if rate_limit is None:
+            return V
+
+        def _limit(v_before, v):
+            v = jnp.clip(v, v_before - rate_limit, v_before + rate_limit)
+            return v, v
+
+        _, V = jax.lax.scan(_limit, v_prev, V)
+        return jnp.clip(V, 0.0, 1.0)
+
     def solve(params, x0, reference, u_prev, U_init):
         """One fixed-iteration projected solve; see :class:`ShootingMPC`."""
         dtype = jnp.result_type(x0.dtype, U_init.dtype)
@@ -199,6 +239,11 @@ def shooting_mpc(
         # A non-finite initial plan would poison Adam's moments: start from mid-box instead.
         V0 = jnp.where(jnp.isfinite(V0), V0, 0.5)
         u_prev = jnp.where(jnp.isfinite(u_prev), u_prev, to_u(jnp.full_like(u_prev, 0.5)))
+        V_center = V0
+        constrained = trust_radius is not None or rate_limit is not None
+        if constrained:
+            v_prev = jnp.clip(to_v(jnp.asarray(u_prev, dtype)), 0.0, 1.0)
+            V0 = project(V0, V_center, v_prev)
 
         def _step(carry, _):
             V, opt_state, best_V, best_cost = carry
@@ -207,7 +252,8 @@ def shooting_mpc(
             best_V = jnp.where(better, V, best_V)
             best_cost = jnp.where(better, J, best_cost)
             updates, opt_state = opt.update(g, opt_state, V)
-            V = jnp.clip(optax.apply_updates(V, updates), 0.0, 1.0)
+            V = optax.apply_updates(V, updates)
+            V = project(V, V_center, v_prev) if constrained else jnp.clip(V, 0.0, 1.0)
             return (V, opt_state, best_V, best_cost), best_cost
 
         inf = jnp.asarray(jnp.inf, dtype)
@@ -222,4 +268,6 @@ def shooting_mpc(
         finite = jnp.isfinite(J_best) & jnp.all(jnp.isfinite(X_best))
         return MPCSolution(U=to_u(best_V), X=X_best, cost=J_best, cost_trace=trace, finite=finite)
 
-    return ShootingMPC(solve=solve, cost=cost, rollout=rollout, horizon=int(horizon), u_min=u_lo, u_max=u_hi)
+    return ShootingMPC(solve=solve, cost=cost, rollout=rollout, horizon=int(horizon), u_min=u_lo, u_max=u_hi,
+                       trust_radius=None if trust_radius is None else float(trust_radius),
+                       rate_limit=None if rate_limit is None else float(rate_limit))

@@ -12,6 +12,8 @@ Methods (same desired trajectory, same trial seeds, so the comparison is paired)
 * ``offline_acd_edmd``: the same MPC on an ACD-EDMD model fitted once on unloaded
   constant-PWM data of the same plate (no refit).
 * ``online_sindy``: the same MPC with discrete-time SINDy refit on every window.
+* ``adaptive_acd_edmd``: ACD-EDMD refit on every window, anchored to that offline model
+  (ridge ``adaptive.ridge`` toward it), with the MPC settings of ``adaptive.mpc``.
 
 The desired trajectory (the same for every object) comes from the configured PWM schedule
 played once on the plate without an object (:func:`build_reference`), or from a smooth step
@@ -37,18 +39,19 @@ import jax.numpy as jnp
 import ml_collections
 import numpy as np
 
-from koopjax.control.factory import config_dtype, controller_from_config, gripper_model_dictionary
+from koopjax.control.factory import PRIOR_METHODS, config_dtype, controller_from_config, gripper_model_dictionary
 from koopjax.control.references import blend_reference, duty_schedule
 from koopjax.data.dataset import Dataset, Trial, default_units, write_dataset
 from koopjax.errors import ConfigError
 from koopjax.plants.interface import INPUT_NAMES, STATE_NAMES, GraspOutcome
 
-METHODS = ("online_acd_edmd", "open_loop", "offline_acd_edmd", "online_sindy")
+METHODS = ("online_acd_edmd", "open_loop", "offline_acd_edmd", "online_sindy", "adaptive_acd_edmd")
 METHOD_LABELS = {
     "online_acd_edmd": "online ACD-EDMD MPC (ours, Alg. 1)",
     "open_loop": "open loop (desired PWM schedule)",
     "offline_acd_edmd": "MPC, ACD-EDMD fitted offline on unloaded data",
     "online_sindy": "online SINDy MPC",
+    "adaptive_acd_edmd": "adaptive ACD-EDMD MPC (online refit anchored to the offline model)",
 }
 
 
@@ -183,28 +186,45 @@ class MethodRunner(NamedTuple):
     plate_params: dict  # plate -> estimator params replacing the initial ones (offline model)
 
 
-def build_method(config, name: str, reference_len: int, offline_models: dict | None = None) -> MethodRunner:
+def offline_plate_params(offline_models: dict | None, dtype) -> dict:
+    """Plate -> ``EDMDParams`` of the offline model (its readout also the prior), cast to ``dtype``."""
+    from koopjax.estimators.edmd import EDMDParams
+
+    cast = lambda a: jnp.asarray(a, dtype) if jnp.issubdtype(jnp.asarray(a).dtype, jnp.floating) else a  # noqa: E731
+    out = {}
+    for plate, model in (offline_models or {}).items():
+        model = model._replace(K=None)
+        out[plate] = jax.tree_util.tree_map(cast, EDMDParams(model, model.readout))
+    return out
+
+
+def build_method(config, name: str, reference_len: int, offline_models: dict | None = None, *,
+                 plate_params: dict | None = None) -> MethodRunner:
     """Builds and compiles one method's controller (once: plates swap arrays, not code).
+
+    Args:
+      config: a grasp config.
+      name: a method of :data:`METHODS`.
+      reference_len: rows of the desired trajectory (``steps + 1``).
+      offline_models: plate -> offline ``EDMDModel`` (:func:`fit_offline_model`), for the
+        methods of ``PRIOR_METHODS``.
+      plate_params: plate -> params already made by :func:`offline_plate_params` (instead of
+        ``offline_models``).
 
     Not jittable: compiles.
     """
     if name == "open_loop":
         return MethodRunner(name, None, None, {})
-    from koopjax.estimators.edmd import EDMDParams
-
     dtype = _dtype(config)
     n = len(STATE_NAMES)
-    plate_params = {}
     reference0 = np.zeros((reference_len, n))
-    if name == "offline_acd_edmd":
-        cast = lambda a: jnp.asarray(a, dtype) if jnp.issubdtype(jnp.asarray(a).dtype, jnp.floating) else a  # noqa: E731
-        for plate, model in (offline_models or {}).items():
-            model = model._replace(K=None)
-            plate_params[plate] = jax.tree_util.tree_map(cast, EDMDParams(model, model.readout))
+    if name in PRIOR_METHODS:
+        plate_params = plate_params or offline_plate_params(offline_models, dtype)
         if not plate_params:
-            raise ConfigError("offline_acd_edmd needs the offline models (fit_offline_model)")
+            raise ConfigError(f"{name} needs the offline models (fit_offline_model)")
         ctrl = controller_from_config(config, name, reference0, initial_params=next(iter(plate_params.values())))
     elif name in METHODS:
+        plate_params = {}
         ctrl = controller_from_config(config, name, reference0)
     else:
         raise ConfigError(f"grasp config: unknown method {name!r}; choose from {', '.join(METHODS)}")
@@ -384,6 +404,49 @@ def plot_tracking(log: GraspTrialLog, path) -> pathlib.Path:
     return save_figure(fig, path)
 
 
+def run_grasp_trials(config, runners: dict, references: dict, *,
+                     progress_fn: Callable[[str, int, int], None] | None = None) -> list:
+    """Every runner × ``config.plates`` × ``config.objects`` × ``config.trials``, on ``config.threads`` simulators.
+
+    Args:
+      config: a grasp config (its ``seed`` sets the trial seeds).
+      runners: method name -> :class:`MethodRunner` (compiled once, e.g. by :func:`build_method`).
+      references: plate -> ``(steps + 1, 9)`` desired trajectory, mm.
+      progress_fn: called as ``progress_fn(method, done, total)`` after each trial.
+
+    Returns:
+      The :class:`GraspTrialLog` of every trial, in job order (method, plate, object, repeat).
+
+    Not jittable: runs physics on threads.
+    """
+    from koopjax.plants.sim import GripperSim
+
+    params = sim_params(config)
+    jobs = [(m, plate, int(obj), r) for m in runners for plate in config.plates
+            for obj in config.objects for r in range(int(config.trials))]
+    local = threading.local()
+    lock = threading.Lock()
+    done = {m: 0 for m in runners}
+    per_method = {m: sum(1 for j in jobs if j[0] == m) for m in runners}
+
+    def work(job):
+        method, plate, obj, r = job
+        if not hasattr(local, "sim"):
+            local.sim = GripperSim(params)
+        log = run_grasp_trial(local.sim, runners[method], config, plate, obj, r, references[plate])
+        if progress_fn is not None:
+            with lock:
+                done[method] += 1
+                progress_fn(method, done[method], per_method[method])
+        return log
+
+    threads = max(1, int(config.threads))
+    if threads == 1:
+        return [work(j) for j in jobs]
+    with ThreadPoolExecutor(max_workers=threads) as pool:
+        return list(pool.map(work, jobs))
+
+
 def run_grasp_experiment(config, out_dir, *, progress_fn: Callable[[str, int, int], None] | None = None,
                          not_run: dict | None = None) -> dict:
     """Runs every method × plate × object × trial and writes the results under ``out_dir``.
@@ -414,36 +477,14 @@ def run_grasp_experiment(config, out_dir, *, progress_fn: Callable[[str, int, in
     setup_sim = GripperSim(params)
     references = {plate: build_reference(setup_sim, plate, config) for plate in config.plates}
     offline = {}
-    if "offline_acd_edmd" in methods:
+    if any(m in PRIOR_METHODS for m in methods):
         dictionary = gripper_model_dictionary(config)
         offline = {plate: fit_offline_model(config, plate, dictionary, threads=threads) for plate in config.plates}
     setup_sim.close()
     ref_len = int(config.steps) + 1
     runners = {m: build_method(config, m, ref_len, offline) for m in methods}
 
-    jobs = [(m, plate, int(obj), r) for m in methods for plate in config.plates
-            for obj in config.objects for r in range(int(config.trials))]
-    local = threading.local()
-    lock = threading.Lock()
-    done = {m: 0 for m in methods}
-    per_method = {m: sum(1 for j in jobs if j[0] == m) for m in methods}
-
-    def work(job):
-        method, plate, obj, r = job
-        if not hasattr(local, "sim"):
-            local.sim = GripperSim(params)
-        log = run_grasp_trial(local.sim, runners[method], config, plate, obj, r, references[plate])
-        if progress_fn is not None:
-            with lock:
-                done[method] += 1
-                progress_fn(method, done[method], per_method[method])
-        return log
-
-    if threads == 1:
-        logs = [work(j) for j in jobs]
-    else:
-        with ThreadPoolExecutor(max_workers=threads) as pool:
-            logs = list(pool.map(work, jobs))
+    logs = run_grasp_trials(config, runners, references, progress_fn=progress_fn)
 
     table = success_table(logs, config)
     paths = {"table_md": out / "table.md", "table_json": out / "table.json", "trials_json": out / "trials.json"}

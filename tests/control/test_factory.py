@@ -50,3 +50,107 @@ def test_make_controller_rejects_typos_and_wrong_plants():
     c.method = "magic"
     with pytest.raises(ConfigError, match="magic"):
         make_controller(c)
+
+
+# --- the controller options and the adaptive method -----------------------------------------------
+
+
+def _grasp_config():
+    from koopjax.config import load_config
+
+    return load_config("grasp")
+
+
+def _offline_params():
+    """A random but finite offline model on the gripper dictionary (the adaptive method's anchor)."""
+    from koopjax.control.factory import gripper_model_dictionary
+    from koopjax.estimators.edmd import EDMDModel, EDMDParams
+
+    d = gripper_model_dictionary(_grasp_config())
+    rng = np.random.default_rng(0)
+    readout = jnp.asarray(0.05 * rng.normal(size=(d.dim, d.state_dim)), jnp.float32)
+    d = jax.tree_util.tree_map(lambda a: jnp.asarray(a, jnp.float32), d)
+    model = EDMDModel(d, readout, None, jnp.zeros((), jnp.int32), jnp.zeros((), jnp.int32))
+    return EDMDParams(model, readout)
+
+
+def test_paper_methods_keep_the_unconstrained_mpc_and_adaptive_gets_its_block():
+    from koopjax.control.factory import mpc_block
+
+    c = _grasp_config()
+    c.adaptive.mpc.trust_radius = 0.2
+    c.adaptive.mpc.horizon = 5
+    for method in ("online_acd_edmd", "offline_acd_edmd", "online_sindy"):
+        m = mpc_block(c, method)
+        assert m.trust_radius == 0.0 and m.rate_limit == 0.0 and m.horizon == 3
+    m = mpc_block(c, "adaptive_acd_edmd")
+    assert m.trust_radius == 0.2 and m.horizon == 5 and m.n_t == c.mpc.n_t
+
+
+@pytest.mark.parametrize("key, value, match", [
+    ("mpc.trust_radius", -0.1, "mpc.trust_radius"),
+    ("mpc.rate_limit", 1.5, "mpc.rate_limit"),
+    ("adaptive.mpc.trust_radius", 2.0, "adaptive.mpc.trust_radius"),
+    ("adaptive.ridge", 0.0, "adaptive.ridge"),
+    ("adaptive.estimator", "magic", "adaptive.estimator"),
+])
+def test_bad_controller_options_are_config_errors_naming_the_key(key, value, match):
+    from koopjax.control.factory import controller_from_config
+
+    c = _grasp_config()
+    block, _, leaf = key.rpartition(".")
+    node = c
+    for part in block.split("."):
+        node = node[part]
+    node[leaf] = value
+    method = "adaptive_acd_edmd" if key.startswith("adaptive") else "online_acd_edmd"
+    with pytest.raises(ConfigError, match=match.replace(".", r"\.")):
+        controller_from_config(c, method, np.zeros((10, 9)),
+                               initial_params=_offline_params() if method == "adaptive_acd_edmd" else None)
+
+
+def test_unknown_adaptive_mpc_key_and_missing_prior_are_config_errors():
+    from koopjax.control.factory import controller_from_config
+
+    c = _grasp_config()
+    c.adaptive.mpc.horizn = 4
+    with pytest.raises(ConfigError, match="adaptive.mpc.horizn"):
+        controller_from_config(c, "adaptive_acd_edmd", np.zeros((10, 9)), initial_params=_offline_params())
+    with pytest.raises(ConfigError, match="initial_params"):
+        controller_from_config(_grasp_config(), "adaptive_acd_edmd", np.zeros((10, 9)))
+    c = _rig_controller_config()
+    c.method = "adaptive_acd_edmd"
+    with pytest.raises(ConfigError, match="fitted model"):
+        make_controller(c)
+
+
+def test_adaptive_refit_is_the_ridge_toward_the_offline_model(x64):
+    """One step's refit against a float64 NumPy solve of ``min |Psi K - Y|^2/M + lam |K - K0|^2``."""
+    from koopjax.control.factory import controller_from_config
+    from koopjax.online.buffer import buffer_window
+
+    c = _grasp_config()
+    c.dtype = "float64"
+    c.adaptive.ridge = 0.7
+    c.adaptive.mpc.iterations = 3
+    prior = jax.tree_util.tree_map(lambda a: jnp.asarray(a, jnp.float64) if jnp.issubdtype(a.dtype, jnp.floating)
+                                   else a, _offline_params())
+    ctrl = controller_from_config(c, "adaptive_acd_edmd", np.full((30, 9), -90.0), initial_params=prior)
+    step = jax.jit(ctrl.step)
+    s = ctrl.init(jax.random.PRNGKey(0))
+    rng = np.random.default_rng(1)
+    x = np.tile([0.0, 60.0, -100.0], 3)
+    for _ in range(7):
+        s, u, info = step(s, jnp.asarray(x + rng.normal(size=9)))
+    window = buffer_window(s.buffer, int(c.adaptive.mpc.n_t))
+    d = prior.model.dictionary
+    Psi = np.asarray(jax.vmap(d.lift)(window.X, window.U))
+    Y = np.asarray(d.normalize_state(window.X_next))
+    w = np.asarray(window.weights)
+    K0 = np.asarray(prior.prior)
+    G = (Psi * w[:, None]).T @ Psi / w.sum() + 0.7 * np.eye(Psi.shape[1])
+    K = K0 + np.linalg.solve(G, (Psi * w[:, None]).T @ (Y - Psi @ K0) / w.sum())
+    assert not bool(info.refit_skipped)
+    np.testing.assert_allclose(np.asarray(s.params.model.readout), K, rtol=1e-8, atol=1e-10)
+    np.testing.assert_array_equal(np.asarray(s.params.prior), K0)  # the anchor never moves
+    assert step._cache_size() == 1

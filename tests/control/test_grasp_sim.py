@@ -58,6 +58,33 @@ def test_one_short_trial_on_the_simulator(small_config, tmp_path):
     assert back.metadata["grasp"]["reason"] == log.outcome.reason
 
 
+def test_adaptive_method_runs_at_smoke_size_anchored_to_the_offline_model(small_config):
+    from koopjax.plants.sim import GripperSim
+
+    c = small_config.copy_and_resolve_references()
+    c.offline.n_sets, c.offline.duration_s = 4, 8.0
+    c.adaptive.mpc.trust_radius, c.adaptive.mpc.rate_limit = 0.2, 0.15
+    sim = GripperSim(grasping.sim_params(c))
+    reference = grasping.build_reference(sim, "symmetric", c)
+    models = {"symmetric": grasping.fit_offline_model(c, "symmetric", grasping.gripper_model_dictionary(c))}
+    runner = grasping.build_method(c, "adaptive_acd_edmd", c.steps + 1, models)
+    log = grasping.run_grasp_trial(sim, runner, c, "symmetric", 1, 0, reference)
+    log2 = grasping.run_grasp_trial(sim, runner, c, "symmetric", 1, 1, reference)
+    sim.close()
+    assert runner.step._cache_size() == 1  # a second trial (new seed, new prior arrays) reuses the compile
+    U = log.trial.U[:-1]
+    assert np.all(np.isfinite(U)) and np.all(U >= c.mpc.u_min - 1e-6) and np.all(U <= c.mpc.u_max + 1e-6)
+    mpc_phase = ~log.flags["initial_phase"]
+    assert mpc_phase.sum() == c.steps - c.mpc.initial_steps
+    # It refits (unlike the offline model) on a finite model at every MPC step.
+    assert not log.flags["refit_skipped"][mpc_phase & ~log.flags["held_input"]].any()
+    assert not log.flags["nonfinite_model"].any()
+    # The rate limit holds on the applied duties from the first MPC step on.
+    rate = np.abs(np.diff(U, axis=0))[mpc_phase[1:]] / (c.mpc.u_max - c.mpc.u_min)
+    assert np.all(rate <= 0.15 + 1e-5)
+    assert isinstance(log2.outcome, GraspOutcome)
+
+
 def test_open_loop_plays_the_schedule(small_config):
     from koopjax.plants.sim import GripperSim
 

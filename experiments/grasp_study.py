@@ -1,0 +1,148 @@
+"""Sweep of the adaptive grasp controller's settings on training seeds (never the evaluation seed).
+
+Every cell is a set of dotted config overrides (the cartesian product of the ``--sweep``
+lists) applied to the grasp config; each cell runs ``--method`` (default
+``adaptive_acd_edmd``) on every plate × object with ``--trials`` trials per seed, beside the
+reference methods of ``--baselines`` (run once per seed, without the overrides). Per cell it
+prints the successes per plate and object summed over the seeds, the total, and the worst
+cell difference against each baseline, and writes everything to ``--out`` as JSON.
+
+The evaluation seed of the README's table is ``seed = 0``; this script refuses it, so a
+choice made here cannot have seen the evaluation trials.
+
+Usage::
+
+    python experiments/grasp_study.py --seeds 1,2,3 --trials 3 \\
+        --sweep adaptive.ridge=0.3,1,3 --sweep adaptive.mpc.trust_radius=0,0.1
+
+Not a test: runs the simulator (minutes). Not jittable: physics, threads and files.
+"""
+
+from __future__ import annotations
+
+import argparse
+import itertools
+import json
+import pathlib
+import sys
+import time
+
+import numpy as np
+
+from koopjax.config import apply_overrides, load_config
+from koopjax.control.factory import PRIOR_METHODS, config_dtype, gripper_model_dictionary
+from koopjax.evaluation import grasping
+from koopjax.plants.sim import GripperSim
+
+EVALUATION_SEED = 0
+
+
+def parse_sweep(items):
+    """``["a.b=1,2", "c=x"]`` -> list of override lists, the cartesian product of the values."""
+    axes = []
+    for item in items:
+        key, _, values = item.partition("=")
+        if not key or not values:
+            raise SystemExit(f"grasp_study: --sweep needs KEY=V1,V2,...; got {item!r}")
+        axes.append([f"--config.{key.strip()}={v.strip()}" for v in values.split(",")])
+    return [list(combo) for combo in itertools.product(*axes)] if axes else [[]]
+
+
+def seed_setup(config):
+    """References and offline models of every plate for ``config.seed`` (computed once per seed)."""
+    sim = GripperSim(grasping.sim_params(config))
+    try:
+        references = {p: grasping.build_reference(sim, p, config) for p in config.plates}
+    finally:
+        sim.close()
+    dictionary = gripper_model_dictionary(config)
+    models = {p: grasping.fit_offline_model(config, p, dictionary, threads=int(config.threads))
+              for p in config.plates}
+    return references, grasping.offline_plate_params(models, config_dtype(config))
+
+
+def successes(logs, method, plates, objects):
+    """``{plate: [successes per object]}`` of ``method``'s logs."""
+    return {p: [int(sum(lg.outcome.success for lg in logs if lg.method == method
+                        and lg.trial.metadata["plate"] == p and lg.trial.metadata["object"] == o))
+                for o in objects] for p in plates}
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--config", default="grasp")
+    ap.add_argument("--seeds", default="1,2,3", help="training seeds (0, the evaluation seed, is refused)")
+    ap.add_argument("--trials", type=int, default=3, help="trials per plate, object and seed")
+    ap.add_argument("--method", default="adaptive_acd_edmd")
+    ap.add_argument("--baselines", default="offline_acd_edmd", help="comma-separated; '' for none")
+    ap.add_argument("--sweep", action="append", default=[], help="KEY=V1,V2 (dotted config key); repeatable")
+    ap.add_argument("--set", action="append", default=[], help="KEY=V fixed override for every method")
+    ap.add_argument("--out", default="runs/grasp_study.json")
+    args = ap.parse_args(argv)
+    seeds = [int(s) for s in args.seeds.split(",") if s.strip()]
+    if EVALUATION_SEED in seeds:
+        raise SystemExit("grasp_study: seed 0 is the evaluation seed; choose settings on other seeds")
+    base = load_config(args.config)
+    apply_overrides(base, [f"--config.{kv}" for kv in args.set], source=args.config)
+    base.trials, base.plots = int(args.trials), False
+    baselines = [b for b in args.baselines.split(",") if b.strip()]
+    cells = parse_sweep(args.sweep)
+    plates, objects = list(base.plates), [int(o) for o in base.objects]
+    t0 = time.perf_counter()
+
+    setups = {}
+    for seed in seeds:
+        cfg = base.copy_and_resolve_references()
+        cfg.seed = seed
+        setups[seed] = (cfg, *seed_setup(cfg))
+    ref_len = int(base.steps) + 1
+
+    def run(config, method, overrides):
+        cfg0 = config.copy_and_resolve_references()
+        apply_overrides(cfg0, overrides, source="sweep")
+        # Compiled once; later seeds swap the offline models (arrays) only.
+        runner = grasping.build_method(cfg0, method, ref_len, plate_params=setups[seeds[0]][2])
+        total = {p: [0] * len(objects) for p in plates}
+        for seed in seeds:
+            cfg_s, references, plate_params = setups[seed]
+            cfg = cfg_s.copy_and_resolve_references()
+            apply_overrides(cfg, overrides, source="sweep")
+            if method in PRIOR_METHODS:
+                runner = runner._replace(plate_params=plate_params)
+            logs = grasping.run_grasp_trials(cfg, {method: runner}, references)
+            for p, row in successes(logs, method, plates, objects).items():
+                total[p] = [a + b for a, b in zip(total[p], row)]
+        return total
+
+    results = {"seeds": seeds, "trials_per_seed": int(args.trials), "objects": objects, "plates": plates,
+               "baselines": {}, "cells": []}
+    for b in baselines:
+        results["baselines"][b] = run(base, b, [])
+        print(f"{b:>40}: {_row(results['baselines'][b], plates)}", flush=True)
+    for overrides in cells:
+        table = run(base, args.method, overrides)
+        diffs = {b: min(x - y for p in plates for x, y in zip(table[p], results["baselines"][b][p]))
+                 for b in baselines}
+        cell = {"overrides": overrides, "successes": table, "total": _total(table), "worst_cell_vs": diffs}
+        results["cells"].append(cell)
+        label = " ".join(o.replace("--config.", "") for o in overrides) or "(config defaults)"
+        print(f"{label:>40}: {_row(table, plates)}  worst vs {diffs}", flush=True)
+    n = len(seeds) * int(args.trials)
+    results["seconds"] = time.perf_counter() - t0
+    out = pathlib.Path(args.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps(results, indent=1))
+    print(f"{n} trials per cell (seeds {seeds}); {results['seconds']:.0f} s; wrote {out}", file=sys.stderr)
+    return 0
+
+
+def _total(table):
+    return int(sum(sum(r) for r in table.values()))
+
+
+def _row(table, plates):
+    return " | ".join(f"{p[:4]} " + " ".join(f"{v:2d}" for v in table[p]) for p in plates) + f" | total {_total(table)}"
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
