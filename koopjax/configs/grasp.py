@@ -12,9 +12,7 @@ The open-loop baseline plays the schedule itself.
 
 import ml_collections
 
-from koopjax.config import load_sibling
-
-_sim = load_sibling(__file__, "sim")
+from koopjax.configs import sim as _sim
 
 
 def get_config() -> ml_collections.ConfigDict:
@@ -26,7 +24,7 @@ def get_config() -> ml_collections.ConfigDict:
     c.trials = 10                      # per object and plate
     c.steps = 20                       # controller periods before the lift (10 s at 2 Hz)
     c.hold_s = 3.0                     # hold after the lift (paper: 3 s)
-    c.methods = ("online_acd_edmd", "open_loop", "offline_acd_edmd", "online_sindy")  # + adaptive_acd_edmd
+    c.methods = ("online_acd_edmd", "open_loop", "offline_acd_edmd", "online_sindy", "adaptive_acd_edmd")
     c.dtype = "float32"
 
     # Desired trajectory: the PWM schedule (waypoints, linear in between) and what is tracked.
