@@ -1,7 +1,8 @@
 """Benchmark: per-step latency of refit + shooting MPC (paper Alg. 1), beside the 500 ms period.
 
-For the paper's setting (29-term gripper dictionary, N_T = 5, H_p = 3, 2 inputs) and the
-baselines' models, prints per controller step:
+For the paper's setting (29-term gripper dictionary, N_T = 5, H_p = 3, 2 inputs), the
+baselines' models and ``adaptive`` (``adaptive_acd_edmd``: the refit anchored to an offline
+model, with the grasp config's ``adaptive`` ridge and MPC constraints), prints per controller step:
 
 * ``python call``: one jitted ``controller.step`` called from Python and waited for (the
   hardware loop's case: one observation in, one input out), median over many calls;
@@ -37,7 +38,7 @@ from koopjax.control.controller import online_mpc_controller, run_closed_loop
 from koopjax.control.mpc import shift_plan, shooting_mpc
 from koopjax.control.references import tracking_weights
 from koopjax.dictionaries import gripper_dictionary
-from koopjax.estimators.edmd import edmd_estimator
+from koopjax.estimators.edmd import EDMDParams, edmd_estimator, fit_edmd
 from koopjax.online.buffer import buffer_window
 
 N, M = 9, 2
@@ -64,10 +65,33 @@ def median_call_ms(fn, calls):
     return 1e3 * float(np.median(times))
 
 
+def offline_prior(d, steps=400, seed=0):
+    """An ACD-EDMD model fitted once on the synthetic plant under random inputs (the adaptive prior)."""
+    rng = np.random.default_rng(seed)
+    U = rng.uniform(0.2, 0.35, size=(steps, M))
+    X = [np.asarray(synthetic_plant(jnp.full(N, -100.0), jnp.full(M, 0.2)))]
+    for u in U:
+        X.append(np.asarray(synthetic_plant(jnp.asarray(X[-1]), jnp.asarray(u))))
+    X = np.asarray(X)
+    model = fit_edmd(d, X[:-1], U, X[1:], rcond=1e-6, ridge=1e-6)
+    return EDMDParams(jax.tree_util.tree_map(lambda a: jnp.asarray(a, jnp.float32), model._replace(K=None)),
+                      jnp.asarray(model.readout, jnp.float32))
+
+
 def build(name, iterations, horizon, n_t):
     d = gripper_dictionary().with_bounds((-110, 110), (0.2, 0.35))
+    initial_params, mpc_kw = None, {}
     if name == "ACD-EDMD":
         est = edmd_estimator(d, rcond=1e-6, ridge=1e-6)
+    elif name == "adaptive":
+        # adaptive_acd_edmd as the grasp config sets it: the refit anchored to an offline model
+        # and the MPC with the config's adaptive.mpc constraints.
+        from koopjax.config import load_config
+
+        a = load_config("grasp").adaptive
+        initial_params = offline_prior(d)
+        est = edmd_estimator(d, rcond=1e-6, ridge=float(a.ridge), prior=initial_params.model)
+        mpc_kw = dict(trust_radius=float(a.mpc.trust_radius) or None, rate_limit=float(a.mpc.rate_limit) or None)
     elif name == "SINDy":
         from koopjax.models.sindy import sindy_estimator
 
@@ -76,12 +100,12 @@ def build(name, iterations, horizon, n_t):
         raise ValueError(name)
     q = tracking_weights(N, (2, 5, 8), 1e-2)
     mpc = shooting_mpc(est.predict, horizon=horizon, input_dim=M, state_weights=q, rate_weight=0.1,
-                       iterations=iterations)
+                       iterations=iterations, **mpc_kw)
     steps = 400
     z = -100.0 + 25.0 * (1 - np.exp(-np.arange(steps) / 8.0))
     ref = np.zeros((steps, N), np.float32)
     ref[:, 2::3] = z[:, None]
-    ctrl = online_mpc_controller(est, mpc, ref, state_dim=N, n_t=n_t, initial_steps=n_t)
+    ctrl = online_mpc_controller(est, mpc, ref, state_dim=N, n_t=n_t, initial_steps=n_t, initial_params=initial_params)
     return est, mpc, ctrl
 
 
@@ -107,7 +131,7 @@ def main():
     x1 = jnp.ones(N)
     dispatch = median_call_ms(lambda: trivial(x1), args.calls)
     rows = []
-    for name in ("ACD-EDMD", "SINDy"):
+    for name in ("ACD-EDMD", "adaptive", "SINDy"):
         est, mpc, ctrl = build(name, args.iterations, args.horizon, args.n_t)
         step = jax.jit(ctrl.step)
         # A state in the MPC phase with a full window: run the loop for a while first.

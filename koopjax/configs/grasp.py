@@ -60,7 +60,7 @@ def get_config() -> ml_collections.ConfigDict:
     # offline_acd_edmd's), and its own MPC settings laid over `mpc` (the paper's rows keep theirs).
     # Values chosen by experiments/grasp_study.py on training seeds 1-3, never on seed 0.
     a = ml_collections.ConfigDict()
-    a.estimator = "prior"              # K = argmin |Psi K - Y|^2 + ridge |K - K_offline|^2
+    a.estimator = "prior"              # K = argmin |Psi K - Y|^2 + ridge |K - K_offline|^2; "recursive": K_previous
     a.ridge = 1.0                      # per mean-squared residual (as edmd.ridge)
     a.mpc = ml_collections.ConfigDict(dict(   # any key of `mpc`; these override it for this method
         n_t=5, initial_steps=5, horizon=3, iterations=40, rate_weight=0.1, trust_radius=0.0, rate_limit=0.0))

@@ -12,7 +12,9 @@ choose ``method`` (``online_acd_edmd``, ``online_sindy``, or, with given paramet
         kind="waypoints", waypoint_times_s=(0.0, 6.0), waypoints_mm=((...9 values...), (...))))
 
 ``adaptive_acd_edmd`` refits on every window like ``online_acd_edmd`` but anchored to a model
-fitted offline (``K = argmin ‖ΨK - Y‖² + λ‖K - K₀‖²``, ``λ = adaptive.ridge``), and runs the MPC
+fitted offline (``K = argmin ‖ΨK - Y‖² + λ‖K - K₀‖²``, ``λ = adaptive.ridge``; with
+``adaptive.estimator = "recursive"``, ``K₀`` is the previous step's model, started from the
+offline one), and runs the MPC
 of ``mpc`` with the keys of ``adaptive.mpc`` laid over it (its trust region, rate limit,
 horizon...), so the paper's rows keep their controller.
 
@@ -33,7 +35,9 @@ from koopjax.errors import ConfigError
 
 CONTROLLER_METHODS = ("online_acd_edmd", "online_sindy", "offline_acd_edmd", "adaptive_acd_edmd")
 PRIOR_METHODS = ("offline_acd_edmd", "adaptive_acd_edmd")  # need a model fitted offline
-ADAPTIVE_ESTIMATORS = ("prior",)
+# "prior": anchored to the offline model at every step; "recursive": anchored to the last
+# step's model, started from the offline one (what the windows taught it is kept).
+ADAPTIVE_ESTIMATORS = ("prior", "recursive")
 STATE_DIM, INPUT_DIM = 9, 2  # three tips (x, y, z) and two boards: what the gripper dictionary lifts
 
 
@@ -124,11 +128,11 @@ def mpc_block(config, method: str):
     return m
 
 
-def adaptive_ridge(config) -> float:
-    """``config.adaptive.ridge``, the weight ``λ`` of the pull toward the offline model (> 0)."""
+def adaptive_settings(config) -> tuple[str, float]:
+    """``(config.adaptive.estimator, config.adaptive.ridge)``: which anchor, and its weight ``λ`` (> 0)."""
     a = config.get("adaptive", None)
     if a is None:
-        raise ConfigError("config: adaptive_acd_edmd needs an 'adaptive' block (see configs/grasp.py)")
+        raise ConfigError("config: adaptive_acd_edmd needs an 'adaptive' block (see koopjax/configs/grasp.py)")
     estimator = str(a.get("estimator", "prior"))
     if estimator not in ADAPTIVE_ESTIMATORS:
         raise ConfigError(f"config: adaptive.estimator must be one of {', '.join(ADAPTIVE_ESTIMATORS)}; "
@@ -136,7 +140,7 @@ def adaptive_ridge(config) -> float:
     ridge = float(a.ridge)
     if not ridge > 0.0:
         raise ConfigError(f"config: adaptive.ridge must be > 0 (the pull toward the offline model); got {ridge}")
-    return ridge
+    return estimator, ridge
 
 
 def estimator_for(config, method: str, prior_model=None):
@@ -154,8 +158,9 @@ def estimator_for(config, method: str, prior_model=None):
 
         if prior_model is None:
             raise ConfigError("adaptive_acd_edmd needs a prior model (fitted offline, as offline_acd_edmd's)")
-        return edmd_estimator(gripper_model_dictionary(config), rcond=config.edmd.rcond,
-                              ridge=adaptive_ridge(config), prior=prior_model)
+        estimator, ridge = adaptive_settings(config)
+        return edmd_estimator(gripper_model_dictionary(config), rcond=config.edmd.rcond, ridge=ridge,
+                              prior="previous" if estimator == "recursive" else prior_model)
     if method in ("online_acd_edmd", "offline_acd_edmd"):
         from koopjax.estimators.edmd import edmd_estimator
 

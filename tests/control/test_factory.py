@@ -124,14 +124,19 @@ def test_unknown_adaptive_mpc_key_and_missing_prior_are_config_errors():
         make_controller(c)
 
 
-def test_adaptive_refit_is_the_ridge_toward_the_offline_model(x64):
-    """One step's refit against a float64 NumPy solve of ``min |Psi K - Y|^2/M + lam |K - K0|^2``."""
+@pytest.mark.parametrize("estimator", ["prior", "recursive"])
+def test_adaptive_refit_is_the_ridge_toward_its_anchor(x64, estimator):
+    """One step's refit against a float64 NumPy solve of ``min |Psi K - Y|^2/M + lam |K - K0|^2``.
+
+    ``K0`` is the offline model (``prior``) or the model of the step before (``recursive``).
+    """
     from koopjax.control.factory import controller_from_config
     from koopjax.online.buffer import buffer_window
 
     c = _grasp_config()
     c.dtype = "float64"
     c.adaptive.ridge = 0.7
+    c.adaptive.estimator = estimator
     c.adaptive.mpc.iterations = 3
     prior = jax.tree_util.tree_map(lambda a: jnp.asarray(a, jnp.float64) if jnp.issubdtype(a.dtype, jnp.floating)
                                    else a, _offline_params())
@@ -141,16 +146,20 @@ def test_adaptive_refit_is_the_ridge_toward_the_offline_model(x64):
     rng = np.random.default_rng(1)
     x = np.tile([0.0, 60.0, -100.0], 3)
     for _ in range(7):
+        before = s.params
         s, u, info = step(s, jnp.asarray(x + rng.normal(size=9)))
     window = buffer_window(s.buffer, int(c.adaptive.mpc.n_t))
     d = prior.model.dictionary
     Psi = np.asarray(jax.vmap(d.lift)(window.X, window.U))
     Y = np.asarray(d.normalize_state(window.X_next))
     w = np.asarray(window.weights)
-    K0 = np.asarray(prior.prior)
+    K0 = np.asarray(prior.prior if estimator == "prior" else before.model.readout)
+    if estimator == "recursive":  # it has moved away from the offline model by now
+        assert np.max(np.abs(K0 - np.asarray(prior.prior))) > 1e-3
     G = (Psi * w[:, None]).T @ Psi / w.sum() + 0.7 * np.eye(Psi.shape[1])
     K = K0 + np.linalg.solve(G, (Psi * w[:, None]).T @ (Y - Psi @ K0) / w.sum())
     assert not bool(info.refit_skipped)
     np.testing.assert_allclose(np.asarray(s.params.model.readout), K, rtol=1e-8, atol=1e-10)
-    np.testing.assert_array_equal(np.asarray(s.params.prior), K0)  # the anchor never moves
+    if estimator == "prior":
+        np.testing.assert_array_equal(np.asarray(s.params.prior), K0)  # the anchor never moves
     assert step._cache_size() == 1
