@@ -30,7 +30,7 @@ import time
 import numpy as np
 
 from koopjax.config import apply_overrides, load_config
-from koopjax.control.factory import PRIOR_METHODS, config_dtype, gripper_model_dictionary
+from koopjax.control.factory import PRIOR_METHODS, gripper_model_dictionary
 from koopjax.evaluation import grasping
 from koopjax.plants.sim import GripperSim
 
@@ -56,9 +56,9 @@ def seed_setup(config):
     finally:
         sim.close()
     dictionary = gripper_model_dictionary(config)
-    models = {p: grasping.fit_offline_model(config, p, dictionary, threads=int(config.threads))
-              for p in config.plates}
-    return references, grasping.offline_plate_params(models, config_dtype(config))
+    fits = {p: grasping.fit_offline_model(config, p, dictionary, threads=int(config.threads))
+            for p in config.plates}
+    return references, fits
 
 
 def successes(logs, method, plates, objects):
@@ -101,14 +101,14 @@ def main(argv=None):
         cfg0 = config.copy_and_resolve_references()
         apply_overrides(cfg0, overrides, source="sweep")
         # Compiled once; later seeds swap the offline models (arrays) only.
-        runner = grasping.build_method(cfg0, method, ref_len, plate_params=setups[seeds[0]][2])
+        runner = grasping.build_method(cfg0, method, ref_len, setups[seeds[0]][2])
         total = {p: [0] * len(objects) for p in plates}
         for seed in seeds:
-            cfg_s, references, plate_params = setups[seed]
+            cfg_s, references, fits = setups[seed]
             cfg = cfg_s.copy_and_resolve_references()
             apply_overrides(cfg, overrides, source="sweep")
             if method in PRIOR_METHODS:
-                runner = runner._replace(plate_params=plate_params)
+                runner = runner._replace(plate_params=grasping.offline_plate_params(cfg, method, fits))
             logs = grasping.run_grasp_trials(cfg, {method: runner}, references)
             for p, row in successes(logs, method, plates, objects).items():
                 total[p] = [a + b for a, b in zip(total[p], row)]

@@ -36,8 +36,10 @@ from koopjax.errors import ConfigError
 CONTROLLER_METHODS = ("online_acd_edmd", "online_sindy", "offline_acd_edmd", "adaptive_acd_edmd")
 PRIOR_METHODS = ("offline_acd_edmd", "adaptive_acd_edmd")  # need a model fitted offline
 # "prior": anchored to the offline model at every step; "recursive": anchored to the last
-# step's model, started from the offline one (what the windows taught it is kept).
-ADAPTIVE_ESTIMATORS = ("prior", "recursive")
+# step's model, started from the offline one (what the windows taught it is kept); "gated" and
+# "kalman": koopjax.estimators.adaptive's information-gated update and Kalman tracker, started
+# from the offline fit and its Gram.
+ADAPTIVE_ESTIMATORS = ("prior", "recursive", "gated", "kalman")
 STATE_DIM, INPUT_DIM = 9, 2  # three tips (x, y, z) and two boards: what the gripper dictionary lifts
 
 
@@ -143,7 +145,60 @@ def adaptive_settings(config) -> tuple[str, float]:
     return estimator, ridge
 
 
-def estimator_for(config, method: str, prior_model=None):
+def adaptive_estimator_for(config, prior):
+    """The gated or Kalman estimator of ``config.adaptive`` on ``prior`` (a ``GaussianPrior``).
+
+    ``adaptive.ridge`` is their ``λ`` (per summed squared feature, see
+    :mod:`koopjax.estimators.adaptive`), ``adaptive.threshold`` the gate ``τ``,
+    ``adaptive.process_noise`` / ``adaptive.forgetting`` the tracker's ``q`` / ``ρ``; the
+    measurement noise is the offline fit's residual variance.
+    """
+    from koopjax.estimators.adaptive import adaptive_estimator
+
+    kind, ridge = adaptive_settings(config)
+    a = config.adaptive
+    try:
+        return adaptive_estimator(gripper_model_dictionary(config), prior, kind, ridge=ridge,
+                                  threshold=float(a.get("threshold", 0.0)),
+                                  process_noise=float(a.get("process_noise", 0.0)),
+                                  forgetting=float(a.get("forgetting", 1.0)))
+    except ConfigError as err:
+        raise ConfigError(f"config: adaptive block: {err}") from err
+
+
+def adaptive_initial_params(config, model, prior=None):
+    """``adaptive_acd_edmd``'s starting parameters for one offline fit (one plate), in the config's dtype.
+
+    Args:
+      config: a grasp config.
+      model: the offline ``EDMDModel``.
+      prior: its ``GaussianPrior`` (``fit_prior`` on the same pairs); needed by ``gated`` and
+        ``kalman``.
+
+    Returns:
+      ``EDMDParams`` (``prior``, ``recursive``) or ``AdaptiveParams`` (``gated``, ``kalman``).
+    """
+    import jax
+
+    from koopjax.estimators.edmd import EDMDParams
+    from koopjax.online.buffer import buffer_init, buffer_window
+
+    dtype = config_dtype(config)
+    kind, _ = adaptive_settings(config)
+    if kind in ("prior", "recursive"):
+        model = model._replace(K=None)
+        params = EDMDParams(model, model.readout)
+    else:
+        if prior is None:
+            raise ConfigError(f"config: adaptive.estimator {kind!r} needs the offline fit's GaussianPrior")
+        n_t = int(mpc_block(config, "adaptive_acd_edmd").n_t)
+        params = adaptive_estimator_for(config, prior).init(buffer_window(buffer_init(n_t, STATE_DIM, INPUT_DIM,
+                                                                                      dtype), n_t))
+    return jax.tree_util.tree_map(
+        lambda a: jnp.asarray(a, dtype) if jnp.issubdtype(jnp.asarray(a).dtype, jnp.floating) else a, params)
+
+
+def estimator_for(config, method: str, prior_model=None, offline_prior=None):
     """The estimator of ``method`` configured by ``config.edmd`` / ``config.sindy`` / ``config.adaptive``.
 
     Args:
@@ -152,6 +207,7 @@ def estimator_for(config, method: str, prior_model=None):
       prior_model: the offline :class:`~koopjax.estimators.edmd.EDMDModel` that
         ``adaptive_acd_edmd`` is anchored to (its readout; the plate's own is swapped in
         through the parameters).
+      offline_prior: its ``GaussianPrior``, for ``adaptive.estimator`` ``gated`` / ``kalman``.
     """
     if method == "adaptive_acd_edmd":
         from koopjax.estimators.edmd import edmd_estimator
@@ -159,6 +215,10 @@ def estimator_for(config, method: str, prior_model=None):
         if prior_model is None:
             raise ConfigError("adaptive_acd_edmd needs a prior model (fitted offline, as offline_acd_edmd's)")
         estimator, ridge = adaptive_settings(config)
+        if estimator in ("gated", "kalman"):
+            if offline_prior is None:
+                raise ConfigError(f"config: adaptive.estimator {estimator!r} needs the offline fit's GaussianPrior")
+            return adaptive_estimator_for(config, offline_prior)
         return edmd_estimator(gripper_model_dictionary(config), rcond=config.edmd.rcond, ridge=ridge,
                               prior="previous" if estimator == "recursive" else prior_model)
     if method in ("online_acd_edmd", "offline_acd_edmd"):
@@ -179,7 +239,8 @@ def estimator_for(config, method: str, prior_model=None):
     raise ConfigError(f"config: unknown controller method {method!r}; choose from {', '.join(CONTROLLER_METHODS)}")
 
 
-def controller_from_config(config, method: str, reference, *, initial_params=None) -> Controller:
+def controller_from_config(config, method: str, reference, *, initial_params=None,
+                           offline_prior=None) -> Controller:
     """The Alg. 1 controller of ``method`` with the MPC of ``config.mpc``.
 
     Args:
@@ -188,7 +249,9 @@ def controller_from_config(config, method: str, reference, *, initial_params=Non
       reference: ``(T_ref, 9)`` desired tip trajectory, mm (swappable later in the state).
       initial_params: the model fitted offline, as estimator params (``EDMDParams`` whose
         ``prior`` is the same model's readout): fixed for ``offline_acd_edmd``, the anchor and
-        starting point of ``adaptive_acd_edmd``.
+        starting point of ``adaptive_acd_edmd`` (:func:`adaptive_initial_params`).
+      offline_prior: the offline fit's ``GaussianPrior`` (``adaptive.estimator`` ``gated`` /
+        ``kalman``).
 
     Returns:
       A :class:`Controller` (not jitted).
@@ -197,7 +260,7 @@ def controller_from_config(config, method: str, reference, *, initial_params=Non
         raise ConfigError(f"{method} needs initial_params (a model fitted offline)")
     where = "adaptive.mpc" if method == "adaptive_acd_edmd" else "mpc"
     m, r = mpc_block(config, method), config.reference
-    est = estimator_for(config, method, None if initial_params is None else initial_params.model)
+    est = estimator_for(config, method, None if initial_params is None else initial_params.model, offline_prior)
     q = tracking_weights(STATE_DIM, r.tracked, 1.0 / float(r.weight_mm) ** 2)
     mpc = shooting_mpc(est.predict, horizon=int(m.horizon), input_dim=INPUT_DIM, u_min=m.u_min, u_max=m.u_max,
                        state_weights=q, terminal_weight=m.terminal_weight, effort_weight=m.effort_weight,

@@ -102,7 +102,14 @@ def sim_params(config):
     return sim_params_from_config(config)
 
 
-def fit_offline_model(config, plate: str, dictionary, *, threads: int = 1):
+class OfflineFit(NamedTuple):
+    """A plate's model fitted once on unloaded sets, with the evidence behind it."""
+
+    model: object  # EDMDModel (with K)
+    prior: object  # GaussianPrior of the same pairs
+
+
+def fit_offline_model(config, plate: str, dictionary, *, threads: int = 1) -> OfflineFit:
     """ACD-EDMD fitted once on unloaded constant-PWM sets of ``plate`` (the offline baseline).
 
     Runs ``config.offline.n_sets`` sets (half pressurising, half depressurising, as in paper
@@ -110,9 +117,11 @@ def fit_offline_model(config, plate: str, dictionary, *, threads: int = 1):
     on every pair. Not jittable: runs the simulator.
 
     Returns:
-      ``EDMDModel``.
+      :class:`OfflineFit`: the ``EDMDModel`` and its ``GaussianPrior`` (the same pairs' Gram
+      and residual variance, for the gated and Kalman adaptive estimators).
     """
     from koopjax.data.filters import filter_dataset
+    from koopjax.estimators.adaptive import fit_prior
     from koopjax.estimators.edmd import fit_edmd
     from koopjax.plants.batch import run_trials
     from koopjax.plants.protocols import build_specs
@@ -132,7 +141,8 @@ def fit_offline_model(config, plate: str, dictionary, *, threads: int = 1):
         X.append(x[:-1]), U.append(u), Xn.append(x[1:])
         Un.append(np.concatenate([u[1:], u[-1:]], axis=0))
     X, U, Xn, Un = (np.concatenate(a) for a in (X, U, Xn, Un))
-    return fit_edmd(dictionary, X, U, Xn, Un, rcond=config.edmd.rcond, ridge=config.edmd.ridge)
+    model = fit_edmd(dictionary, X, U, Xn, Un, rcond=config.edmd.rcond, ridge=config.edmd.ridge)
+    return OfflineFit(model, fit_prior(dictionary, X, U, Xn, rcond=config.edmd.rcond, ridge=config.edmd.ridge))
 
 
 class MethodRunner(NamedTuple):
@@ -144,30 +154,38 @@ class MethodRunner(NamedTuple):
     plate_params: dict  # plate -> estimator params replacing the initial ones (offline model)
 
 
-def offline_plate_params(offline_models: dict | None, dtype) -> dict:
-    """Plate -> ``EDMDParams`` of the offline model (its readout also the prior), cast to ``dtype``."""
+def offline_plate_params(config, name: str, offline_fits: dict | None) -> dict:
+    """Plate -> starting params of ``name`` (one of ``PRIOR_METHODS``) from each plate's :class:`OfflineFit`.
+
+    ``offline_acd_edmd``: ``EDMDParams`` of the offline model (fixed); ``adaptive_acd_edmd``:
+    :func:`~koopjax.control.factory.adaptive_initial_params` (its anchor and start). Cast to
+    the config's dtype.
+    """
+    from koopjax.control.factory import adaptive_initial_params
     from koopjax.estimators.edmd import EDMDParams
 
+    dtype = _dtype(config)
     cast = lambda a: jnp.asarray(a, dtype) if jnp.issubdtype(jnp.asarray(a).dtype, jnp.floating) else a  # noqa: E731
     out = {}
-    for plate, model in (offline_models or {}).items():
-        model = model._replace(K=None)
-        out[plate] = jax.tree_util.tree_map(cast, EDMDParams(model, model.readout))
+    for plate, fit in (offline_fits or {}).items():
+        if name == "adaptive_acd_edmd":
+            out[plate] = adaptive_initial_params(config, fit.model, fit.prior)
+        else:
+            model = fit.model._replace(K=None)
+            out[plate] = jax.tree_util.tree_map(cast, EDMDParams(model, model.readout))
     return out
 
 
-def build_method(config, name: str, reference_len: int, offline_models: dict | None = None, *,
-                 plate_params: dict | None = None) -> MethodRunner:
+def build_method(config, name: str, reference_len: int, offline_models: dict | None = None) -> MethodRunner:
     """Builds and compiles one method's controller (once: plates swap arrays, not code).
 
     Args:
       config: a grasp config.
       name: a method of :data:`METHODS`.
       reference_len: rows of the desired trajectory (``steps + 1``).
-      offline_models: plate -> offline ``EDMDModel`` (:func:`fit_offline_model`), for the
-        methods of ``PRIOR_METHODS``.
-      plate_params: plate -> params already made by :func:`offline_plate_params` (instead of
-        ``offline_models``).
+      offline_models: plate -> :class:`OfflineFit` (:func:`fit_offline_model`), for the
+        methods of ``PRIOR_METHODS``. Another seed's fits swap in as arrays:
+        ``runner._replace(plate_params=offline_plate_params(config, name, fits))``.
 
     Not jittable: compiles.
     """
@@ -177,10 +195,12 @@ def build_method(config, name: str, reference_len: int, offline_models: dict | N
     n = len(STATE_NAMES)
     reference0 = np.zeros((reference_len, n))
     if name in PRIOR_METHODS:
-        plate_params = plate_params or offline_plate_params(offline_models, dtype)
+        plate_params = offline_plate_params(config, name, offline_models)
         if not plate_params:
             raise ConfigError(f"{name} needs the offline models (fit_offline_model)")
-        ctrl = controller_from_config(config, name, reference0, initial_params=next(iter(plate_params.values())))
+        first = next(iter(offline_models))
+        ctrl = controller_from_config(config, name, reference0, initial_params=plate_params[first],
+                                      offline_prior=offline_models[first].prior)
     elif name in METHODS:
         plate_params = {}
         ctrl = controller_from_config(config, name, reference0)

@@ -163,3 +163,35 @@ def test_adaptive_refit_is_the_ridge_toward_its_anchor(x64, estimator):
     if estimator == "prior":
         np.testing.assert_array_equal(np.asarray(s.params.prior), K0)  # the anchor never moves
     assert step._cache_size() == 1
+
+
+@pytest.mark.parametrize("kind", ["gated", "kalman"])
+def test_gated_and_kalman_adaptive_controllers_start_from_the_offline_fit(kind):
+    from koopjax.control.factory import adaptive_initial_params, controller_from_config, gripper_model_dictionary
+    from koopjax.estimators.adaptive import fit_prior
+    from koopjax.estimators.edmd import fit_edmd
+
+    c = _grasp_config()
+    c.adaptive.estimator = kind
+    c.adaptive.ridge = 1.0
+    d = gripper_model_dictionary(c)
+    rng = np.random.default_rng(2)
+    X = np.tile([0.0, 60.0, -100.0], 3) + rng.normal(scale=5.0, size=(200, 9))
+    U = rng.uniform(0.2, 0.35, size=(200, 2))
+    Xn = X + rng.normal(scale=0.5, size=X.shape)
+    model, prior = fit_edmd(d, X, U, Xn, ridge=1e-6), fit_prior(d, X, U, Xn, ridge=1e-6)
+    params = adaptive_initial_params(c, model, prior)
+    np.testing.assert_allclose(np.asarray(params.model.readout), np.asarray(model.readout), rtol=1e-5, atol=1e-6)
+    with pytest.raises(ConfigError, match="GaussianPrior"):
+        controller_from_config(c, "adaptive_acd_edmd", np.zeros((20, 9)), initial_params=params)
+    ctrl = controller_from_config(c, "adaptive_acd_edmd", np.full((20, 9), -90.0), initial_params=params,
+                                  offline_prior=prior)
+    step = jax.jit(ctrl.step)
+    s = ctrl.init(jax.random.PRNGKey(0))
+    for k in range(8):
+        s, u, info = step(s, jnp.asarray(X[k], jnp.float32))
+        assert np.all(np.asarray(u) >= 0.20) and np.all(np.asarray(u) <= 0.35)
+    assert not bool(info.refit_skipped) and not bool(info.nonfinite_model)
+    # The online updates moved the model away from its offline start.
+    assert np.max(np.abs(np.asarray(s.params.model.readout) - np.asarray(model.readout))) > 1e-6
+    assert step._cache_size() == 1
