@@ -61,13 +61,13 @@ def get_config() -> ml_collections.ConfigDict:
     # Values chosen by experiments/grasp_study.py on training seeds 1-3, never on seed 0.
     a = ml_collections.ConfigDict()
     a.estimator = "prior"              # K = argmin |Psi K - Y|^2 + ridge |K - K_offline|^2; "recursive": K_previous
-    a.ridge = 1.0                      # prior/recursive: per mean-squared residual (as edmd.ridge);
+    a.ridge = 30.0                     # prior/recursive: per mean-squared residual (as edmd.ridge);
                                        # gated/kalman: per summed squared feature (estimators/adaptive.py)
     a.threshold = 0.01                 # gated: excitation below which a direction keeps the offline model
     a.process_noise = 0.1              # kalman: random-walk variance per step
     a.forgetting = 1.0                 # kalman: forgetting factor
     a.mpc = ml_collections.ConfigDict(dict(   # any key of `mpc`; these override it for this method
-        n_t=5, initial_steps=5, horizon=3, iterations=40, rate_weight=0.1, trust_radius=0.0, rate_limit=0.0))
+        n_t=5, initial_steps=5, horizon=3, iterations=40, rate_weight=0.1, trust_radius=0.2, rate_limit=0.0))
     c.adaptive = a
 
     # Models.
