@@ -8,13 +8,15 @@ Steps (all outputs under ``--out``, default ``runs/reproduce``):
 2. Table I: offline rows (fit on the unloaded / loaded sets, predict the online trials) and
    online rows (``N_T = 5``) — ``configs/table1.py``;
 3. the error-bar figure: online MSE, mean ± 1σ over the 8 trials, ``N_T = 3, 5, 10`` —
-   ``configs/errorbars.py``;
+   ``configs/errorbars.py``; beside the paper's methods, the adaptive rows of
+   :data:`ADAPTIVE_ROWS` (prior fitted on the unloaded sets of step 1, settings the
+   ``koopjax evaluate`` defaults), which also give Table I extra online rows;
 4. Table II: training time per step (:mod:`koopjax.evaluation.timing`);
 5. model selection over a design sweep (``configs/design_sweep.py``; a reduced grid with
    ``--quick``);
 6. the grasp table (Table III) when :mod:`koopjax.evaluation.grasping` is available
-   (``configs/grasp.py``: online ACD-EDMD MPC and open loop, 6 objects × 2 plates × 10
-   trials; ``--quick``: the grasp command's smoke size, every method);
+   (``configs/grasp.py``: online ACD-EDMD MPC, open loop and :data:`ADAPTIVE_GRASP`, 6 objects
+   × 2 plates × 10 trials; ``--quick``: the grasp command's smoke size, every method);
 7. ``REPORT.md``: our numbers beside the paper's (read from the ``paper_reference.json``
    shipped in the package, :mod:`koopjax.data.paper`, or ``--paper-reference``).
 
@@ -27,6 +29,13 @@ from __future__ import annotations
 import argparse
 
 STEPS = ("simulate", "table1", "errorbars", "table2", "selection", "grasp")
+# Adaptive online rows beside the paper's in Table I and the error-bar figure (the plain Alg. 1
+# rows are unchanged); acd_edmd_prior is the project's default pick. Their settings are the
+# evaluate defaults (koopjax.evaluation.runner.base_config), chosen by
+# experiments/adaptive_study.py on simulator seeds 1-3; reproduce simulates seed 0.
+ADAPTIVE_ROWS = ("acd_edmd_prior", "acd_edmd_gated", "acd_edmd_kalman")
+# The adaptive grasp method added to Table III (settings: configs/grasp.py, `adaptive`).
+ADAPTIVE_GRASP = "adaptive_acd_edmd"
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -116,6 +125,49 @@ def _table1_markdown(offline: dict, online_rows, state_names, paper) -> str:
     return "\n".join(lines) + "\n"
 
 
+def grasp_methods(available, configured, quick: bool) -> tuple:
+    """The grasp methods of Table III.
+
+    Full run: the paper's online controller, the open-loop floor and :data:`ADAPTIVE_GRASP`;
+    ``--quick``: every ``configured`` method, plus :data:`ADAPTIVE_GRASP` if missing.
+
+    Args:
+      available: the methods :mod:`koopjax.evaluation.grasping` offers.
+      configured: ``methods`` of the grasp config.
+      quick: the smoke-size run.
+
+    Raises:
+      ConfigError: when ``available`` lacks :data:`ADAPTIVE_GRASP` (the table would silently
+        miss its adaptive row).
+    """
+    from koopjax.errors import ConfigError
+
+    if ADAPTIVE_GRASP not in available:
+        raise ConfigError(f"reproduce: Table III needs the grasp method {ADAPTIVE_GRASP!r}, which "
+                          f"koopjax.evaluation.grasping does not offer (it has {', '.join(available)}); "
+                          "install a version that has it, or pass --skip grasp")
+    methods = tuple(configured) if quick else ("online_acd_edmd", "open_loop")
+    return methods if ADAPTIVE_GRASP in methods else methods + (ADAPTIVE_GRASP,)
+
+
+def _adaptive_note(online_rows) -> str:
+    """REPORT.md paragraph naming Table I's adaptive online rows and where their settings come from."""
+    from koopjax.evaluation.designs import Design
+
+    names = {Design(method=m).display_method for m in ADAPTIVE_ROWS}
+    shown = [r for r in online_rows if r.method in names]
+    if not shown:
+        return "Adaptive rows: none (the error-bar sweep ran without them)."
+    return ("Adaptive online rows (beyond the paper; the plain Alg. 1 rows above are unchanged): "
+            + ", ".join(f"{r.method} (`{r.design}`)" for r in shown)
+            + ". Each refits on the same last N_T = 5 pairs but anchors the fit to a prior fitted once on the "
+            "unloaded offline sets of this run: prior-anchored ridge toward it, an information-gated update "
+            "that moves it only along directions the window excites, and a Kalman tracker started from it. "
+            "Their settings are `koopjax evaluate`'s defaults, chosen by `experiments/adaptive_study.py` on "
+            "simulator seeds 1–3 (MSE relative to persistence on identical samples), never on this report's "
+            "seed 0. `ACD-EDMD prior` is the project's default pick.")
+
+
 def run(args) -> int:
     """Not jittable: simulates, evaluates and writes files."""
     if getattr(args, "one_core", False):
@@ -167,8 +219,12 @@ def run(args) -> int:
     eb = None
     if "errorbars" not in skip or "table1" not in skip:
         t0 = time.perf_counter()
-        _log("online sweep for the error-bar figure (N_T = 3, 5, 10)")
-        eb = _eval("errorbars", out / "errorbars", online, overrides=lstm_override, quiet=args.quiet)
+        _log("online sweep for the error-bar figure (N_T = 3, 5, 10), adaptive rows' prior fitted on " + str(unloaded))
+        from koopjax.config import load_config
+
+        eb_methods = tuple(load_config("errorbars").methods) + ADAPTIVE_ROWS
+        eb = _eval("errorbars", out / "errorbars", online, unloaded, quiet=args.quiet,
+                   overrides=lstm_override + ["--config.methods=" + ",".join(eb_methods)])
         seconds["errorbars"] = time.perf_counter() - t0
     offline = {}
     if "table1" not in skip:
@@ -219,6 +275,7 @@ def run(args) -> int:
             t0 = time.perf_counter()
             _log("grasp experiment (Table III)" + (" at smoke size" if quick else ""))
             from koopjax.config import load_config
+            from koopjax.evaluation.grasping import METHODS as GRASP_METHODS
             from koopjax.evaluation.grasping import run_grasp_experiment
 
             gconf = load_config("grasp")
@@ -226,8 +283,7 @@ def run(args) -> int:
                 from koopjax.cli.grasp import quick_overrides
 
                 quick_overrides(gconf)
-            else:  # the paper's table is the online controller's; open loop is the reference floor
-                gconf.methods = ("online_acd_edmd", "open_loop")
+            gconf.methods = grasp_methods(GRASP_METHODS, gconf.methods, quick)
             gconf.threads = args.threads
             if args.paper_reference and ref_path is not None and "paper_reference" in gconf:
                 gconf.paper_reference = str(ref_path)
@@ -259,6 +315,7 @@ def run(args) -> int:
                "the 8 online trials. Online rows: refit on the last N_T = 5 pairs at every step "
                "(the paper does not state N_T for Table I). Ours: mean over the 8 trials. "
                "Persistence (x_{t+1} = x_t) and EDMDc are extra rows, not in the paper.", "",
+               _adaptive_note(online_rows), "",
                _table1_markdown(offline, online_rows, state_names, paper), ""]
         worst = {r.method: r.overall for r in online_rows}
         if "persistence" in worst:
@@ -270,7 +327,8 @@ def run(args) -> int:
         fig = pathlib.Path([p for p in eb["paths"] if str(p).endswith("errorbars.png")][0])
         shutil.copy(fig, figs / "errorbars.png")
         md += ["## Prediction accuracy against N_T (the paper's error-bar figure)", "",
-               "Online one-step MSE, mean ± 1σ over the 8 online trials.", "",
+               "Online one-step MSE, mean ± 1σ over the 8 online trials. The ACD-EDMD prior / gated / Kalman "
+               "rows are the adaptive methods of Table I (not in the paper).", "",
                "![error bars](figures/errorbars.png)", "",
                R.markdown_table(eb["online"], eb["results"]["online"].state_names), ""]
     if timing_rows is not None:
@@ -289,6 +347,12 @@ def run(args) -> int:
                "- top of the ranking: " + "; ".join(f"`{r.design}` N_T={r.n_t}: {r.overall:.3g}" for r in sel.ranking[:5]),
                ""]
     md += ["## Table III: grasp success", ""]
+    if grasp_md:
+        md += [f"`{ADAPTIVE_GRASP}` (not in the paper) is the Alg. 1 MPC on ACD-EDMD refit on the last N_T pairs "
+               "and anchored to the offline model fitted on each plate's unloaded sets (as `offline_acd_edmd`'s); "
+               "its estimator and MPC settings (`configs/grasp.py`, key `adaptive`) were chosen by "
+               "`experiments/grasp_study.py` on simulator seeds 1–3, never on this table's seed "
+               f"{gconf.seed}. The paper's rows keep the paper's settings.", ""]
     md += [grasp_md.replace("\n## ", "\n### ").replace("# Grasp success", "Grasp success")] if grasp_md else [f"Not run: {grasp_note or 'skipped'}.", ""]
     report = out / "REPORT.md"
     report.write_text("\n".join(md) + "\n")

@@ -1,5 +1,7 @@
 """Table II timing helper, and the whole ``reproduce --quick`` (slow)."""
 
+import re
+
 import numpy as np
 import pytest
 
@@ -15,6 +17,20 @@ def test_training_time_rows(synthetic):
     assert "| ACD-EDMD |" in md and "0.28 ms" in md and "26 ms" in md
 
 
+def test_grasp_methods_adaptive_row_or_loud_error():
+    from koopjax.cli.reproduce import ADAPTIVE_GRASP, grasp_methods
+    from koopjax.errors import ConfigError
+
+    available = ("online_acd_edmd", "open_loop", "offline_acd_edmd", ADAPTIVE_GRASP)
+    assert grasp_methods(available, ("open_loop", "offline_acd_edmd"), quick=False) == (
+        "online_acd_edmd", "open_loop", ADAPTIVE_GRASP)
+    assert grasp_methods(available, ("open_loop", "offline_acd_edmd"), quick=True) == (
+        "open_loop", "offline_acd_edmd", ADAPTIVE_GRASP)
+    assert grasp_methods(available, ("open_loop", ADAPTIVE_GRASP), quick=True) == ("open_loop", ADAPTIVE_GRASP)
+    with pytest.raises(ConfigError, match=ADAPTIVE_GRASP):
+        grasp_methods(available[:3], ("open_loop",), quick=True)
+
+
 @pytest.mark.slow
 def test_reproduce_quick(tmp_path):
     from koopjax.cli.main import main
@@ -26,3 +42,43 @@ def test_reproduce_quick(tmp_path):
         assert heading in report
     assert (out / "figures" / "errorbars.png").is_file()
     assert "| ACD-EDMD (ACD-EDMD gripper[z]^1) | offline_unloaded |" in report
+    _check_adaptive_rows(report)
+
+
+def _numbers(cell: str) -> list:
+    return [float(v) for v in re.findall(r"[-+]?(?:\d+\.?\d*(?:e[-+]?\d+)?|nan|inf)", cell)]
+
+
+def _rows(report: str, section: str, start: str) -> list:
+    """Table lines of ``section`` (a heading's text) that begin with ``| start``, split into cells."""
+    body = report.split(section, 1)[1].split("\n## ", 1)[0]
+    return [[c.strip() for c in line.strip().strip("|").split("|")]
+            for line in body.splitlines() if line.startswith(f"| {start}")]
+
+
+def _check_adaptive_rows(report: str) -> None:
+    """The adaptive rows of Table I, the error-bar table and Table III exist and hold finite numbers."""
+    from koopjax.cli.reproduce import ADAPTIVE_ROWS
+    from koopjax.evaluation.designs import Design
+    from koopjax.evaluation.grasping import METHOD_LABELS
+
+    plain = _rows(report, "## Table I", "ACD-EDMD (")
+    assert any(r[1] == "online, N_T = 5" for r in plain), "the plain Alg. 1 online row is gone"
+    for method in ADAPTIVE_ROWS:
+        name = Design(method=method).display_method
+        t1 = [r for r in _rows(report, "## Table I", f"{name} (") if r[1] == "online, N_T = 5"]
+        assert len(t1) == 1, f"Table I: no single online row for {name}"
+        mse = _numbers(t1[0][2])
+        assert len(mse) == 9 and np.all(np.isfinite(mse)) and min(mse) >= 0, (name, t1[0][2])
+        eb = _rows(report, "(the paper's error-bar figure)", f"{name} |")
+        assert sorted(r[2] for r in eb) == ["10", "3", "5"], f"error-bar table: {name} rows {eb}"
+        for r in eb:
+            mse = _numbers(" ".join(r[3:6]))
+            assert len(mse) == 18 and np.all(np.isfinite(mse)), (name, r)
+    assert "seeds 1–3" in report and "ACD-EDMD prior" in report.split("## Table I", 1)[1]
+    label = METHOD_LABELS["adaptive_acd_edmd"]
+    t3 = _rows(report, "## Table III", label)
+    assert len(t3) == 2, f"Table III: expected one {label!r} row per plate, got {t3}"
+    for r in t3:
+        pct = [float(v.rstrip(" %")) for v in r[1:]]
+        assert pct and all(0.0 <= v <= 100.0 for v in pct), r
