@@ -15,8 +15,9 @@ Steps (all outputs under ``--out``, default ``runs/reproduce``):
 5. model selection over a design sweep (``configs/design_sweep.py``; a reduced grid with
    ``--quick``);
 6. the grasp table (Table III) when :mod:`koopjax.evaluation.grasping` is available
-   (``configs/grasp.py``: online ACD-EDMD MPC, open loop and :data:`ADAPTIVE_GRASP`, 6 objects
-   × 2 plates × 10 trials; ``--quick``: the grasp command's smoke size, every method);
+   (``configs/grasp.py``: every method side by side on one seed — online ACD-EDMD MPC, open
+   loop, offline-model MPC, online SINDy MPC and :data:`ADAPTIVE_GRASP` — 6 objects × 2 plates
+   × 10 trials; ``--quick``: the grasp command's smoke size);
 7. ``REPORT.md``: our numbers beside the paper's (read from the ``paper_reference.json``
    shipped in the package, :mod:`koopjax.data.paper`, or ``--paper-reference``).
 
@@ -125,16 +126,16 @@ def _table1_markdown(offline: dict, online_rows, state_names, paper) -> str:
     return "\n".join(lines) + "\n"
 
 
-def grasp_methods(available, configured, quick: bool) -> tuple:
-    """The grasp methods of Table III.
+def grasp_methods(available, configured) -> tuple:
+    """The grasp methods of Table III: every ``configured`` method, plus :data:`ADAPTIVE_GRASP`.
 
-    Full run: the paper's online controller, the open-loop floor and :data:`ADAPTIVE_GRASP`;
-    ``--quick``: every ``configured`` method, plus :data:`ADAPTIVE_GRASP` if missing.
+    The full and the quick run alike score every row side by side on the same seed (the
+    grasp config's default ``methods`` are the paper's online controller, the open-loop floor,
+    the offline-model MPC, online SINDy and the adaptive MPC).
 
     Args:
       available: the methods :mod:`koopjax.evaluation.grasping` offers.
       configured: ``methods`` of the grasp config.
-      quick: the smoke-size run.
 
     Raises:
       ConfigError: when ``available`` lacks :data:`ADAPTIVE_GRASP` (the table would silently
@@ -146,7 +147,7 @@ def grasp_methods(available, configured, quick: bool) -> tuple:
         raise ConfigError(f"reproduce: Table III needs the grasp method {ADAPTIVE_GRASP!r}, which "
                           f"koopjax.evaluation.grasping does not offer (it has {', '.join(available)}); "
                           "install a version that has it, or pass --skip grasp")
-    methods = tuple(configured) if quick else ("online_acd_edmd", "open_loop")
+    methods = tuple(configured)
     return methods if ADAPTIVE_GRASP in methods else methods + (ADAPTIVE_GRASP,)
 
 
@@ -283,7 +284,7 @@ def run(args) -> int:
                 from koopjax.cli.grasp import quick_overrides
 
                 quick_overrides(gconf)
-            gconf.methods = grasp_methods(GRASP_METHODS, gconf.methods, quick)
+            gconf.methods = grasp_methods(GRASP_METHODS, gconf.methods)
             gconf.threads = args.threads
             if args.paper_reference and ref_path is not None and "paper_reference" in gconf:
                 gconf.paper_reference = str(ref_path)

@@ -22,13 +22,11 @@ def test_grasp_methods_adaptive_row_or_loud_error():
     from koopjax.errors import ConfigError
 
     available = ("online_acd_edmd", "open_loop", "offline_acd_edmd", ADAPTIVE_GRASP)
-    assert grasp_methods(available, ("open_loop", "offline_acd_edmd"), quick=False) == (
-        "online_acd_edmd", "open_loop", ADAPTIVE_GRASP)
-    assert grasp_methods(available, ("open_loop", "offline_acd_edmd"), quick=True) == (
+    assert grasp_methods(available, ("open_loop", "offline_acd_edmd")) == (
         "open_loop", "offline_acd_edmd", ADAPTIVE_GRASP)
-    assert grasp_methods(available, ("open_loop", ADAPTIVE_GRASP), quick=True) == ("open_loop", ADAPTIVE_GRASP)
+    assert grasp_methods(available, ("open_loop", ADAPTIVE_GRASP)) == ("open_loop", ADAPTIVE_GRASP)
     with pytest.raises(ConfigError, match=ADAPTIVE_GRASP):
-        grasp_methods(available[:3], ("open_loop",), quick=True)
+        grasp_methods(available[:3], ("open_loop",))
 
 
 @pytest.mark.slow
