@@ -34,3 +34,9 @@ class HardwareError(KoopjaxError, RuntimeError):
 
 class SafetyError(HardwareError):
     """A safety condition tripped (watchdog, stale mocap, out-of-range command)."""
+
+
+class RankWarning(UserWarning):
+    """A least-squares fit discarded a direction its data has (numerical rank below
+    ``min(pairs, features)``): the tolerance, not the data, decided part of the model.
+    Issued once per host-level fit, never from jitted code."""

@@ -14,6 +14,7 @@ physical units on output.
 from __future__ import annotations
 
 import dataclasses
+import warnings
 from typing import NamedTuple
 
 import jax
@@ -22,9 +23,9 @@ import numpy as np
 
 from koopjax import _validation as V
 from koopjax.dictionaries.base import Dictionary
-from koopjax.errors import DataError, ShapeError
+from koopjax.errors import DataError, RankWarning, ShapeError
 from koopjax.estimators.base import Estimator, Window, make_window
-from koopjax.estimators.linalg import weighted_lstsq
+from koopjax.estimators.linalg import rank_loss, weighted_lstsq
 
 
 class EDMDModel(NamedTuple):
@@ -35,8 +36,11 @@ class EDMDModel(NamedTuple):
       readout: ``(N, n)`` one-step map from features to the normalised next state, ``K B``.
       K: ``(N, N)`` Koopman matrix over the dictionary, or ``None`` when fitted without the
         next inputs (online readout fits).
-      rank: ``()`` numerical rank of the data the model was fitted on.
+      rank: ``()`` numerical rank of the weighted lifted data ``Ψ_w`` (the eigen-directions
+        of the Gram kept by the tolerance rule of :mod:`koopjax.estimators.linalg`).
       count: ``()`` number of snapshot pairs used.
+      discarded_energy: ``()`` fraction of the Gram's trace in discarded eigenvalues.
+      condition: ``()`` condition number of the kept part of the Gram (``κ(Ψ_w)²``).
     """
 
     dictionary: Dictionary
@@ -44,6 +48,8 @@ class EDMDModel(NamedTuple):
     K: jax.Array | None
     rank: jax.Array
     count: jax.Array
+    discarded_energy: jax.Array | None = None
+    condition: jax.Array | None = None
 
 
 @dataclasses.dataclass(frozen=True)
@@ -51,7 +57,8 @@ class EDMDOptions:
     """Static hyper-parameters of an EDMD fit (hashable, so equal options share compilations).
 
     Attributes:
-      rcond: relative eigenvalue tolerance of the pseudo-inverse (None: dtype default).
+      rcond: relative eigenvalue tolerance on the weighted Gram (None:
+        ``default_rcond(dtype, N)``, ``N`` the dictionary's size).
       ridge: Tikhonov weight ``λ`` on ``‖W - W_0‖²``.
       prior: ``"zero"`` (pull toward 0), ``"fixed"`` (toward the model given to the
         estimator, e.g. fitted offline) or ``"previous"`` (toward the previous window's fit).
@@ -79,8 +86,11 @@ def _lift_pairs(dictionary: Dictionary, X, U):
 
 
 def fit_window(dictionary: Dictionary, window: Window, options: EDMDOptions = EDMDOptions(),
-               prior_readout=None, *, with_koopman: bool = False) -> EDMDModel:
+               prior_readout=None, *, with_koopman: bool = False, prior_koopman=None) -> EDMDModel:
     """Fits EDMD on a masked window (pure, jittable; ``options`` is static).
+
+    The readout and ``K`` share ``Ψ_x`` and the weights, so they are one least-squares
+    problem with the right-hand sides ``[X̃_next, Ψ_y]`` side by side: one factorisation.
 
     Args:
       dictionary: the dictionary (a pytree; its arrays may be traced, e.g. under ``vmap``).
@@ -88,19 +98,26 @@ def fit_window(dictionary: Dictionary, window: Window, options: EDMDOptions = ED
       options: :class:`EDMDOptions`.
       prior_readout: ``(N, n)`` readout the ridge pulls toward (``None``: zeros).
       with_koopman: also fit the square ``K (N, N)`` from the next inputs.
+      prior_koopman: ``(N, N)`` ``K`` the ridge pulls toward (``None``: zeros).
 
     Returns:
       :class:`EDMDModel` in the dictionary's normalised coordinates.
     """
     Psi_x = _lift_pairs(dictionary, window.X, window.U)
     Y = dictionary.normalize_state(window.X_next)
-    kw = dict(rcond=options.rcond, ridge=options.ridge, solver=options.solver)
-    res = weighted_lstsq(Psi_x, Y, window.weights, prior=prior_readout, **kw)
-    K = None
+    n, N = Y.shape[1], Psi_x.shape[1]
+    dtype = Psi_x.dtype
+    prior = prior_readout
     if with_koopman:
-        Psi_y = _lift_pairs(dictionary, window.X_next, window.U_next)
-        K = weighted_lstsq(Psi_x, Psi_y, window.weights, **kw).W
-    return EDMDModel(dictionary, res.W, K, res.rank, res.count)
+        Y = jnp.concatenate([Y, _lift_pairs(dictionary, window.X_next, window.U_next).astype(Y.dtype)], axis=1)
+        if prior_readout is not None or prior_koopman is not None:
+            pr = jnp.zeros((N, n), dtype) if prior_readout is None else jnp.asarray(prior_readout, dtype)
+            pk = jnp.zeros((N, N), dtype) if prior_koopman is None else jnp.asarray(prior_koopman, dtype)
+            prior = jnp.concatenate([pr, pk], axis=1)
+    res = weighted_lstsq(Psi_x, Y, window.weights, prior=prior, rcond=options.rcond,
+                         ridge=options.ridge, solver=options.solver)
+    K = res.W[:, n:] if with_koopman else None
+    return EDMDModel(dictionary, res.W[:, :n], K, res.rank, res.count, res.discarded_energy, res.condition)
 
 
 def predict(model, x, u):
@@ -190,18 +207,42 @@ def fit_edmd(dictionary: Dictionary, X, U, X_next, U_next=None, *, weights=None,
     options = EDMDOptions(rcond=rcond, ridge=float(ridge), solver=solver,
                           prior="fixed" if prior is not None else "zero")
     prior_readout = None if prior is None else prior.readout
-    model = _fit_jit(dictionary, window, options, prior_readout, U_next is not None)
-    if prior is not None and prior.K is not None and model.K is not None:
-        Psi_x = _lift_pairs(dictionary, window.X, window.U)
-        Psi_y = _lift_pairs(dictionary, window.X_next, window.U_next)
-        K = weighted_lstsq(Psi_x, Psi_y, window.weights, prior=prior.K, rcond=rcond,
-                           ridge=float(ridge), solver=solver).W
-        model = model._replace(K=K)
+    prior_koopman = None if prior is None or U_next is None else prior.K
+    model = _fit_jit(dictionary, window, options, prior_readout, U_next is not None, prior_koopman)
+    warn_rank_loss("fit_edmd", model.rank, model.count, dictionary.dim, float(ridge), model.discarded_energy)
     return model
 
 
-_fit_jit = jax.jit(lambda d, w, o, p, k: fit_window(d, w, o, p, with_koopman=k),
+_fit_jit = jax.jit(lambda d, w, o, p, k, pk: fit_window(d, w, o, p, with_koopman=k, prior_koopman=pk),
                    static_argnums=(2, 4))
+
+
+def warn_rank_loss(where: str, rank, count, feature_dim: int, ridge: float, discarded) -> None:
+    """Issues one :class:`~koopjax.errors.RankWarning` if a host-level fit truncated its data.
+
+    Called on the host after a fit (never inside jitted code). It warns when ``ridge == 0``,
+    the kept rank is below ``min(count, feature_dim)`` *and* the discarded eigenvalues hold
+    more than ``feature_dim · eps(dtype)`` of the Gram's trace — the most rounding alone puts
+    there, so exactly collinear data (a repeated sample, a constant input) do not warn,
+    while a direction the data has does. With ``ridge > 0`` nothing is truncated (the
+    Tikhonov term shrinks weak directions instead).
+
+    Args:
+      where: the caller's name, for the message.
+      rank, count: the fit's reported rank and pair count (scalars or batches).
+      feature_dim: ``N``, the columns of the design matrix.
+      ridge: the fit's ridge.
+      discarded: the fit's ``discarded_energy`` (its dtype sets ``eps``).
+    """
+    discarded = np.asarray(discarded)
+    floor = int(feature_dim) * float(np.finfo(discarded.dtype).eps)
+    if ridge > 0 or not rank_loss(rank, count, feature_dim) or float(np.max(discarded)) <= floor:
+        return
+    r, c = int(np.min(np.asarray(rank))), int(np.min(np.asarray(count)))
+    warnings.warn(f"{where}: the fit kept rank {r} of min(pairs={c}, features={int(feature_dim)}) = "
+                  f"{min(c, int(feature_dim))}; the discarded directions hold {float(np.max(discarded)):.2e} of "
+                  f"the Gram's trace (above the rounding level {floor:.1e}). Normalise the data, lower rcond, "
+                  f"or set ridge > 0 to regularise instead.", RankWarning, stacklevel=3)
 
 
 class KoopmanSpectrum(NamedTuple):
@@ -289,7 +330,8 @@ def edmd_estimator(dictionary: Dictionary, *, rcond=None, ridge: float = 0.0, pr
         dtype = window.X.dtype
         zero = jnp.zeros((N, n), dtype)
         model = EDMDModel(jax.tree_util.tree_map(lambda a: jnp.asarray(a, dtype), dictionary),
-                          zero, None, jnp.zeros((), jnp.int32), jnp.zeros((), jnp.int32))
+                          zero, None, jnp.zeros((), jnp.int32), jnp.zeros((), jnp.int32),
+                          jnp.zeros((), dtype), jnp.zeros((), dtype))
         return EDMDParams(model, zero if fixed is None else fixed.astype(dtype))
 
     return Estimator(init, _EDMDFit(options), _edmd_predict)
@@ -305,7 +347,9 @@ class _EDMDFit:
         mode = self.options.prior
         prior = None if mode == "zero" else (params.model.readout if mode == "previous" else params.prior)
         model = fit_window(params.model.dictionary, window, self.options, prior)
-        model = model._replace(rank=model.rank.astype(jnp.int32), count=model.count.astype(jnp.int32))
+        model = model._replace(rank=model.rank.astype(jnp.int32), count=model.count.astype(jnp.int32),
+                               discarded_energy=model.discarded_energy.astype(window.X.dtype),
+                               condition=model.condition.astype(window.X.dtype))
         return params._replace(model=model)
 
 

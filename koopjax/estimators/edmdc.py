@@ -3,8 +3,10 @@
 The dictionary lifts the state only (``input_dim == 0``); inputs enter the lifted model
 linearly. ``[A B]`` solves ``min Σ ‖Ψ(x_{m+1}) - A Ψ(x_m) - B u_m‖²`` and ``C`` solves
 ``min Σ ‖x̃_m - C Ψ(x_m)‖²`` (the selection of the raw states when the dictionary holds
-them), both with the same tolerance and ridge as EDMD. Rollouts stay in the lifted space,
-which is what makes the model usable in a linear MPC.
+them), both with the same tolerance and ridge as EDMD. The two problems share the weights:
+they are solved by one batched factorisation (:func:`~koopjax.estimators.linalg.weighted_lstsq_many`,
+``Ψ(X)`` zero-padded to the width of ``[Ψ(X), U]``), never two independent LAPACK calls.
+Rollouts stay in the lifted space, which is what makes the model usable in a linear MPC.
 """
 
 from __future__ import annotations
@@ -17,8 +19,8 @@ import jax.numpy as jnp
 from koopjax.dictionaries.base import Dictionary
 from koopjax.errors import DataError, ShapeError
 from koopjax.estimators.base import Estimator, Window, make_window
-from koopjax.estimators.edmd import EDMDOptions, _lift_pairs, check_pairs
-from koopjax.estimators.linalg import weighted_lstsq
+from koopjax.estimators.edmd import EDMDOptions, _lift_pairs, check_pairs, warn_rank_loss
+from koopjax.estimators.linalg import weighted_lstsq_many
 
 
 class EDMDcModel(NamedTuple):
@@ -29,8 +31,12 @@ class EDMDcModel(NamedTuple):
       A: ``(N, N)`` lifted state matrix.
       B: ``(N, m)`` lifted input matrix (physical input units).
       C: ``(n, N)`` readout to the normalised state.
-      rank: ``()`` numerical rank of ``[Ψ(X), U]``.
+      rank: ``()`` numerical rank of the weighted ``[Ψ(X), U]`` (the ``[A B]`` solve).
       count: ``()`` pairs used.
+      discarded_energy: ``()`` fraction of the ``[A B]`` Gram's trace discarded.
+      condition: ``()`` condition number of the kept part of the ``[A B]`` Gram.
+      readout_rank: ``()`` numerical rank of the weighted ``Ψ(X)`` (the ``C`` solve).
+      readout_discarded_energy: ``()`` fraction of the ``C`` Gram's trace discarded.
     """
 
     dictionary: Dictionary
@@ -39,6 +45,10 @@ class EDMDcModel(NamedTuple):
     C: jax.Array
     rank: jax.Array
     count: jax.Array
+    discarded_energy: jax.Array | None = None
+    condition: jax.Array | None = None
+    readout_rank: jax.Array | None = None
+    readout_discarded_energy: jax.Array | None = None
 
     def predict_one(self, x, u):
         """One step ``x̂+ = C (A Ψ(x) + B u)`` in physical units."""
@@ -63,11 +73,12 @@ def fit_edmdc_window(dictionary: Dictionary, window: Window, options: EDMDOption
     N = dictionary.dim
     Z = _lift_pairs(dictionary, window.X, None)
     Z_next = _lift_pairs(dictionary, window.X_next, None)
-    kw = dict(rcond=options.rcond, ridge=options.ridge, solver=options.solver)
     regressors = jnp.concatenate([Z, window.U.astype(Z.dtype)], axis=1)
-    res = weighted_lstsq(regressors, Z_next, window.weights, **kw)
-    C = weighted_lstsq(Z, dictionary.normalize_state(window.X), window.weights, **kw).W.T
-    return EDMDcModel(dictionary, res.W[:N].T, res.W[N:].T, C, res.rank, res.count)
+    res, out = weighted_lstsq_many([(regressors, Z_next, None), (Z, dictionary.normalize_state(window.X), None)],
+                                   window.weights, rcond=options.rcond, ridge=options.ridge,
+                                   solver=options.solver)
+    return EDMDcModel(dictionary, res.W[:N].T, res.W[N:].T, out.W.T, res.rank, res.count,
+                      res.discarded_energy, res.condition, out.rank, out.discarded_energy)
 
 
 _fit_jit = jax.jit(fit_edmdc_window, static_argnums=(2,))
@@ -95,7 +106,13 @@ def fit_edmdc(dictionary: Dictionary, X, U, X_next, *, weights=None, rcond=None,
     window = make_window(X, U, X_next, U, weights)
     if int(window.count()) == 0:
         raise DataError("fit_edmdc: every snapshot pair has a non-finite entry or zero weight")
-    return _fit_jit(dictionary, window, EDMDOptions(rcond=rcond, ridge=float(ridge), solver=solver))
+    model = _fit_jit(dictionary, window, EDMDOptions(rcond=rcond, ridge=float(ridge), solver=solver))
+    m = jnp.shape(U)[1]
+    warn_rank_loss("fit_edmdc ([A B] solve)", model.rank, model.count, dictionary.dim + m, float(ridge),
+                   model.discarded_energy)
+    warn_rank_loss("fit_edmdc (C solve)", model.readout_rank, model.count, dictionary.dim, float(ridge),
+                   model.readout_discarded_energy)
+    return model
 
 
 def edmdc_estimator(dictionary: Dictionary, *, rcond=None, ridge: float = 0.0,
@@ -110,8 +127,9 @@ def edmdc_estimator(dictionary: Dictionary, *, rcond=None, ridge: float = 0.0,
         dtype = window.X.dtype
         m = window.U.shape[-1]
         d = jax.tree_util.tree_map(lambda a: jnp.asarray(a, dtype), dictionary)
+        zero_i, zero_f = jnp.zeros((), jnp.int32), jnp.zeros((), dtype)
         return EDMDcModel(d, jnp.zeros((N, N), dtype), jnp.zeros((N, m), dtype),
-                          jnp.zeros((n, N), dtype), jnp.zeros((), jnp.int32), jnp.zeros((), jnp.int32))
+                          jnp.zeros((n, N), dtype), zero_i, zero_i, zero_f, zero_f, zero_i, zero_f)
 
     return Estimator(init, _EDMDcFit(options), lambda p, x, u: p.predict_one(x, u))
 
@@ -121,4 +139,9 @@ class _EDMDcFit(NamedTuple):
 
     def __call__(self, params: EDMDcModel, window: Window) -> EDMDcModel:
         model = fit_edmdc_window(params.dictionary, window, self.options)
-        return model._replace(rank=model.rank.astype(jnp.int32), count=model.count.astype(jnp.int32))
+        dtype = window.X.dtype
+        return model._replace(rank=model.rank.astype(jnp.int32), count=model.count.astype(jnp.int32),
+                              discarded_energy=model.discarded_energy.astype(dtype),
+                              condition=model.condition.astype(dtype),
+                              readout_rank=model.readout_rank.astype(jnp.int32),
+                              readout_discarded_energy=model.readout_discarded_energy.astype(dtype))

@@ -5,32 +5,66 @@ Every estimator here solves, for features ``Ψ (M, N)``, targets ``Y (M, k)``, p
 
     W = argmin  (1/M_w) Σ_m w_m ‖Ψ_m W - Y_m‖² + λ ‖W - W_0‖²_F          (minimum norm)
 
-With ``λ = 0`` this is paper eq. 2, ``W = G† A`` with ``G = (1/M_w) Ψᵀ diag(w) Ψ`` and
-``A = (1/M_w) Ψᵀ diag(w) Y``, the pseudo-inverse truncating eigenvalues of ``G`` below
-``rcond · λ_max(G)`` — exactly ``numpy.linalg.pinv(G, rcond=rcond) @ A``.
+With ``λ = 0`` this is paper eq. 2, ``W = G† A`` with ``G = (1/M_w) Ψ_wᵀ Ψ_w``,
+``Ψ_w = diag(√w) Ψ`` and ``A = (1/M_w) Ψ_wᵀ Y_w`` — exactly
+``numpy.linalg.pinv(G, rcond=rcond, hermitian=True) @ A`` on the pairs of positive weight.
 
-Two exact routes (same answer; the choice is static, by shape):
+Tolerance semantics (one rule for every route)
+---------------------------------------------
+The rank is decided on the eigenvalues ``μ_1 >= μ_2 >= ...`` of the weighted Gram: an
+eigen-direction is kept when ``μ_i > rcond · μ_1`` (``numpy.linalg.pinv`` semantics). The
+default is :func:`default_rcond` ``= 10 · N · eps(dtype)`` with ``N`` the number of
+*features* (columns of ``Ψ``) — never the number of pairs or the buffer capacity, so a masked
+window gives the answer of its explicit slice whatever its capacity, rank included. The
+relative rule is scale-free, so the primal Gram ``G``, the dual Gram ``S = Ψ_w Ψ_wᵀ``
+(same non-zero spectrum times ``M_w``) and the singular values ``σ_i`` of ``Ψ_w / √M_w``
+(``μ_i = σ_i²``; kept when ``σ_i² > rcond · σ_1²``) all keep the same directions. Rows of
+weight 0 and zero padding contribute exact zero eigenvalues, which are never kept.
 
-* ``"primal"``: eigen-decomposition of the ``N × N`` Gram ``G``;
-* ``"dual"``: the ``M × M`` kernel side, ``W = W_0 + Ψ_wᵀ (Ψ_w Ψ_wᵀ + M_w λ I)† (Y_w - Ψ_w W_0)``
-  with ``Ψ_w = diag(√w) Ψ`` — far cheaper when ``M = N_T`` is smaller than ``N``. The
-  non-zero eigenvalues of ``Ψ_w Ψ_wᵀ`` are ``M_w`` times those of ``G``, so the same
-  relative tolerance truncates the same directions;
-* ``"cholesky"``: the dual route by Cholesky factorisation, valid only for ``λ > 0``
-  (always well posed), the fastest on CPU.
+With ``λ > 0`` the solve is Tikhonov on the whole spectrum (``1 / (μ_i + λ)``; nothing is
+truncated), and ``rank`` still reports the numerical rank of the *data* by the rule above.
 
-Rank-deficient windows (constant PWM, repeated samples) give the finite minimum-norm
-answer; a window with no valid pair gives ``W_0``.
+Routes (static, by shape under ``"auto"``)
+------------------------------------------
+* ``"primal"``: ``eigh`` of the ``N × N`` Gram ``G``;
+* ``"svd"``: SVD of the ``M × N`` matrix ``Ψ_w / √M_w`` itself, which does not square the
+  condition number (the route for tall problems in float32, see ``"auto"``);
+* ``"dual"``: ``eigh`` of the ``M × M`` kernel side,
+  ``W = W_0 + Ψ_wᵀ (S + M_w λ I)† (Y_w - Ψ_w W_0)``, far cheaper when ``M = N_T < N``;
+* ``"cholesky"``: the dual route by a Cholesky factorisation, valid only for ``λ > 0``
+  (always well posed), the fastest on CPU. It cannot see the spectrum: it reports
+  ``rank = min(count, N)``, no discarded energy and an estimate of the condition number
+  of the regularised dual system from the factor's diagonal.
+* ``"auto"``: ``"dual"`` when ``M < N``; otherwise ``"primal"`` up to ``M <= AUTO_SVD_ROWS``
+  rows and ``"svd"`` above. The crossover was measured (``experiments/bench_lstsq_routes.py``):
+  on offline fits of real and simulated logs (thousands of pairs) the float32 primal route
+  loses the directions whose ``μ_i`` fall near ``eps · μ_1`` to rounding of the squared
+  matrix, while the float32 SVD agrees with float64 to a few 1e-5; for windows of a few
+  dozen pairs both routes agree and ``eigh`` of the small Gram is cheaper.
+
+Each fit reports, besides ``W``: the numerical rank, the *discarded energy* (the fraction of
+the Gram's trace in eigenvalues not kept) and the condition number ``μ_1 / μ_rank`` of the
+kept part of the Gram (``κ(Ψ_w)²`` on the kept subspace).
+
+One factorisation per fit: problems that share the weights (several right-hand sides, or
+several design matrices as EDMDc's ``[A B]`` and ``C`` solves) go through
+:func:`weighted_lstsq_many`, which stacks them into *one* batched factorisation. Two
+independent batched LAPACK calls in one loop body deadlock jaxlib 0.10.x's CPU runtime
+(its LAPACK batch splitting blocks pool threads), so no estimator issues more than one.
+
+A window with no valid pair gives ``W_0``.
 """
 
 from __future__ import annotations
 
-from typing import NamedTuple
+from typing import NamedTuple, Sequence
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
-SOLVERS = ("auto", "primal", "dual", "cholesky")
+SOLVERS = ("auto", "primal", "svd", "dual", "cholesky")
+AUTO_SVD_ROWS = 256  # "auto" takes the SVD route above this many rows (when M >= N)
 
 
 class LstsqResult(NamedTuple):
@@ -38,73 +72,193 @@ class LstsqResult(NamedTuple):
 
     Attributes:
       W: ``(N, k)`` coefficients.
-      rank: ``()`` int, eigenvalues kept by the pseudo-inverse of the (regularised) system,
-        at most ``count``; with ``ridge = 0`` the numerical rank of the weighted data.
-      count: ``()`` number of pairs with positive weight.
+      rank: ``()`` int32, eigen-directions of the weighted Gram kept by the tolerance rule
+        (the numerical rank of the weighted data; at most ``min(count, N)``).
+      count: ``()`` int32, number of pairs with positive weight.
+      discarded_energy: ``()`` fraction of the Gram's trace in the discarded eigenvalues
+        (0 when nothing is discarded or the window is empty).
+      condition: ``()`` ``μ_1 / μ_rank``, the condition number of the kept part of the
+        Gram (1 for rank 1, 0 for an empty window).
     """
 
     W: jax.Array
     rank: jax.Array
     count: jax.Array
+    discarded_energy: jax.Array
+    condition: jax.Array
 
 
-def default_rcond(dtype, size: int) -> float:
-    """Relative eigenvalue cut-off of the Gram matrix: ``10 · size · eps(dtype)``."""
-    return 10.0 * size * float(jnp.finfo(dtype).eps)
+def default_rcond(dtype, feature_dim: int) -> float:
+    """Relative eigenvalue cut-off of the Gram matrix: ``10 · feature_dim · eps(dtype)``.
+
+    Args:
+      dtype: the computation dtype.
+      feature_dim: ``N``, the number of features (columns of ``Ψ``) — not the number of pairs.
+    """
+    return 10.0 * int(feature_dim) * float(jnp.finfo(dtype).eps)
 
 
-def _pinv_psd(S, rcond):
-    """Pseudo-inverse of a symmetric PSD matrix by ``eigh``, and the number of kept eigenvalues."""
-    lam, V = jnp.linalg.eigh(S)
-    tol = rcond * jnp.max(lam)
-    keep = (lam > tol) & (lam > 0)
-    inv = jnp.where(keep, 1.0 / jnp.where(keep, lam, 1.0), 0.0)
-    return (V * inv[None, :]) @ V.T, jnp.sum(keep)
+def choose_route(rows: int, features: int, solver: str = "auto") -> str:
+    """The route :func:`weighted_lstsq` takes for an ``(rows, features)`` problem (static)."""
+    if solver not in SOLVERS:
+        raise ValueError(f"solver must be one of {SOLVERS}; got {solver!r}")
+    if solver != "auto":
+        return solver
+    if rows < features:
+        return "dual"
+    return "svd" if rows > AUTO_SVD_ROWS else "primal"
+
+
+def _spectrum_report(mu, rcond):
+    """Kept mask, rank, discarded energy and kept condition number from Gram eigenvalues."""
+    mu = jnp.maximum(mu, 0.0)
+    top = jnp.max(mu)
+    keep = (mu > rcond * top) & (mu > 0)
+    rank = jnp.sum(keep).astype(jnp.int32)
+    trace = jnp.sum(mu)
+    dropped = jnp.sum(jnp.where(keep, 0.0, mu))
+    discarded = jnp.where(trace > 0, dropped / jnp.where(trace > 0, trace, 1.0), 0.0)
+    low = jnp.min(jnp.where(keep, mu, jnp.inf))
+    condition = jnp.where(rank > 0, top / jnp.where(rank > 0, low, 1.0), 0.0)
+    return keep, rank, discarded, condition
+
+
+def _filter(mu, keep, ridge):
+    """Spectral filter: ``1/μ`` on kept directions (λ = 0) or ``1/(μ + λ)`` everywhere (λ > 0)."""
+    mu = jnp.maximum(mu, 0.0)
+    if isinstance(ridge, (int, float)) and ridge == 0:
+        return jnp.where(keep, 1.0 / jnp.where(keep, mu, 1.0), 0.0)
+    ridge = jnp.asarray(ridge, mu.dtype)
+    denom = mu + ridge
+    tikhonov = 1.0 / jnp.where(denom > 0, denom, 1.0)
+    exact = jnp.where(keep, 1.0 / jnp.where(keep, mu, 1.0), 0.0)
+    return jnp.where(ridge > 0, tikhonov, exact)
+
+
+def _solve_one(Pw, Rw, W0, w, m_w, count, rcond, ridge, route):
+    """One problem on pre-weighted data ``Pw = diag(√w) Ψ``, ``Rw = diag(√w)(Y - Ψ W_0)``."""
+    M, N = Pw.shape
+    dtype = Pw.dtype
+    if route == "primal":
+        G = Pw.T @ Pw / m_w
+        mu, V = jnp.linalg.eigh(G)
+        keep, rank, discarded, condition = _spectrum_report(mu, rcond)
+        f = _filter(mu, keep, ridge)
+        W = W0 + V @ (f[:, None] * (V.T @ (Pw.T @ Rw / m_w)))
+    elif route == "svd":
+        scale = jnp.sqrt(m_w)
+        Uf, s, Vt = jnp.linalg.svd(Pw / scale, full_matrices=False)
+        mu = s * s
+        keep, rank, discarded, condition = _spectrum_report(mu, rcond)
+        f = _filter(mu, keep, ridge) * s
+        W = W0 + Vt.T @ (f[:, None] * (Uf.T @ (Rw / scale)))
+    elif route == "dual":
+        S = Pw @ Pw.T
+        mu, V = jnp.linalg.eigh(S)
+        keep, rank, discarded, condition = _spectrum_report(mu, rcond)
+        f = _filter(mu, keep, m_w * ridge)
+        W = W0 + Pw.T @ (V @ (f[:, None] * (V.T @ Rw)))
+    elif route == "cholesky":  # needs ridge > 0; masked rows get a unit diagonal so S stays SPD.
+        masked = (w <= 0).astype(dtype)
+        S = Pw @ Pw.T + m_w * ridge * jnp.eye(M, dtype=dtype)
+        L = jnp.linalg.cholesky(S + jnp.diag(masked))
+        W = W0 + Pw.T @ jax.scipy.linalg.cho_solve((L, True), Rw)
+        rank = jnp.minimum(count, N).astype(jnp.int32)
+        diag = jnp.abs(jnp.diagonal(L))
+        hi = jnp.max(jnp.where(masked == 0, diag, 0.0))
+        lo = jnp.min(jnp.where(masked == 0, diag, jnp.inf))
+        condition = jnp.where(count > 0, (hi / jnp.where(count > 0, lo, 1.0)) ** 2, 0.0)
+        discarded = jnp.zeros((), dtype)
+    else:
+        raise ValueError(f"solver must be one of {SOLVERS}; got {route!r}")
+    rank = jnp.minimum(rank, count).astype(jnp.int32)
+    return W, rank, discarded.astype(dtype), condition.astype(dtype)
+
+
+def _weights(weights, dtype):
+    w = jnp.maximum(jnp.asarray(weights, dtype), 0.0)
+    count = jnp.sum(w > 0).astype(jnp.int32)
+    m_w = jnp.maximum(jnp.sum(w), jnp.finfo(dtype).tiny)
+    return w, count, m_w
+
+
+def weighted_lstsq_many(problems: Sequence[tuple], weights, *, rcond=None, ridge=0.0,
+                        solver: str = "auto") -> list[LstsqResult]:
+    """Several least-squares problems sharing the pair weights, with ONE factorisation.
+
+    Each problem ``(Psi_i (M, N_i), Y_i (M, k_i), prior_i (N_i, k_i) or None)`` is solved as
+    :func:`weighted_lstsq` would solve it alone — same tolerance rule with
+    ``default_rcond(dtype, N_i)`` of its own feature count, same ridge — but the design
+    matrices are zero-padded to ``max N_i`` columns and stacked, so a single batched
+    ``eigh``/``svd`` serves them all. Zero columns add exact zero eigenvalues, which the
+    rule never keeps, so padding changes neither ``W`` nor the reported rank.
+
+    Args:
+      problems: sequence of ``(Psi, Y, prior)`` triples (equal ``M``).
+      weights: ``(M,)`` non-negative pair weights shared by every problem.
+      rcond: relative tolerance (``None``: each problem's :func:`default_rcond`).
+      ridge: Tikhonov weight ``λ >= 0`` shared by every problem.
+      solver: route, chosen once for the padded shape (see :func:`choose_route`).
+
+    Returns:
+      A list of :class:`LstsqResult`, one per problem. Pure and jittable.
+    """
+    problems = [(jnp.asarray(P), jnp.asarray(Y), prior) for P, Y, prior in problems]
+    dtype = problems[0][0].dtype
+    M = problems[0][0].shape[0]
+    n_max = max(P.shape[1] for P, _, _ in problems)
+    k_max = max(Y.shape[1] for _, Y, _ in problems)
+    route = choose_route(M, n_max, solver)
+    w, count, m_w = _weights(weights, dtype)
+    sw = jnp.sqrt(w)[:, None]
+    Pws, Rws, W0s, rconds = [], [], [], []
+    for P, Y, prior in problems:
+        N, k = P.shape[1], Y.shape[1]
+        W0 = jnp.zeros((N, k), dtype) if prior is None else jnp.asarray(prior, dtype)
+        Pw = P.astype(dtype) * sw
+        Rw = (Y.astype(dtype) - P.astype(dtype) @ W0) * sw
+        Pws.append(jnp.pad(Pw, ((0, 0), (0, n_max - N))))
+        Rws.append(jnp.pad(Rw, ((0, 0), (0, k_max - k))))
+        W0s.append(jnp.pad(W0, ((0, n_max - N), (0, k_max - k))))
+        rconds.append(default_rcond(dtype, N) if rcond is None else rcond)
+    if len(problems) == 1:
+        outs = [_solve_one(Pws[0], Rws[0], W0s[0], w, m_w, count, rconds[0], ridge, route)]
+    else:
+        solve = jax.vmap(lambda P, R, W0, rc: _solve_one(P, R, W0, w, m_w, count, rc, ridge, route))
+        Ws, ranks, disc, cond = solve(jnp.stack(Pws), jnp.stack(Rws), jnp.stack(W0s),
+                                      jnp.asarray(rconds, dtype))
+        outs = [(Ws[i], ranks[i], disc[i], cond[i]) for i in range(len(problems))]
+    results = []
+    for (P, Y, _), (W, rank, disc, cond) in zip(problems, outs):
+        results.append(LstsqResult(W[:P.shape[1], :Y.shape[1]], rank, count, disc, cond))
+    return results
 
 
 def weighted_lstsq(Psi, Y, weights, *, rcond=None, ridge=0.0, prior=None,
                    solver: str = "auto") -> LstsqResult:
     """Solves the problem in the module docstring.
 
+    Several right-hand sides sharing ``Psi`` and the weights are one call with the columns
+    of ``Y`` (and of ``prior``) concatenated: one factorisation.
+
     Args:
       Psi: ``(M, N)`` features; rows with weight 0 must be finite (zeros are fine).
       Y: ``(M, k)`` targets.
       weights: ``(M,)`` non-negative pair weights.
-      rcond: relative eigenvalue tolerance of the pseudo-inverse (``None``: ``default_rcond``).
+      rcond: relative eigenvalue tolerance on the weighted Gram (``None``:
+        ``default_rcond(dtype, N)``).
       ridge: Tikhonov weight ``λ`` (per mean-squared residual, as ``G + λ I``).
       prior: ``(N, k)`` model the ridge pulls toward (``None``: zeros).
-      solver: ``"auto"`` (dual when ``M < N``), ``"primal"``, ``"dual"`` or ``"cholesky"``.
+      solver: ``"auto"``, ``"primal"``, ``"svd"``, ``"dual"`` or ``"cholesky"`` (module
+        docstring).
 
     Returns:
       :class:`LstsqResult`. Pure and jittable; ``solver`` is static.
     """
-    if solver not in SOLVERS:
-        raise ValueError(f"solver must be one of {SOLVERS}; got {solver!r}")
-    M, N = Psi.shape
-    dtype = Psi.dtype
-    if rcond is None:
-        rcond = default_rcond(dtype, max(M, N))
-    w = jnp.maximum(jnp.asarray(weights, dtype), 0.0)
-    count = jnp.sum(w > 0)
-    m_w = jnp.maximum(jnp.sum(w), jnp.finfo(dtype).tiny)
-    W0 = jnp.zeros((N, Y.shape[1]), dtype) if prior is None else jnp.asarray(prior, dtype)
-    sw = jnp.sqrt(w)[:, None]
-    Pw = Psi * sw
-    Rw = (Y - Psi @ W0) * sw
-    if solver == "auto":
-        solver = "dual" if M < N else "primal"
-    if solver == "primal":
-        G = Pw.T @ Pw / m_w + ridge * jnp.eye(N, dtype=dtype)
-        Ginv, rank = _pinv_psd(G, rcond)
-        W = W0 + Ginv @ (Pw.T @ Rw / m_w)
-    elif solver == "dual":
-        S = Pw @ Pw.T + m_w * ridge * jnp.eye(M, dtype=dtype)
-        Sinv, rank = _pinv_psd(S, rcond)
-        W = W0 + Pw.T @ (Sinv @ Rw)
-    else:  # cholesky: needs ridge > 0; masked rows get a unit diagonal so S stays SPD.
-        S = Pw @ Pw.T + m_w * ridge * jnp.eye(M, dtype=dtype)
-        S = S + jnp.diag(jnp.where(w > 0, 0.0, 1.0).astype(dtype))
-        L = jnp.linalg.cholesky(S)
-        W = W0 + Pw.T @ jax.scipy.linalg.cho_solve((L, True), Rw)
-        rank = jnp.minimum(count, N)
-    return LstsqResult(W, jnp.minimum(rank, count), count)
+    return weighted_lstsq_many([(Psi, Y, prior)], weights, rcond=rcond, ridge=ridge, solver=solver)[0]
+
+
+def rank_loss(rank, count, feature_dim: int) -> bool:
+    """Host check: did a fit keep fewer directions than the data can have (``min(count, N)``)?"""
+    rank, count = np.asarray(rank), np.asarray(count)
+    return bool(np.any(rank < np.minimum(count, int(feature_dim))))

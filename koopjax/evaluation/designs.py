@@ -237,7 +237,7 @@ def build_design(design: Design, state_dim: int, input_dim: int, *, state_bounds
         if design.method == "acd_edmd":
             est = edmd_estimator(d, rcond=design.rcond, ridge=design.ridge,
                                  prior="previous" if design.prior == "previous" else None,
-                                 solver="dual" if design.ridge == 0 else "auto")
+                                 solver="auto")
             route = "scan" if design.prior == "previous" else "vmap"
             key = ("edmd", d.spec, est.fit, route)
         else:
