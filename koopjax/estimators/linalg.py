@@ -36,11 +36,12 @@ Routes (static, by shape under ``"auto"``)
   ``rank = min(count, N)``, no discarded energy and an estimate of the condition number
   of the regularised dual system from the factor's diagonal.
 * ``"auto"``: ``"dual"`` when ``M < N``; otherwise ``"primal"`` up to ``M <= AUTO_SVD_ROWS``
-  rows and ``"svd"`` above. The crossover was measured (``experiments/bench_lstsq_routes.py``):
-  on offline fits of real and simulated logs (thousands of pairs) the float32 primal route
-  loses the directions whose ``μ_i`` fall near ``eps · μ_1`` to rounding of the squared
-  matrix, while the float32 SVD agrees with float64 to a few 1e-5; for windows of a few
-  dozen pairs both routes agree and ``eigh`` of the small Gram is cheaper.
+  rows and ``"svd"`` above. Measured by ``experiments/bench_lstsq_routes.py`` on the FASTER
+  rig log (14,890 pairs, polynomial dictionaries of 12 and 30 features normalised from the
+  data): at the same tolerance, float32 predictions differ from float64 ones by 2.5e-7 /
+  6.9e-7 (relative) on the SVD route and by 1.8e-5 / 5.4e-6 on the primal route, at a
+  similar cost — so tall problems take the SVD. Short buffers (online windows of a few
+  dozen pairs) keep the cheaper ``eigh`` of the ``N × N`` Gram.
 
 Each fit reports, besides ``W``: the numerical rank, the *discarded energy* (the fraction of
 the Gram's trace in eigenvalues not kept) and the condition number ``μ_1 / μ_rank`` of the
