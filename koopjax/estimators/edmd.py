@@ -25,7 +25,7 @@ from koopjax import _validation as V
 from koopjax.dictionaries.base import Dictionary
 from koopjax.errors import DataError, RankWarning, ShapeError
 from koopjax.estimators.base import Estimator, Window, make_window
-from koopjax.estimators.linalg import rank_loss, weighted_lstsq
+from koopjax.estimators.linalg import choose_route, rank_loss, weighted_lstsq
 
 
 class EDMDModel(NamedTuple):
@@ -209,7 +209,8 @@ def fit_edmd(dictionary: Dictionary, X, U, X_next, U_next=None, *, weights=None,
     prior_readout = None if prior is None else prior.readout
     prior_koopman = None if prior is None or U_next is None else prior.K
     model = _fit_jit(dictionary, window, options, prior_readout, U_next is not None, prior_koopman)
-    warn_rank_loss("fit_edmd", model.rank, model.count, dictionary.dim, float(ridge), model.discarded_energy)
+    warn_rank_loss("fit_edmd", model.rank, model.count, dictionary.dim, float(ridge), model.discarded_energy,
+                   choose_route(window.capacity, dictionary.dim, solver))
     return model
 
 
@@ -217,15 +218,16 @@ _fit_jit = jax.jit(lambda d, w, o, p, k, pk: fit_window(d, w, o, p, with_koopman
                    static_argnums=(2, 4))
 
 
-def warn_rank_loss(where: str, rank, count, feature_dim: int, ridge: float, discarded) -> None:
+def warn_rank_loss(where: str, rank, count, feature_dim: int, ridge: float, discarded, route: str) -> None:
     """Issues one :class:`~koopjax.errors.RankWarning` if a host-level fit truncated its data.
 
     Called on the host after a fit (never inside jitted code). It warns when ``ridge == 0``,
     the kept rank is below ``min(count, feature_dim)`` *and* the discarded eigenvalues hold
-    more than ``feature_dim · eps(dtype)`` of the Gram's trace — the most rounding alone puts
-    there, so exactly collinear data (a repeated sample, a constant input) do not warn,
-    while a direction the data has does. With ``ridge > 0`` nothing is truncated (the
-    Tikhonov term shrinks weak directions instead).
+    more of the Gram's trace than rounding alone puts there on the route used —
+    ``feature_dim · eps`` for the Gram routes (``primal``, ``dual``), ``feature_dim · eps²``
+    for ``svd`` (singular values round at ``eps · σ_1``) — so exactly collinear data (a
+    repeated sample, a constant input) do not warn, while a direction the data has does.
+    With ``ridge > 0`` nothing is truncated (the Tikhonov term shrinks weak directions).
 
     Args:
       where: the caller's name, for the message.
@@ -233,9 +235,11 @@ def warn_rank_loss(where: str, rank, count, feature_dim: int, ridge: float, disc
       feature_dim: ``N``, the columns of the design matrix.
       ridge: the fit's ridge.
       discarded: the fit's ``discarded_energy`` (its dtype sets ``eps``).
+      route: the route the fit took (:func:`~koopjax.estimators.linalg.choose_route`).
     """
     discarded = np.asarray(discarded)
-    floor = int(feature_dim) * float(np.finfo(discarded.dtype).eps)
+    eps = float(np.finfo(discarded.dtype).eps)
+    floor = int(feature_dim) * (eps * eps if route == "svd" else eps)
     if ridge > 0 or not rank_loss(rank, count, feature_dim) or float(np.max(discarded)) <= floor:
         return
     r, c = int(np.min(np.asarray(rank))), int(np.min(np.asarray(count)))

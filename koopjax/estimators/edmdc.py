@@ -20,7 +20,7 @@ from koopjax.dictionaries.base import Dictionary
 from koopjax.errors import DataError, ShapeError
 from koopjax.estimators.base import Estimator, Window, make_window
 from koopjax.estimators.edmd import EDMDOptions, _lift_pairs, check_pairs, warn_rank_loss
-from koopjax.estimators.linalg import weighted_lstsq_many
+from koopjax.estimators.linalg import choose_route, weighted_lstsq_many
 
 
 class EDMDcModel(NamedTuple):
@@ -108,10 +108,11 @@ def fit_edmdc(dictionary: Dictionary, X, U, X_next, *, weights=None, rcond=None,
         raise DataError("fit_edmdc: every snapshot pair has a non-finite entry or zero weight")
     model = _fit_jit(dictionary, window, EDMDOptions(rcond=rcond, ridge=float(ridge), solver=solver))
     m = jnp.shape(U)[1]
+    route = choose_route(window.capacity, dictionary.dim + m, solver)   # one route for both solves
     warn_rank_loss("fit_edmdc ([A B] solve)", model.rank, model.count, dictionary.dim + m, float(ridge),
-                   model.discarded_energy)
+                   model.discarded_energy, route)
     warn_rank_loss("fit_edmdc (C solve)", model.readout_rank, model.count, dictionary.dim, float(ridge),
-                   model.readout_discarded_energy)
+                   model.readout_discarded_energy, route)
     return model
 
 
