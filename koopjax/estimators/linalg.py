@@ -110,8 +110,18 @@ def choose_route(rows: int, features: int, solver: str = "auto") -> str:
     return "svd" if rows > AUTO_SVD_ROWS else "primal"
 
 
-def _spectrum_report(mu, rcond):
-    """Kept mask, rank, discarded energy and kept condition number from Gram eigenvalues."""
+def spectrum_report(mu, rcond):
+    """Kept mask, rank, discarded energy and kept condition number from Gram eigenvalues.
+
+    Args:
+      mu: ``(N,)`` eigenvalues of a symmetric PSD Gram (any order; rounding negatives are
+        clipped to 0).
+      rcond: relative tolerance: ``μ_i`` is kept when ``μ_i > rcond · max μ``.
+
+    Returns:
+      ``(keep (N,) bool, rank () int32, discarded_energy (), condition ())`` as in
+      :class:`LstsqResult`. Pure.
+    """
     mu = jnp.maximum(mu, 0.0)
     top = jnp.max(mu)
     keep = (mu > rcond * top) & (mu > 0)
@@ -143,20 +153,20 @@ def _solve_one(Pw, Rw, W0, w, m_w, count, rcond, ridge, route):
     if route == "primal":
         G = Pw.T @ Pw / m_w
         mu, V = jnp.linalg.eigh(G)
-        keep, rank, discarded, condition = _spectrum_report(mu, rcond)
+        keep, rank, discarded, condition = spectrum_report(mu, rcond)
         f = _filter(mu, keep, ridge)
         W = W0 + V @ (f[:, None] * (V.T @ (Pw.T @ Rw / m_w)))
     elif route == "svd":
         scale = jnp.sqrt(m_w)
         Uf, s, Vt = jnp.linalg.svd(Pw / scale, full_matrices=False)
         mu = s * s
-        keep, rank, discarded, condition = _spectrum_report(mu, rcond)
+        keep, rank, discarded, condition = spectrum_report(mu, rcond)
         f = _filter(mu, keep, ridge) * s
         W = W0 + Vt.T @ (f[:, None] * (Uf.T @ (Rw / scale)))
     elif route == "dual":
         S = Pw @ Pw.T
         mu, V = jnp.linalg.eigh(S)
-        keep, rank, discarded, condition = _spectrum_report(mu, rcond)
+        keep, rank, discarded, condition = spectrum_report(mu, rcond)
         f = _filter(mu, keep, m_w * ridge)
         W = W0 + Pw.T @ (V @ (f[:, None] * (V.T @ Rw)))
     elif route == "cholesky":  # needs ridge > 0; masked rows get a unit diagonal so S stays SPD.

@@ -20,7 +20,10 @@ column for column, so coefficients compare directly with ``DiscreteSINDy`` fits.
 (``z0², z0 z1, ...``); use :func:`sindy_feature_names` to align by name.
 
 Units: the library is applied to the numbers it is given. Trigonometric terms of
-tip positions in millimetres oscillate once per 2π mm; this is the paper's library, kept as is.
+tip positions in millimetres oscillate once per 2π mm, and squares of millimetres reach 1e4;
+:func:`koopjax.models.sindy.sindy_estimator` can evaluate it on variables normalised by
+the window's statistics (its ``normalize`` option); its standardisation ignores columns that
+vary by less than ``FEATURE_TOL`` of their size, which keeps raw-unit fits well posed.
 """
 
 from __future__ import annotations

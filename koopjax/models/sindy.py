@@ -22,6 +22,22 @@ on the window's weighted pairs. The ``1/(2M)`` factor is scikit-learn's ``Lasso`
   ``alpha`` penalises every feature alike whatever its units (mm, mm², PWM duty). Equals
   ``StandardScaler`` (population std) followed by ``Lasso(alpha, fit_intercept=True)``.
 
+Well-posedness and float32 vs float64. In the centred modes a library column counts as
+informative only when its weighted window standard deviation exceeds
+``FEATURE_TOL · max(|mean|, 1)`` (``FEATURE_TOL = 1e-4``, independent of the dtype; the
+rounding test of :func:`~koopjax.models._weighted.weighted_moments` also applies). Without
+that rule the fit is ill-posed in float64: on the FASTER rig log at ``N_T = 10``, windows where
+a variable sits near 0 make ``z²`` and ``1 - cos z`` vary by ~1e-7 of their size; float64
+standardised those wiggles to unit variance and extrapolated wildly at the next sample
+(0.34× persistence's MSE) while float32 rounded them to constants (0.030×). With the rule
+both give 0.0295× (``tests/models/test_sindy.py`` states the tolerance), and the rank and
+condition number of the standardised library are reported with every fit
+(:class:`SindyParams`). Normalising the library's inputs by the window's statistics
+(``normalize="window"``) is also well posed (float32 and float64 agree to 1e-3) but was
+measured less accurate on the same windows (0.105× on FASTER, 0.056× vs 0.033× on
+gripper-like data at ``N_T = 10``), so the default keeps the paper's library on the given
+numbers (``normalize="none"``).
+
 In the centred modes, columns constant over the window (an input held fixed, an occluded
 finger, a single pair) carry no information: they are zeroed before the solve and get a zero
 coefficient, so constant inputs and tiny windows give finite models. Coefficients are always
@@ -69,6 +85,7 @@ import numpy as np
 
 from koopjax.errors import ConfigError
 from koopjax.estimators.base import Estimator, Window
+from koopjax.estimators.linalg import default_rcond, spectrum_report
 from koopjax.models._weighted import normalized_weights, weighted_moments
 from koopjax.models.library import LibrarySpec, library_size, sindy_library
 
@@ -85,10 +102,17 @@ class SindyParams(NamedTuple):
       coefficients: ``(p, n)`` coefficients ``Ξ`` on the raw library features.
       count: ``()`` number of pairs the fit used; 0 means no data, and ``predict`` then returns
         ``x`` unchanged rather than a made-up state.
+      shift, scale: ``(n + m,)`` normalisation of the library's inputs ``z̃ = (z - shift) / scale``
+        (``0`` and ``1`` with ``normalize="none"``).
+      condition: ``()`` condition number of the standardised window library's Gram over its
+        numerical rank (:func:`library_condition`); 0 for an empty window.
     """
 
     coefficients: Array
     count: Array
+    shift: Array
+    scale: Array
+    condition: Array
 
 
 def soft_threshold(V: Array, tau: Array) -> Array:
@@ -113,7 +137,8 @@ def lasso_objective(Theta: Array, Y: Array, wn: Array, Xi: Array, alpha,
 
 
 def lasso_fista(Theta: Array, Y: Array, wn: Array, alpha, *, num_iters: int = 300,
-                penalized: Array | None = None, init: Array | None = None) -> Array:
+                penalized: Array | None = None, init: Array | None = None,
+                return_spectrum: bool = False) -> Array:
     """Solves the weighted LASSO of :func:`lasso_objective` by FISTA (Beck & Teboulle).
 
     Args:
@@ -125,9 +150,11 @@ def lasso_fista(Theta: Array, Y: Array, wn: Array, alpha, *, num_iters: int = 30
       num_iters: fixed number of FISTA iterations (static).
       penalized: ``(p,)`` bool, which coefficients carry the ``ℓ₁`` penalty (default all).
       init: ``(p, n)`` starting coefficients (default zeros).
+      return_spectrum: also return the eigenvalues of the weighted Gram (static).
 
     Returns:
-      ``(p, n)`` coefficients, a proximal iterate (so entries are exactly 0 off the support).
+      ``(p, n)`` coefficients, a proximal iterate (so entries are exactly 0 off the support);
+      with ``return_spectrum``, ``(coefficients, eigenvalues (min(C, p),))``.
     """
     C, p = Theta.shape
     n = Y.shape[1]
@@ -136,8 +163,8 @@ def lasso_fista(Theta: Array, Y: Array, wn: Array, alpha, *, num_iters: int = 30
     A = sw * Theta                     # (C, p): the weighted design, Gram matrix AᵀA
     sY = sw * Y
     # λ_max(AᵀA) = λ_max(AAᵀ): take the cheaper side (window capacity is often < p).
-    L = jnp.linalg.eigvalsh(A @ A.T if C < p else A.T @ A)[-1]
-    L = jnp.maximum(L, jnp.finfo(dtype).tiny ** 0.5)
+    mu = jnp.maximum(jnp.linalg.eigvalsh(A @ A.T if C < p else A.T @ A), 0.0)
+    L = jnp.maximum(mu[-1], jnp.finfo(dtype).tiny ** 0.5)
     step = 1.0 / L
     if 2 * C < p:   # short windows: Aᵀ(AV - Y) costs 2Cpn, fewer flops than the Gram form
         grad = lambda V: A.T @ (A @ V - sY)
@@ -162,12 +189,12 @@ def lasso_fista(Theta: Array, Y: Array, wn: Array, alpha, *, num_iters: int = 30
         return (Xi_new, Xi_new + beta * (Xi_new - Xi)), None
 
     (Xi, _), _ = jax.lax.scan(_step, (Xi0, Xi0), momentum)
-    return Xi
+    return (Xi, mu) if return_spectrum else Xi
 
 
 def lasso_admm(Theta: Array, Y: Array, wn: Array, alpha, *, num_iters: int = 60,
                rho: float = 5e-3, relaxation: float = 1.7, penalized: Array | None = None,
-               init: Array | None = None) -> Array:
+               init: Array | None = None, return_spectrum: bool = False) -> Array:
     """Solves the weighted LASSO of :func:`lasso_objective` by over-relaxed ADMM.
 
     The splitting ``min f(X) + g(Z)`` s.t. ``X = Z`` (``f`` the weighted squares, ``g`` the
@@ -180,8 +207,9 @@ def lasso_admm(Theta: Array, Y: Array, wn: Array, alpha, *, num_iters: int = 60,
     collinear, badly scaled library columns: on gripper windows it reaches scikit-learn's
     accuracy (``Lasso`` at its default ``tol``) in about 60 iterations where FISTA needs
     about 300 (``experiments/bench_training_time.py`` prints the study). The ridge inverse
-    ``(AᵀA + ρI)⁻¹`` is formed once per window, through the ``C × C`` side (Woodbury) when
-    ``C < p``, so an iteration is one ``p × p`` product and a few element-wise operations.
+    ``(AᵀA + ρI)⁻¹`` is formed once per window from one ``eigh`` of the Gram on its smaller
+    side (through the ``C × C`` side, Woodbury, when ``C < p``) — the window's only LAPACK
+    call — so an iteration is one ``p × p`` product and a few element-wise operations.
 
     Args:
       Theta: ``(C, p)`` features (already standardised as wanted).
@@ -196,22 +224,28 @@ def lasso_admm(Theta: Array, Y: Array, wn: Array, alpha, *, num_iters: int = 60,
       penalized: ``(p,)`` bool, which coefficients carry the ``ℓ₁`` penalty (default all).
       init: ``(p, n)`` starting coefficients (default zeros). The dual starts at
         ``-∇f(init)/ρ``, so a minimiser given as ``init`` is a fixed point.
+      return_spectrum: also return the eigenvalues of the weighted Gram (static).
 
     Returns:
-      ``(p, n)`` coefficients, the ``Z`` iterate (exact zeros off the support).
+      ``(p, n)`` coefficients, the ``Z`` iterate (exact zeros off the support); with
+      ``return_spectrum``, ``(coefficients, eigenvalues (min(C, p),))``.
     """
     C, p = Theta.shape
     dtype = Theta.dtype
     sw = jnp.sqrt(wn)[:, None]
     A = sw * Theta
-    # the Gram matrix on its smaller side: λ_max(AAᵀ) = λ_max(AᵀA)
+    # One eigen-decomposition of the Gram on its smaller side gives λ_max (for ρ), the ridge
+    # inverse and the spectrum: a single LAPACK call per window (no solve or inverse beside it).
     small = A @ A.T if C < p else A.T @ A
-    r = jnp.maximum(rho * jnp.linalg.eigvalsh(small)[-1], jnp.finfo(dtype).tiny ** 0.5)
+    mu, V = jnp.linalg.eigh(small)
+    mu = jnp.maximum(mu, 0.0)
+    r = jnp.maximum(rho * mu[-1], jnp.finfo(dtype).tiny ** 0.5)
+    inv_small = (V / (mu + r)[None, :]) @ V.T               # (small + r I)⁻¹
     eye = jnp.eye(p, dtype=dtype)
-    if C < p:   # Woodbury: (AᵀA + rI)⁻¹ = (I - Aᵀ (rI + AAᵀ)⁻¹ A) / r, a C × C solve
-        M = (eye - A.T @ jnp.linalg.solve(small + r * jnp.eye(C, dtype=dtype), A)) / r
+    if C < p:   # Woodbury: (AᵀA + rI)⁻¹ = (I - Aᵀ (rI + AAᵀ)⁻¹ A) / r, a C × C inverse
+        M = (eye - A.T @ inv_small @ A) / r
     else:
-        M = jnp.linalg.inv(small + r * eye)
+        M = inv_small
     # The iterates are kept transposed, (n, p): the x-step is then one row-major (n, p) @ (p, p)
     # product, measured twice as fast on a CPU as the (p, p) @ (p, n) or factored forms.
     q0 = (sw * Y).T @ A                                    # (Aᵀb)ᵀ, (n, p)
@@ -232,10 +266,11 @@ def lasso_admm(Theta: Array, Y: Array, wn: Array, alpha, *, num_iters: int = 60,
         return (Z_new, Uh + Xh - Z_new), None
 
     (Z, _), _ = jax.lax.scan(_step, (Z0, U0), None, length=num_iters)
-    return Z.T
+    return (Z.T, mu) if return_spectrum else Z.T
 
 
 DEFAULT_ITERS = {"admm": 60, "fista": 300}
+FEATURE_TOL = 1e-4  # a library column varying by <= FEATURE_TOL · max(|mean|, 1) is constant
 
 
 def _lasso_solver(where: str, standardize: str, solver: str, num_iters):
@@ -251,12 +286,12 @@ def _lasso_solver(where: str, standardize: str, solver: str, num_iters):
         raise ConfigError(f"{where}: num_iters must be >= 1; got {num_iters!r}")
     fn = lasso_admm if solver == "admm" else lasso_fista
     return lambda Theta, Y, wn, alpha, init=None: fn(Theta, Y, wn, alpha, num_iters=iters,
-                                                     init=init)
+                                                     init=init, return_spectrum=True)
 
 
 def fit_sindy(Theta: Array, Y: Array, weights: Array, *, alpha=1e-3, threshold=0.0,
               standardize: str = "scale", solver: str = "admm", num_iters: int | None = None,
-              init: Array | None = None) -> Array:
+              init: Array | None = None, return_condition: bool = False) -> Array:
     """Fits ``Y ≈ Θ Ξ`` by weighted LASSO on library features (see module docstring).
 
     Args:
@@ -274,10 +309,13 @@ def fit_sindy(Theta: Array, Y: Array, weights: Array, *, alpha=1e-3, threshold=0
         (``DEFAULT_ITERS``: 60 for ADMM, 300 for FISTA, about equally accurate).
       init: ``(p, n)`` raw-feature coefficients to start the solver from (e.g. the previous
         window's fit); mapped into the solver's coordinates. Default zeros.
+      return_condition: also return the condition number of the (standardised, weighted)
+        library's Gram over its numerical rank (static), see :func:`library_condition`.
 
     Returns:
       ``(p, n)`` coefficients on the raw features (intercept folded into row 0). Finite for
-      any finite input, including constant columns and windows with a single pair.
+      any finite input, including constant columns and windows with a single pair. With
+      ``return_condition``: ``(coefficients, condition ())``.
 
     Raises:
       ConfigError: on an unknown ``standardize`` or ``solver``.
@@ -287,26 +325,79 @@ def fit_sindy(Theta: Array, Y: Array, weights: Array, *, alpha=1e-3, threshold=0
     wn = normalized_weights(weights.astype(dtype))
     p = Theta.shape[1]
     if standardize == "none":
-        Xi = lasso(Theta, Y, wn, alpha, init=init)
-        return jnp.where(jnp.abs(Xi) < threshold, 0.0, Xi)
+        Xi, mu = lasso(Theta, Y, wn, alpha, init=init)
+        Xi = jnp.where(jnp.abs(Xi) < threshold, 0.0, Xi)
+        return (Xi, library_condition(mu, p)) if return_condition else Xi
 
-    mu, sd, varies = weighted_moments(Theta, wn)
+    mu_t, sd, varies = weighted_moments(Theta, wn)
+    # A column is informative only if it varies by more than FEATURE_TOL of its size: a
+    # dtype-independent rule (float64 would otherwise standardise 1e-7 wiggles to unit
+    # variance while float32 rounds them away).
+    varies = varies & (sd > FEATURE_TOL * jnp.maximum(jnp.abs(mu_t), 1.0))
     varies = varies.at[0].set(False)          # the constant column becomes the intercept
     y_mean = wn @ Y
     scale = jnp.where(varies, sd, 1.0) if standardize == "scale" else jnp.ones((p,), dtype)
     keep = varies.astype(dtype)
-    Theta_s = (Theta - mu[None, :]) * (keep / scale)[None, :]
+    Theta_s = (Theta - mu_t[None, :]) * (keep / scale)[None, :]
     init_s = None if init is None else init * (scale * keep)[:, None]
-    Xi_s = lasso(Theta_s, Y - y_mean[None, :], wn, alpha, init=init_s)
+    Xi_s, mu = lasso(Theta_s, Y - y_mean[None, :], wn, alpha, init=init_s)
     Xi_s = jnp.where(jnp.abs(Xi_s) < threshold, 0.0, Xi_s) * keep[:, None]
     Xi = Xi_s / scale[:, None]
-    intercept = y_mean - mu @ Xi
-    return Xi.at[0].add(intercept)
+    intercept = y_mean - mu_t @ Xi
+    Xi = Xi.at[0].add(intercept)
+    return (Xi, library_condition(mu, p)) if return_condition else Xi
+
+
+def library_condition(mu: Array, p: int) -> Array:
+    """Condition number ``μ_1 / μ_r`` of a library Gram over its numerical rank ``r``.
+
+    The rank follows the least-squares rule of :mod:`koopjax.estimators.linalg`
+    (``μ_i > 10 · p · eps · μ_1``), so the figure is comparable with EDMD's ``condition``.
+    """
+    return spectrum_report(mu, default_rcond(mu.dtype, p))[3]
+
+
+NORMALIZE_MODES = ("none", "window")
+VARIABLE_TOL = 1e-6  # a variable whose window std is <= VARIABLE_TOL · max(|mean|, 1) is constant
+
+
+def window_normalization(Z: Array, weights: Array) -> tuple[Array, Array]:
+    """Per-variable shift and scale of the library's inputs from a window's weighted pairs.
+
+    ``z̃ = (z - shift) / scale`` with ``shift`` the weighted window mean and ``scale`` the
+    weighted window standard deviation of each variable; a variable that does not vary —
+    std ``<= VARIABLE_TOL · max(|mean|, 1)`` in its own units, a threshold independent of
+    the dtype and far above float32 rounding — keeps ``scale = 1``, so its library columns
+    are constant over the window (and dropped by the standardisation). An empty window gives
+    ``shift = 0``, ``scale = 1``.
+
+    Args:
+      Z: ``(C, d)`` variables ``[x, u]`` of the window's pairs.
+      weights: ``(C,)`` pair weights.
+
+    Returns:
+      ``(shift (d,), scale (d,))``. Pure.
+    """
+    wn = normalized_weights(weights.astype(Z.dtype))
+    mean = wn @ Z
+    std = jnp.sqrt(jnp.maximum(wn @ (Z - mean[None, :]) ** 2, 0.0))
+    varies = std > VARIABLE_TOL * jnp.maximum(jnp.abs(mean), 1.0)
+    return mean, jnp.where(varies, std, 1.0)
+
+
+def _normalized_library(x, u, shift, scale, spec, normalize):
+    if normalize == "none":
+        return sindy_library(x, u, spec)
+    n = x.shape[-1]
+    lead = (1,) * (x.ndim - 1)
+    return sindy_library((x - shift[:n].reshape(lead + (-1,))) / scale[:n].reshape(lead + (-1,)),
+                         (u - shift[n:].reshape(lead + (-1,))) / scale[n:].reshape(lead + (-1,)), spec)
 
 
 def sindy_estimator(*, alpha=1e-3, threshold=0.0, standardize: str = "scale",
                     target: str = "state", solver: str = "admm", num_iters: int | None = None,
-                    warm_start: bool = False, spec: LibrarySpec = LibrarySpec()) -> Estimator:
+                    warm_start: bool = False, normalize: str = "none",
+                    spec: LibrarySpec = LibrarySpec()) -> Estimator:
     """Discrete-time SINDy as an :class:`~koopjax.estimators.base.Estimator`.
 
     Args:
@@ -318,7 +409,14 @@ def sindy_estimator(*, alpha=1e-3, threshold=0.0, standardize: str = "scale",
       solver: ``"admm"`` (default) or ``"fista"``, see :func:`fit_sindy`.
       num_iters: fixed solver iterations (``None``: the solver's default).
       warm_start: start the solver from the previous window's coefficients (beyond the
-        paper; consecutive online windows share all but one pair).
+        paper; consecutive online windows share all but one pair). With
+        ``normalize="window"`` the previous coefficients live on the previous window's
+        normalisation, so the start is an approximation (the fit itself is not).
+      normalize: ``"none"`` (default) evaluates the library on the numbers given (the
+        paper's library); ``"window"`` on the variables normalised by the window's weighted
+        mean and standard deviation (:func:`window_normalization`), ``Θ(z̃)``, the shift and
+        scale kept in the parameters for prediction (see the module docstring for the
+        measured trade-off).
       spec: library options (pairwise products, frequencies).
 
     Returns:
@@ -327,28 +425,40 @@ def sindy_estimator(*, alpha=1e-3, threshold=0.0, standardize: str = "scale",
       Pure; jit it.
 
     Raises:
-      ConfigError: on an unknown ``standardize``, ``target`` or ``solver``.
+      ConfigError: on an unknown ``standardize``, ``target``, ``solver`` or ``normalize``.
     """
     _lasso_solver("sindy_estimator", standardize, solver, num_iters)
     if target not in TARGETS:
         raise ConfigError(f"sindy_estimator: target must be one of {TARGETS}; got {target!r}")
+    if normalize not in NORMALIZE_MODES:
+        raise ConfigError(f"sindy_estimator: normalize must be one of {NORMALIZE_MODES}; got {normalize!r}")
 
     def init(window: Window) -> SindyParams:
         n, m = window.X.shape[-1], window.U.shape[-1]
         p = library_size(n, m, spec)
-        return SindyParams(jnp.zeros((p, n), window.X.dtype), jnp.zeros((), jnp.int32))
+        dtype = window.X.dtype
+        return SindyParams(jnp.zeros((p, n), dtype), jnp.zeros((), jnp.int32),
+                           jnp.zeros((n + m,), dtype), jnp.ones((n + m,), dtype), jnp.zeros((), dtype))
 
     def fit(params: SindyParams, window: Window) -> SindyParams:
-        Theta = sindy_library(window.X, window.U, spec)
+        dtype = window.X.dtype
+        U = window.U.astype(dtype)
+        if normalize == "window":
+            shift, scale = window_normalization(jnp.concatenate([window.X, U], axis=-1), window.weights)
+        else:
+            d = window.X.shape[-1] + U.shape[-1]
+            shift, scale = jnp.zeros((d,), dtype), jnp.ones((d,), dtype)
+        Theta = _normalized_library(window.X, U, shift, scale, spec, normalize)
         Y = window.X_next - window.X if target == "increment" else window.X_next
         init_coef = params.coefficients if warm_start else None
-        Xi = fit_sindy(Theta, Y, window.weights, alpha=alpha, threshold=threshold,
-                       standardize=standardize, solver=solver, num_iters=num_iters,
-                       init=init_coef)
-        return SindyParams(Xi, window.count().astype(jnp.int32))
+        Xi, condition = fit_sindy(Theta, Y, window.weights, alpha=alpha, threshold=threshold,
+                                  standardize=standardize, solver=solver, num_iters=num_iters,
+                                  init=init_coef, return_condition=True)
+        return SindyParams(Xi, window.count().astype(jnp.int32), shift, scale, condition.astype(dtype))
 
     def predict(params: SindyParams, x: Array, u: Array) -> Array:
-        theta = sindy_library(x, u, spec)
+        theta = _normalized_library(x, u.astype(x.dtype), params.shift.astype(x.dtype),
+                                    params.scale.astype(x.dtype), spec, normalize)
         out = theta @ params.coefficients
         x_next = x + out if target == "increment" else out
         return jnp.where(params.count > 0, x_next, x)
