@@ -7,6 +7,7 @@ coordinate descent all give exact zeros). Both LASSO solvers are held to the sam
 
 from __future__ import annotations
 
+import os
 import warnings
 
 import jax
@@ -20,7 +21,7 @@ from sklearn.preprocessing import StandardScaler
 from _baseline_data import gripper_like
 from koopjax.errors import ConfigError
 from koopjax.estimators.base import make_window
-from koopjax.models.library import LibrarySpec, sindy_library
+from koopjax.models.library import LibrarySpec, sindy_feature_names, sindy_library
 from koopjax.models.sindy import (fit_sindy, lasso_objective, sindy_estimator)
 
 COEF_ATOL = 1e-6
@@ -301,3 +302,86 @@ def test_admm_and_fista_reach_the_same_minimiser(x64):
     # the default 60 ADMM iterations are within a few per cent of that optimum
     f60 = float(lasso_objective(F, Y, wn, lasso_admm(F, Y, wn, 0.05), 0.05))
     assert ff <= f60 <= ff * 1.05
+
+
+# ----------------------------------------------------------------------------- well-posedness (issue 12 §5)
+
+F32_MSE_RTOL = 2e-2    # float32 vs float64 online MSE on the FASTER log (measured 1e-3)
+FASTER = os.environ.get("KOOPJAX_FASTER", os.path.join(os.path.dirname(__file__), "..", "..", "..", "shared",
+                                                       "data", "faster", "faster.csv"))
+
+
+def test_near_constant_columns_are_dropped_in_every_precision(x64):
+    """The feature rule is the same in float32 and float64: a variable sitting near 0 makes
+    ``z²`` and ``cos z`` vary by ~1e-8 of their size, below ``FEATURE_TOL``, so they get zero
+    coefficients in both precisions even where the target depends on them (the former
+    rounding-only rule kept them in float64 only, so the two precisions fitted different
+    models and float64 extrapolated the amplified column)."""
+    rng = np.random.default_rng(3)
+    X = np.stack([1e-4 * rng.normal(size=10), rng.normal(size=10)], axis=1)
+    U = rng.normal(size=(10, 1))
+    Xn = 0.9 * X + 0.1 * U
+    Xn[:, 0] += 1e4 * X[:, 0] ** 2
+    names = sindy_feature_names(["a", "b"], ["u"])
+    dead = [names.index(k) for k in ("a^2", "cos(1 a)")]
+    preds = []
+    for dtype in (jnp.float32, jnp.float64):
+        est = sindy_estimator(alpha=1e-5, num_iters=500)
+        w = make_window(*(jnp.asarray(v, dtype) for v in (X, U, Xn)))
+        params = jax.jit(est.fit)(est.init(w), w)
+        np.testing.assert_array_equal(np.asarray(params.coefficients)[dead], 0.0)
+        preds.append(np.asarray(est.predict(params, jnp.asarray([3e-3, 0.5], dtype), jnp.zeros(1, dtype))))
+    np.testing.assert_allclose(preds[0], preds[1], rtol=1e-3, atol=1e-4)
+
+
+def test_condition_number_matches_numpy_on_the_standardised_library(x64):
+    X, U, Xn = _nonlinear_data(M=30, seed=11)
+    est = sindy_estimator(alpha=1e-3)
+    w = make_window(X, U, Xn)
+    params = jax.jit(est.fit)(est.init(w), w)
+    Theta = np.asarray(sindy_library(X, U))[:, 1:]          # the constant becomes the intercept
+    Ts = (Theta - Theta.mean(0)) / Theta.std(0)
+    mu = np.linalg.eigvalsh(Ts @ Ts.T / len(Ts))
+    keep = mu > 10 * (Theta.shape[1] + 1) * np.finfo(np.float64).eps * mu.max()
+    np.testing.assert_allclose(float(params.condition), mu.max() / mu[keep].min(), rtol=1e-6)
+
+
+def test_window_normalisation_equals_the_raw_library_on_normalised_data(x64):
+    X, U, Xn = _nonlinear_data(M=40, seed=12)
+    X, U, Xn = 40 + 3 * X, 0.27 + 0.02 * U, 40 + 3 * Xn     # millimetres and PWM duties
+    w = make_window(X, U, Xn)
+    est = sindy_estimator(alpha=1e-3, normalize="window", num_iters=300)
+    params = jax.jit(est.fit)(est.init(w), w)
+    Z = np.hstack([X, U])
+    shift, scale = Z.mean(0), Z.std(0)
+    np.testing.assert_allclose(params.shift, shift, rtol=1e-12)
+    np.testing.assert_allclose(params.scale, scale, rtol=1e-10)
+    raw = sindy_estimator(alpha=1e-3, num_iters=300)
+    wn = make_window((X - shift[:3]) / scale[:3], (U - shift[3:]) / scale[3:], Xn)
+    ref = jax.jit(raw.fit)(raw.init(wn), wn)
+    np.testing.assert_allclose(params.coefficients, ref.coefficients, atol=1e-9)
+    x, u = X[5] + 0.1, U[5]
+    np.testing.assert_allclose(est.predict(params, x, u),
+                               raw.predict(ref, (x - shift[:3]) / scale[:3], (u - shift[3:]) / scale[3:]), atol=1e-9)
+    with pytest.raises(ConfigError, match="normalize"):
+        sindy_estimator(normalize="zscore")
+
+
+@pytest.mark.parametrize("normalize", ["none", "window"])
+def test_float32_agrees_with_float64_on_the_faster_log(x64, normalize):
+    """Issue 12 §5 regression: online SINDy at N_T = 10 on real data (FASTER, 200 samples)."""
+    import koopjax as kj
+    if not os.path.exists(FASTER):
+        pytest.skip(f"FASTER log not found at {FASTER} (set KOOPJAX_FASTER)")
+    a = np.genfromtxt(FASTER, delimiter=",", names=True)
+    X = np.stack([a["y"], a["d"]], axis=1)[:801:4]
+    U = a["u"][:800:4, None]
+    persistence = np.mean((X[1:-1] - X[2:]) ** 2)
+    mse = {}
+    for dtype in (jnp.float32, jnp.float64):
+        P = np.asarray(kj.online_predictions(sindy_estimator(alpha=1e-3, normalize=normalize),
+                                             jnp.asarray(X, dtype), jnp.asarray(U, dtype), 10), np.float64)
+        ok = np.isfinite(P).all(1)
+        mse[dtype] = np.mean((P[ok] - X[ok]) ** 2)
+    assert abs(mse[jnp.float32] - mse[jnp.float64]) < F32_MSE_RTOL * mse[jnp.float64]
+    assert mse[jnp.float64] < 0.2 * persistence
