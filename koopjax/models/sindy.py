@@ -207,9 +207,12 @@ def lasso_admm(Theta: Array, Y: Array, wn: Array, alpha, *, num_iters: int = 60,
     collinear, badly scaled library columns: on gripper windows it reaches scikit-learn's
     accuracy (``Lasso`` at its default ``tol``) in about 60 iterations where FISTA needs
     about 300 (``experiments/bench_training_time.py`` prints the study). The ridge inverse
-    ``(AᵀA + ρI)⁻¹`` is formed once per window from one ``eigh`` of the Gram on its smaller
-    side (through the ``C × C`` side, Woodbury, when ``C < p``) — the window's only LAPACK
-    call — so an iteration is one ``p × p`` product and a few element-wise operations.
+    ``(AᵀA + ρI)⁻¹`` is formed once per window, through the ``C × C`` side (Woodbury) when
+    ``C < p``, so an iteration is one ``p × p`` product and a few element-wise operations.
+    (Its factorisation depends on ``λ_max`` from ``eigvalsh``: the two LAPACK calls are
+    ordered by data, which the thread-pool rule of ``tests/core/test_lapack_hlo.py`` allows;
+    forming the inverse from ``eigh``'s eigenvectors instead was tried and rounded
+    differently between batched and looped float32 programs by up to 1e-3.)
 
     Args:
       Theta: ``(C, p)`` features (already standardised as wanted).
@@ -234,18 +237,16 @@ def lasso_admm(Theta: Array, Y: Array, wn: Array, alpha, *, num_iters: int = 60,
     dtype = Theta.dtype
     sw = jnp.sqrt(wn)[:, None]
     A = sw * Theta
-    # One eigen-decomposition of the Gram on its smaller side gives λ_max (for ρ), the ridge
-    # inverse and the spectrum: a single LAPACK call per window (no solve or inverse beside it).
+    # the Gram matrix on its smaller side: λ_max(AAᵀ) = λ_max(AᵀA). The ridge solve below
+    # depends on λ_max, so the two LAPACK calls are ordered by data, never concurrent.
     small = A @ A.T if C < p else A.T @ A
-    mu, V = jnp.linalg.eigh(small)
-    mu = jnp.maximum(mu, 0.0)
+    mu = jnp.maximum(jnp.linalg.eigvalsh(small), 0.0)
     r = jnp.maximum(rho * mu[-1], jnp.finfo(dtype).tiny ** 0.5)
-    inv_small = (V / (mu + r)[None, :]) @ V.T               # (small + r I)⁻¹
     eye = jnp.eye(p, dtype=dtype)
-    if C < p:   # Woodbury: (AᵀA + rI)⁻¹ = (I - Aᵀ (rI + AAᵀ)⁻¹ A) / r, a C × C inverse
-        M = (eye - A.T @ inv_small @ A) / r
+    if C < p:   # Woodbury: (AᵀA + rI)⁻¹ = (I - Aᵀ (rI + AAᵀ)⁻¹ A) / r, a C × C solve
+        M = (eye - A.T @ jnp.linalg.solve(small + r * jnp.eye(C, dtype=dtype), A)) / r
     else:
-        M = inv_small
+        M = jnp.linalg.inv(small + r * eye)
     # The iterates are kept transposed, (n, p): the x-step is then one row-major (n, p) @ (p, p)
     # product, measured twice as fast on a CPU as the (p, p) @ (p, n) or factored forms.
     q0 = (sw * Y).T @ A                                    # (Aᵀb)ᵀ, (n, p)
