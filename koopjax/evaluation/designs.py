@@ -58,7 +58,7 @@ DICTIONARIES = {"acd_edmd": ("gripper", "polynomial", "rbf", "acd"),
 DICTIONARIES.update({m: DICTIONARIES["acd_edmd"] for m in ADAPTIVE_METHODS})
 ANCHORS = ("prior", "previous")
 PRIORS = ("none", "previous")
-SOLVERS = ("auto", "primal", "dual", "cholesky")  # koopjax.estimators.linalg.weighted_lstsq routes
+SOLVERS = ("auto", "primal", "svd", "dual", "cholesky")  # koopjax.estimators.linalg.weighted_lstsq routes
 COORDINATES = ("x", "y", "z")
 SPACES = ("R", "S1")  # sub-spaces of the ``acd`` dictionary: Euclidean, angle
 _AXES = COORDINATES
