@@ -1,22 +1,13 @@
 """Shared fixtures: float64 on demand, seeded generators, gripper-like trajectories.
 
-Each test process is pinned to one core before JAX starts (an xdist worker to its own core).
-XLA's CPU runtime with jax 0.10.2 can hang on a 2-core machine when a vmapped sweep's
-thread-pool task is never run (README, *Limitations*); with one core per process the pool
-has a single thread and the hang does not occur. Set ``KOOPJAX_TEST_ALL_CORES=1`` to opt out.
+Test processes run on every core, as users' processes do (no affinity pinning): the XLA
+thread-pool deadlock that once made pinning necessary is prevented in the code and guarded by
+``tests/core/test_lapack_hlo.py`` and ``tests/evaluation/test_no_hang.py``.
 """
 
-import os
-
-if hasattr(os, "sched_setaffinity") and not os.environ.get("KOOPJAX_TEST_ALL_CORES"):
-    _cores = sorted(os.sched_getaffinity(0))
-    _worker = os.environ.get("PYTEST_XDIST_WORKER", "gw0")
-    _index = int(_worker[2:]) if _worker[2:].isdigit() else 0
-    os.sched_setaffinity(0, {_cores[_index % len(_cores)]})
-
-import jax  # noqa: E402  (after the affinity, which XLA reads when it starts)
-import numpy as np  # noqa: E402
-import pytest  # noqa: E402
+import jax
+import numpy as np
+import pytest
 
 from koopjax.plants.synthetic import synthetic_gripper_trajectory
 

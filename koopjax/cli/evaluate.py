@@ -41,18 +41,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--coordinator", default=None, help="host:port of process 0 (with --distributed)")
     parser.add_argument("--num-processes", type=int, default=None, help="number of processes (with --distributed)")
     parser.add_argument("--process-id", type=int, default=None, help="this process's index (with --distributed)")
-    parser.add_argument("--one-core", action="store_true",
-                        help="run on one core with synchronous dispatch (koopjax.runtime.low_latency); works around an XLA CPU thread-pool deadlock that hangs the EDMDc design-sweep group with jax 0.10.2 on a 2-core machine")
 
 
 def run(args) -> int:
     """Not jittable: reads datasets, runs sweeps, writes files."""
-    if getattr(args, "one_core", False):
-        import sys
-
-        from koopjax.runtime import low_latency
-
-        print(f"koopjax: {low_latency(strict=False).note}", file=sys.stderr, flush=True)
     if getattr(args, "distributed", False):
         import tempfile
 

@@ -47,8 +47,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--skip", default="", help=f"comma-separated steps to skip: {', '.join(STEPS)}")
     parser.add_argument("--threads", type=int, default=2, help="simulator threads")
     parser.add_argument("--quiet", action="store_true", help="no progress bars")
-    parser.add_argument("--one-core", action="store_true",
-                        help="run on one core with synchronous dispatch (koopjax.runtime.low_latency); works around an XLA CPU thread-pool deadlock that hangs the EDMDc design-sweep group with jax 0.10.2 on a 2-core machine")
 
 
 def find_paper_reference(explicit=None):
@@ -171,12 +169,6 @@ def _adaptive_note(online_rows) -> str:
 
 def run(args) -> int:
     """Not jittable: simulates, evaluates and writes files."""
-    if getattr(args, "one_core", False):
-        import sys
-
-        from koopjax.runtime import low_latency
-
-        print(f"koopjax: {low_latency(strict=False).note}", file=sys.stderr, flush=True)
     import json
     import pathlib
     import shutil

@@ -52,7 +52,7 @@ SCRIPT = textwrap.dedent(r"""
 
 @pytest.mark.slow
 def test_edmdc_design_sweep_finishes_unpinned_on_all_cores(tmp_path):
-    env = dict(os.environ, KOOPJAX_TEST_ALL_CORES="1", JAX_PLATFORMS="cpu")
+    env = dict(os.environ, JAX_PLATFORMS="cpu")
     env.pop("XLA_FLAGS", None)
     script = tmp_path / "sweep_edmdc.py"
     script.write_text(SCRIPT)

@@ -15,7 +15,7 @@
 #   KOOPJAX_WHEELHOUSE   cache of dependency wheels (default ~/.cache/koopjax/wheelhouse): the
 #                        install first tries it alone (--no-index); only when that fails are the
 #                        missing wheels downloaded into it, so a repeated run downloads nothing
-#   KOOPJAX_QUICK_FLAGS  extra flags for reproduce (e.g. --one-core)
+#   KOOPJAX_QUICK_FLAGS  extra flags for reproduce (e.g. --skip grasp)
 # Takes about 15 minutes on a loaded 2-core machine with the wheelhouse filled (install 2.5 min,
 # reproduce --quick 9 min); the first run also downloads about 250 MB of wheels.
 set -euo pipefail
