@@ -213,3 +213,13 @@ def test_sweep_group_bodies_have_no_unordered_factorisations(rng, monkeypatch):
     assert len(texts) >= 4
     for route, text in texts:
         assert unordered_lapack_pairs(text) == [], route
+
+
+@pytest.mark.parametrize("kind", ["prior", "gated", "kalman"])
+def test_adaptive_fits_have_no_unordered_factorisations(rng, kind):
+    d = kj.polynomial_dictionary(3, 2, input_dim=2).with_bounds((-3, 3), (0.2, 0.35))
+    X, U = rng.normal(size=(60, 3)), rng.uniform(0.2, 0.35, (60, 2))
+    prior = kj.fit_prior(d, X[:-1], U[:-1], X[1:])
+    est = kj.adaptive_estimator(d, prior, kind)
+    text = _vmapped_fit_text(est, _windows(rng))
+    assert unordered_lapack_pairs(text) == []
