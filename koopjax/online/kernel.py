@@ -1,36 +1,93 @@
 """The sliding-window kernel route: every step's EDMD refit of a trajectory at once.
 
-For ridge ``λ > 0`` the window fit has the dual form (see :mod:`koopjax.estimators.linalg`)
-``W = W_0 + Ψ_wᵀ α`` with ``(Ψ_w Ψ_wᵀ + M_w λ I) α = Y_w - Ψ_w W_0``, and the prediction at
+The window fit has the dual form (see :mod:`koopjax.estimators.linalg`)
+``W = W_0 + Ψ_wᵀ α`` with ``α = (Ψ_w Ψ_wᵀ + M_w λ I)† (Y_w - Ψ_w W_0)``, and the prediction at
 step ``t`` needs only inner products ``Ψ(x_t, u_t) · Ψ(x_j, u_j)`` with the window's samples.
 Consecutive windows share all but one sample, so all inner products a trajectory needs sit
 in a band ``G_k[t] = Ψ_t · Ψ_{t-k}``, ``k = 0 .. capacity``, computed once (``O(T · C · N)``
-instead of ``O(T · C² · N)``). The prediction ``k_tᵀ S⁻¹ R`` needs one solve with the single
-right-hand side ``k_t`` (``S`` is symmetric), not ``n``. Each window then costs one ``C × C``
-Cholesky factorisation, written
-out entry by entry so that every operation is an element-wise operation over *all windows*
-(the time axis is the vector axis) — no per-window LAPACK call, no tiny matrix products.
+instead of ``O(T · C² · N)``); every window's ``C × C`` dual Gram ``S`` is gathered from it.
+The prediction ``k_tᵀ S† R`` needs one solve with the single right-hand side ``k_t`` (``S``
+is symmetric), not ``n``. Every solve is element-wise over *all windows* (the time axis is
+the vector axis, arrays ``(C, C, T)``): no per-window LAPACK call, no tiny matrix products.
+
+Two solvers:
+
+* ``"cholesky"`` (ridge ``λ > 0``): a Cholesky factorisation, written out entry by entry
+  for ``C <= UNROLL_MAX`` (fastest) and as a ``fori_loop`` over columns above, so the
+  compiled program stays small for any capacity;
+* ``"jacobi"`` (any ``λ >= 0``; ``λ = 0`` is the paper's ``G†``): the pseudo-inverse by the
+  element-wise Jacobi eigen-solver of :mod:`koopjax.estimators.small_eigh`. Eigenvalues of
+  ``S`` at most ``rcond · λ_max(S)`` are discarded (``numpy.linalg.pinv`` semantics on the
+  Gram; the non-zero eigenvalues of ``S`` are ``M_w`` times those of ``G``, so this is
+  ``pinv(G, rcond)``), with ``rcond`` defaulting to ``default_rcond(dtype, N)``, ``N`` the
+  number of features. Padding slots (beyond ``N_T``, or masked pairs) are zero rows and
+  columns of ``S``: their eigenvalue 0 is discarded and never enters ``λ_max`` or the rank,
+  so the answer does not depend on the capacity.
 
 The result equals :func:`koopjax.estimators.linalg.weighted_lstsq` with the same ridge and
-prior for every window (a test checks it); it is a Tikhonov fit, not the ``λ = 0``
-pseudo-inverse, and it cannot carry a prior toward the *previous* window (no sequential
-state). Use ``online_predictions(..., method="scan")`` for those.
+prior for every window (tests check it). It cannot carry a prior toward the *previous*
+window (no sequential state); use ``online_predictions(..., method="scan")`` for that.
 """
 
 from __future__ import annotations
+
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
 
 from koopjax.dictionaries.base import Dictionary
+from koopjax.estimators.linalg import default_rcond
+from koopjax.estimators.small_eigh import pinv_psd_solve_minor
+
+KERNEL_SOLVERS = ("auto", "cholesky", "jacobi")
+# Largest capacity whose Cholesky is unrolled entry by entry. Unrolled runs 2-2.5x faster than
+# the column loop at C = 8..16 (vmapped, 64 trials x 200 steps, float32), but its compile time
+# grows as C³ (about 3 s at C = 4, 7 s at 8, 12-21 s at 12..16 on a loaded 2-core machine),
+# while the loop compiles in 1-4 s at any C. 10 covers the paper's N_T = 3, 5, 10.
+UNROLL_MAX = 10
 
 
-def _shift(a, s: int):
-    """``out[t] = a[t - s]`` along axis 0, zeros where ``t < s`` (static ``s >= 0``)."""
-    if s == 0:
-        return a
-    pad = jnp.zeros((s,) + a.shape[1:], a.dtype)
-    return jnp.concatenate([pad, a[: a.shape[0] - s]], axis=0)
+class KernelOnlineResult(NamedTuple):
+    """One-step online predictions of the kernel route and the rank each window kept.
+
+    Attributes:
+      predictions: ``(T + 1, n)``, aligned as :func:`koopjax.online.online_predictions`.
+      rank: ``(T + 1,)`` int, eigenvalues of the window's dual Gram kept by the solver (the
+        numerical rank of the weighted data for ``λ = 0``; the valid pair count, at most
+        ``N``, for ``"cholesky"``); row ``t + 1`` belongs to the window predicting ``x_{t+1}``,
+        row 0 is 0.
+    """
+
+    predictions: jax.Array
+    rank: jax.Array
+
+
+class _Windows(NamedTuple):
+    S: jax.Array      # (C, C, T) weighted dual Gram w_a w_b Ψ_{j_a}·Ψ_{j_b} of every window
+    k: jax.Array      # (C, T) w_a Ψ_t·Ψ_{j_a}
+    w: jax.Array      # (C, T) slot weights (0 = padding or masked pair)
+    Y: jax.Array      # (C, T, n) normalised targets (minus the prior's) of every slot
+    m_w: jax.Array    # (T,) total weight of every window
+
+
+def _windows(Psi, Y, v, n_t, C: int) -> _Windows:
+    """Gathers every window's system from the band; slot ``a`` at step ``t`` is pair ``t - C + a``."""
+    T, N = Psi.shape
+    steps = jnp.arange(T)
+    slots = jnp.arange(C)
+    Psi_pad = jnp.concatenate([jnp.zeros((C, N), Psi.dtype), Psi * v[:, None]])
+    # band[k, t] = Ψ_t · Ψ_{t-k} over valid pairs (the current row t is never masked).
+    lag = jnp.arange(C + 1)
+    band = jnp.sum(Psi[None] * Psi_pad[steps[None] + C - lag[:, None]], axis=-1)          # (C+1, T)
+    band_pad = jnp.concatenate([jnp.zeros((C + 1, C), band.dtype), band], axis=1)
+    hi = jnp.maximum(slots[:, None], slots[None])
+    gram = band_pad[jnp.abs(slots[:, None] - slots[None])[:, :, None], steps[None, None] + hi[:, :, None]]
+    v_pad = jnp.concatenate([jnp.zeros((C,), v.dtype), v])
+    w = v_pad[slots[:, None] + steps[None]] * (slots >= C - n_t)[:, None].astype(v.dtype)     # (C, T)
+    Y_pad = jnp.concatenate([jnp.zeros((C,) + Y.shape[1:], Y.dtype), Y])
+    return _Windows(S=gram * w[:, None] * w[None], k=w * band[C - slots], w=w,
+                    Y=Y_pad[slots[:, None] + steps[None]], m_w=jnp.sum(w, axis=0))
 
 
 def _cholesky_solve(S, r):
@@ -63,24 +120,72 @@ def _cholesky_solve(S, r):
     return x
 
 
-def kernel_online_predictions(dictionary: Dictionary, X, U, n_t, *, capacity: int, ridge: float,
-                              prior_readout=None):
-    """One-step online predictions for every step of a trajectory (pure; jit/vmap it).
+def _cholesky_solve_looped(S, r):
+    """``S β = r`` with ``S (C, C, T)``, ``r (C, T)``: column loops, compiled size independent of ``C``."""
+    C = S.shape[0]
+    below = jnp.arange(C)[:, None]
+
+    def _column(j, carry):   # left-looking: column j of the strictly lower L and 1/L_jj
+        L, inv = carry
+        row = jax.lax.dynamic_index_in_dim(L, j, 0, keepdims=False)                        # L[j, :]
+        col = jax.lax.dynamic_index_in_dim(S, j, 1, keepdims=False) - jnp.sum(L * row[None], axis=1)
+        inv_j = jax.lax.rsqrt(jax.lax.dynamic_index_in_dim(col, j, 0))                     # (1, T)
+        L = jax.lax.dynamic_update_index_in_dim(L, jnp.where(below > j, col * inv_j, 0), j, 1)
+        return L, jax.lax.dynamic_update_index_in_dim(inv, inv_j, j, 0)
+
+    L, inv = jax.lax.fori_loop(0, C, _column, (jnp.zeros_like(S), jnp.zeros_like(r)))
+
+    def _forward(i, z):      # z_i = (r_i - Σ_{k<i} L_ik z_k) / L_ii
+        s = jax.lax.dynamic_index_in_dim(r, i, 0) - jnp.sum(
+            jax.lax.dynamic_index_in_dim(L, i, 0, keepdims=False) * z, axis=0, keepdims=True)
+        return jax.lax.dynamic_update_index_in_dim(z, s * jax.lax.dynamic_index_in_dim(inv, i, 0), i, 0)
+
+    def _backward(step, x):  # x_i = (z_i - Σ_{k>i} L_ki x_k) / L_ii, i = C-1 .. 0
+        i = C - 1 - step
+        s = jax.lax.dynamic_index_in_dim(z, i, 0) - jnp.sum(
+            jax.lax.dynamic_index_in_dim(L, i, 1, keepdims=False) * x, axis=0, keepdims=True)
+        return jax.lax.dynamic_update_index_in_dim(x, s * jax.lax.dynamic_index_in_dim(inv, i, 0), i, 0)
+
+    z = jax.lax.fori_loop(0, C, _forward, jnp.zeros_like(r))
+    return jax.lax.fori_loop(0, C, _backward, jnp.zeros_like(r))
+
+
+def _solver_for(solver: str, ridge) -> str:
+    if solver not in KERNEL_SOLVERS:
+        raise ValueError(f"kernel route: solver must be one of {KERNEL_SOLVERS}; got {solver!r}")
+    static_ridge = isinstance(ridge, (int, float))
+    if solver == "auto":   # a traced ridge is taken to be positive (the caller's contract)
+        return "jacobi" if static_ridge and ridge <= 0 else "cholesky"
+    if solver == "cholesky" and static_ridge and ridge <= 0:
+        raise ValueError(f"kernel route: solver='cholesky' needs ridge > 0; got {ridge!r} "
+                         "(use solver='jacobi' for the pseudo-inverse)")
+    return solver
+
+
+def kernel_online_fit(dictionary: Dictionary, X, U, n_t, *, capacity: int, ridge=0.0,
+                      prior_readout=None, rcond=None, solver: str = "auto") -> KernelOnlineResult:
+    """One-step online predictions and ranks for every step of a trajectory (pure; jit/vmap it).
 
     Args:
       dictionary: an EDMD dictionary with inputs.
       X: ``(T + 1, n)`` states (NaN allowed); U: ``(T, m)`` inputs.
       n_t: ``()`` window length, ``1 <= n_t <= capacity`` (traced ok).
       capacity: static window capacity ``C``.
-      ridge: Tikhonov weight ``λ > 0`` (as in ``weighted_lstsq``).
+      ridge: Tikhonov weight ``λ >= 0`` (as in ``weighted_lstsq``; traced ok with
+        ``solver="cholesky"`` or ``"jacobi"``).
       prior_readout: optional fixed ``(N, n)`` readout to regularise toward.
+      rcond: relative eigenvalue cut-off of the ``"jacobi"`` pseudo-inverse (``None``:
+        ``default_rcond(dtype, N)``, ``N = dictionary.dim``).
+      solver: ``"cholesky"`` (needs ``λ > 0``), ``"jacobi"`` (pseudo-inverse, any ``λ``) or
+        ``"auto"`` (``"jacobi"`` for a Python ``ridge <= 0``, else ``"cholesky"``); static.
 
     Returns:
-      ``(T + 1, n)`` predictions aligned as :func:`koopjax.online.online_predictions`.
+      :class:`KernelOnlineResult`.
     """
+    solver = _solver_for(solver, ridge)
     X = jnp.asarray(X)
     U = jnp.asarray(U, X.dtype)
-    T, C = U.shape[0], capacity
+    C = capacity
     cur_ok = jnp.all(jnp.isfinite(X[:-1]), -1) & jnp.all(jnp.isfinite(U), -1)
     pair_ok = cur_ok & jnp.all(jnp.isfinite(X[1:]), -1)
     Xc = jnp.where(cur_ok[:, None], X[:-1], 0.0)
@@ -89,29 +194,39 @@ def kernel_online_predictions(dictionary: Dictionary, X, U, n_t, *, capacity: in
     Y = dictionary.normalize_state(jnp.where(pair_ok[:, None], X[1:], 0.0))
     if prior_readout is not None:
         Y = Y - Psi @ prior_readout
-    v = pair_ok.astype(X.dtype)
-    Psi_pairs = Psi * v[:, None]
-    # band[k][t] = Ψ_t · Ψ_{t-k} over valid pairs (the current row t is never masked).
-    band = [jnp.sum(Psi * _shift(Psi_pairs, k), axis=-1) for k in range(C + 1)]
-    steps = jnp.arange(T)
-    # slot a of the window at step t holds pair j = t - C + a.
-    w = [(_shift(v, C - a) * ((a >= C - n_t) & (steps - C + a >= 0))).astype(X.dtype) for a in range(C)]
-    m_w = sum(w)
-    S = [[None] * C for _ in range(C)]
-    for a in range(C):
-        for b in range(a + 1):
-            g = _shift(band[a - b], C - a)  # Ψ_{j_a} · Ψ_{j_b}, j_a >= j_b
-            S[a][b] = w[a] * w[b] * g
-            S[b][a] = S[a][b]
-        S[a][a] = S[a][a] + m_w * ridge + (1.0 - w[a])
-    # pred_t = k_tᵀ S⁻¹ R with k_t[a] = w_a Ψ_t · Ψ_{j_a}; S is symmetric, so solve S β = k_t
-    # (one right-hand side) and contract β with R instead of solving for all n columns of R.
-    k = [w[a] * band[C - a] for a in range(C)]
-    beta = _cholesky_solve(S, k)
-    pred = sum((beta[a] * w[a])[:, None] * _shift(Y, C - a) for a in range(C))
+    win = _windows(Psi, Y, pair_ok.astype(X.dtype), n_t, C)
+    eye = jnp.eye(C, dtype=X.dtype)[:, :, None]
+    ridge_diag = (win.m_w * ridge)[None] * win.w                 # (C, T), zero on padding slots
+    if solver == "jacobi":
+        rcond = default_rcond(X.dtype, dictionary.dim) if rcond is None else rcond
+        beta, rank = pinv_psd_solve_minor(win.S + eye * ridge_diag[None], win.k, rcond)
+    else:   # padding slots get a unit diagonal so S stays SPD; they do not couple to the rest
+        S = win.S + eye * (ridge_diag + (1.0 - win.w))[None]
+        if C <= UNROLL_MAX:
+            beta = jnp.stack(_cholesky_solve([[S[a, b] for b in range(C)] for a in range(C)],
+                                              [win.k[a] for a in range(C)]))
+        else:
+            beta = _cholesky_solve_looped(S, win.k)
+        rank = jnp.minimum(jnp.sum(win.w > 0, axis=0), dictionary.dim)
+    pred = jnp.sum((beta * win.w)[:, :, None] * win.Y, axis=0)   # (T, n)
     if prior_readout is not None:
         pred = pred + Psi @ prior_readout
     pred = dictionary.denormalize_state(pred)
-    ok = (steps >= n_t) & (m_w > 0) & cur_ok
+    ok = (jnp.arange(U.shape[0]) >= n_t) & (win.m_w > 0) & cur_ok
     P = jnp.where(ok[:, None], pred, jnp.nan)
-    return jnp.concatenate([jnp.full((1, X.shape[1]), jnp.nan, P.dtype), P], axis=0)
+    return KernelOnlineResult(
+        jnp.concatenate([jnp.full((1, X.shape[1]), jnp.nan, P.dtype), P], axis=0),
+        jnp.concatenate([jnp.zeros((1,), rank.dtype), rank]))
+
+
+def kernel_online_predictions(dictionary: Dictionary, X, U, n_t, *, capacity: int, ridge=0.0,
+                              prior_readout=None, rcond=None, solver: str = "auto"):
+    """One-step online predictions for every step of a trajectory (pure; jit/vmap it).
+
+    Same arguments as :func:`kernel_online_fit`.
+
+    Returns:
+      ``(T + 1, n)`` predictions aligned as :func:`koopjax.online.online_predictions`.
+    """
+    return kernel_online_fit(dictionary, X, U, n_t, capacity=capacity, ridge=ridge,
+                             prior_readout=prior_readout, rcond=rcond, solver=solver).predictions

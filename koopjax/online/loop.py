@@ -77,13 +77,16 @@ def _online_many(fit, predict, X, U, n_ts, params0, capacity, method):
 _online_jit = jax.jit(_online_many, static_argnums=(0, 1, 6, 7))
 
 
-def _kernel_many(dictionary, X, U, n_ts, prior_readout, capacity, ridge):
+def _kernel_many(dictionary, X, U, n_ts, prior_readout, capacity, ridge, rcond=None, solver="auto"):
     TRACE_COUNT["online"] += 1
     return jax.vmap(lambda nt: kernel_online_predictions(dictionary, X, U, nt, capacity=capacity, ridge=ridge,
-                                                         prior_readout=prior_readout))(n_ts)
+                                                         prior_readout=prior_readout, rcond=rcond,
+                                                         solver=solver))(n_ts)
 
 
-_kernel_jit = jax.jit(_kernel_many, static_argnums=(5, 6))
+_kernel_jit = jax.jit(_kernel_many, static_argnums=(5, 6, 8))
+_KERNEL_SOLVER = {"auto": "auto", "cholesky": "cholesky", "dual": "jacobi"}  # online_predictions solver='...'
+
 
 
 def _as_estimator(model, rcond, ridge, prior, solver) -> Estimator:
@@ -114,7 +117,8 @@ def online_predictions(model, X, U, window: int | Sequence[int], *, capacity: in
       method: ``"scan"`` (default; sequential, any estimator, any prior), ``"vmap"`` (all
         steps in parallel; estimators that ignore the previous fit) or ``"kernel"`` (the
         sliding-window dual route of :mod:`koopjax.online.kernel`, fastest; needs a
-        Dictionary, ``ridge > 0`` and no ``"previous"`` prior).
+        Dictionary and no ``"previous"`` prior; ``ridge > 0`` uses its Cholesky solver,
+        ``ridge = 0`` or ``solver="dual"`` its LAPACK-free Jacobi pseudo-inverse).
 
     Returns:
       ``(T + 1, n)`` — or ``(len(window), T + 1, n)`` for a sequence — with NaN where no
@@ -146,15 +150,19 @@ def online_predictions(model, X, U, window: int | Sequence[int], *, capacity: in
     if method not in METHODS:
         raise ValueError(f"online_predictions: method must be one of {METHODS}; got {method!r}")
     if method == "kernel":
-        if not isinstance(model, Dictionary) or ridge <= 0 or isinstance(prior, str):
-            raise ValueError("online_predictions: method='kernel' needs a Dictionary, ridge > 0 and "
+        if not isinstance(model, Dictionary) or ridge < 0 or isinstance(prior, str):
+            raise ValueError("online_predictions: method='kernel' needs a Dictionary, ridge >= 0 and "
                              "prior=None or a fitted EDMDModel (not 'previous'); use method='scan'")
+        if solver not in _KERNEL_SOLVER or (solver == "cholesky" and ridge <= 0):
+            raise ValueError(f"online_predictions: method='kernel' takes solver 'auto', 'dual' or 'cholesky' "
+                             f"(ridge > 0); got solver={solver!r} with ridge={ridge!r}")
         if model.state_dim != n or model.input_dim != U.shape[1]:
             raise ShapeError(f"online_predictions: the dictionary expects {model.state_dim} states and "
                              f"{model.input_dim} inputs; data have {n} and {U.shape[1]}")
         d = jax.tree_util.tree_map(lambda a: jnp.asarray(a, X.dtype), model)
         prior_readout = None if prior is None else jnp.asarray(prior.readout, X.dtype)
-        P = _kernel_jit(d, X, U, jnp.asarray(n_ts, jnp.int32), prior_readout, capacity, float(ridge))
+        P = _kernel_jit(d, X, U, jnp.asarray(n_ts, jnp.int32), prior_readout, capacity, float(ridge),
+                        None if rcond is None else jnp.asarray(rcond, X.dtype), _KERNEL_SOLVER[solver])
         return P[0] if scalar else P
     est = _as_estimator(model, rcond, ridge, prior, solver)
     if isinstance(model, Dictionary) and (model.state_dim != n or model.input_dim not in (0, U.shape[1])):

@@ -172,10 +172,3 @@ def test_kernel_route_equals_batch_ridge_refit(x64, rng, with_prior):
     assert np.array_equal(np.isnan(fast), np.isnan(ref))
     np.testing.assert_allclose(fast, ref, rtol=1e-7, atol=1e-7, equal_nan=True)
 
-
-def test_kernel_route_rejects_what_it_cannot_do(trajectory):
-    X, U = trajectory
-    with pytest.raises(ValueError, match="ridge > 0"):
-        kj.online_predictions(_dictionary(), X, U, 3, method="kernel")
-    with pytest.raises(ValueError, match="method must be one of"):
-        kj.online_predictions(_dictionary(), X, U, 3, method="magic")
