@@ -5,6 +5,8 @@ the explicit slice of every window (pairs with a NaN dropped) for the exact rout
 LAPACK routes of ``weighted_lstsq`` for the ridge route.
 """
 
+import re
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -196,16 +198,21 @@ def test_float32_agrees_with_float64_on_normalised_gripper_data(x64, rng):
     assert np.nanmax(err) < F32_VS_F64[0] and np.sqrt(np.nanmean(err ** 2)) < F32_VS_F64[1]
 
 
+def _custom_calls(hlo_text):
+    """Targets of every custom call in compiled HLO text (LAPACK kernels appear as these)."""
+    return [t.lower() for t in re.findall(r'custom_call_target="([^"]*)"', hlo_text)]
+
+
 def test_exact_route_has_no_lapack_call(x64, rng):
     X, U = (jnp.asarray(a) for a in _rank_deficient_trajectory(rng))
     d = _dictionary()
     n_ts = jnp.array([3, 5], jnp.int32)
     hlo = _kernel_jit.lower(d, X, U, n_ts, None, 5, 0.0, None, "jacobi").compile().as_text()
-    assert "lapack" not in hlo.lower() and "custom-call" not in hlo
+    assert _custom_calls(hlo) == []
     est = kj.edmd_estimator(d, solver="dual")
     p0 = est.init(sliding_window(pair_arrays(X, U, 5), 0, 5, 5))
     dual = _online_jit.lower(est.fit, est.predict, X, U, n_ts, p0, 5, "vmap").compile().as_text()
-    assert "lapack" in dual.lower()                         # the check sees LAPACK where it is
+    assert any("lapack" in target for target in _custom_calls(dual))   # the check sees LAPACK where it is
 
 
 # --- the ridge (Cholesky) route and bounded compile ------------------------------------------
