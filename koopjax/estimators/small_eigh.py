@@ -132,7 +132,7 @@ def jacobi_eigh_minor(A, *, sweeps: int | None = None) -> EighResult:
         V = _rotate_columns(V, c, s)
         return A[sigma][:, sigma], V[:, sigma]
 
-    A, V = jax.lax.fori_loop(0, rounds, _round, (A, V0), unroll=size - 1 if size <= 12 else 1)
+    A, V = jax.lax.fori_loop(0, rounds, _round, (A, V0), unroll=True if size <= 10 else 1)
     lam = _diagonal(A)
     off_diagonal = A * (1 - jnp.eye(size, dtype=A.dtype))[:, :, None]
     off = jnp.sqrt(jnp.sum(off_diagonal * off_diagonal, axis=(0, 1))) / jnp.where(norm > 0, norm, 1)
