@@ -35,6 +35,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from koopjax.errors import ShapeError
+
 
 class EighResult(NamedTuple):
     """Eigen-decomposition ``A = V diag(λ) Vᵀ`` of a batch of symmetric matrices.
@@ -112,7 +114,7 @@ def jacobi_eigh_minor(A, *, sweeps: int | None = None) -> EighResult:
     """
     C, batch = A.shape[0], A.shape[2:]
     if A.shape[1] != C:
-        raise ValueError(f"jacobi_eigh_minor: A must be (C, C, ...); got {A.shape}")
+        raise ShapeError(f"jacobi_eigh_minor: A must be (C, C, ...); got {A.shape}")
     sweeps = default_sweeps(C, A.dtype) if sweeps is None else int(sweeps)
     A = A.reshape(C, C, -1)
     size = C + C % 2
@@ -158,7 +160,7 @@ def jacobi_eigh(A, *, sweeps: int | None = None) -> EighResult:
     """
     A = jnp.asarray(A)
     if A.ndim < 2 or A.shape[-1] != A.shape[-2]:
-        raise ValueError(f"jacobi_eigh: A must be (..., C, C); got {A.shape}")
+        raise ShapeError(f"jacobi_eigh: A must be (..., C, C); got {A.shape}")
     r = jacobi_eigh_minor(jnp.moveaxis(A, (-2, -1), (0, 1)), sweeps=sweeps)
     return EighResult(jnp.moveaxis(r.eigenvalues, 0, -1),
                       jnp.moveaxis(r.eigenvectors, (0, 1), (-2, -1)), r.off)

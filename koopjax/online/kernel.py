@@ -37,6 +37,7 @@ import jax
 import jax.numpy as jnp
 
 from koopjax.dictionaries.base import Dictionary
+from koopjax.errors import ConfigError
 from koopjax.estimators.linalg import default_rcond
 from koopjax.estimators.small_eigh import pinv_psd_solve_minor
 
@@ -152,13 +153,13 @@ def _cholesky_solve_looped(S, r):
 
 def _solver_for(solver: str, ridge) -> str:
     if solver not in KERNEL_SOLVERS:
-        raise ValueError(f"kernel route: solver must be one of {KERNEL_SOLVERS}; got {solver!r}")
+        raise ConfigError(f"kernel route: solver must be one of {KERNEL_SOLVERS}; got {solver!r}")
     static_ridge = isinstance(ridge, (int, float))
     if solver == "auto":   # a traced ridge is taken to be positive (the caller's contract)
         return "jacobi" if static_ridge and ridge <= 0 else "cholesky"
     if solver == "cholesky" and static_ridge and ridge <= 0:
-        raise ValueError(f"kernel route: solver='cholesky' needs ridge > 0; got {ridge!r} "
-                         "(use solver='jacobi' for the pseudo-inverse)")
+        raise ConfigError(f"kernel route: solver='cholesky' needs ridge > 0; got {ridge!r} "
+                          "(use solver='jacobi' for the pseudo-inverse)")
     return solver
 
 

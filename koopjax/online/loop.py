@@ -20,7 +20,7 @@ import numpy as np
 
 from koopjax import _validation as V
 from koopjax.dictionaries.base import Dictionary
-from koopjax.errors import DataError, ShapeError
+from koopjax.errors import ConfigError, DataError, ShapeError
 from koopjax.estimators.base import Estimator
 from koopjax.estimators.edmd import edmd_estimator
 from koopjax.online.kernel import kernel_online_predictions
@@ -88,7 +88,6 @@ _kernel_jit = jax.jit(_kernel_many, static_argnums=(5, 6, 8))
 _KERNEL_SOLVER = {"auto": "auto", "cholesky": "cholesky", "dual": "jacobi"}  # online_predictions solver='...'
 
 
-
 def _as_estimator(model, rcond, ridge, prior, solver) -> Estimator:
     if isinstance(model, Dictionary):
         return edmd_estimator(model, rcond=rcond, ridge=ridge, prior=prior, solver=solver)
@@ -154,8 +153,8 @@ def online_predictions(model, X, U, window: int | Sequence[int], *, capacity: in
             raise ValueError("online_predictions: method='kernel' needs a Dictionary, ridge >= 0 and "
                              "prior=None or a fitted EDMDModel (not 'previous'); use method='scan'")
         if solver not in _KERNEL_SOLVER or (solver == "cholesky" and ridge <= 0):
-            raise ValueError(f"online_predictions: method='kernel' takes solver 'auto', 'dual' or 'cholesky' "
-                             f"(ridge > 0); got solver={solver!r} with ridge={ridge!r}")
+            raise ConfigError(f"online_predictions: method='kernel' takes solver 'auto', 'dual' or 'cholesky' "
+                              f"(ridge > 0); got solver={solver!r} with ridge={ridge!r}")
         if model.state_dim != n or model.input_dim != U.shape[1]:
             raise ShapeError(f"online_predictions: the dictionary expects {model.state_dim} states and "
                              f"{model.input_dim} inputs; data have {n} and {U.shape[1]}")

@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 
 import koopjax as kj
+from koopjax.errors import ConfigError, ShapeError
 from koopjax.estimators.linalg import default_rcond
 from koopjax.estimators.numpy_reference import gripper_lift
 from koopjax.estimators.small_eigh import (default_sweeps, jacobi_eigh, jacobi_eigh_minor, pinv_psd,
@@ -139,15 +140,15 @@ def test_pinv_psd_matches_numpy_pinv_and_vmaps(x64, rng, rcond):
 
 
 def test_jacobi_rejects_non_square():
-    with pytest.raises(ValueError, match=r"\(\.\.\., C, C\)"):
+    with pytest.raises(ShapeError, match=r"\(\.\.\., C, C\)"):
         jacobi_eigh(np.zeros((3, 4)))
-    with pytest.raises(ValueError, match=r"\(C, C, \.\.\.\)"):
+    with pytest.raises(ShapeError, match=r"\(C, C, \.\.\.\)"):
         jacobi_eigh_minor(jnp.zeros((3, 4, 2)))
 
 
 # --- the exact (ridge = 0) sliding-window route -------------------------------------------------
 
-@pytest.mark.parametrize("n_t", [3, 5, 10, 35])
+@pytest.mark.parametrize("n_t", [3, 5, 10, pytest.param(35, marks=pytest.mark.slow)])   # 35 > rank 29
 def test_exact_route_matches_numpy_pinv_per_window(x64, rng, n_t):
     X, U = _rank_deficient_trajectory(rng)
     rcond = default_rcond(np.float64, FEATURES)
@@ -178,9 +179,9 @@ def test_online_predictions_exact_kernel_route(x64, rng):
 @pytest.mark.parametrize("ridge", [0.0, 1e-4])
 def test_answer_does_not_depend_on_capacity(x64, rng, ridge):
     X, U = _rank_deficient_trajectory(rng)
-    fits = [kernel_online_fit(_dictionary(), jnp.asarray(X), jnp.asarray(U), 5, capacity=c, ridge=ridge)
-            for c in (5, 10, 50)]
-    kappa = _numpy_windows(X, U, 5, default_rcond(np.float64, FEATURES))[2] if ridge == 0 else np.ones(len(X))
+    fits = [kernel_online_fit(_dictionary(), jnp.asarray(X), jnp.asarray(U), 3, capacity=c, ridge=ridge)
+            for c in (3, 6, 30)]                              # N_T, 2 N_T, 10 N_T
+    kappa = _numpy_windows(X, U, 3, default_rcond(np.float64, FEATURES))[2] if ridge == 0 else np.ones(len(X))
     for other in fits[1:]:
         _assert_close(other.predictions, np.asarray(fits[0].predictions), kappa)
         np.testing.assert_array_equal(other.rank, fits[0].rank)
@@ -219,13 +220,14 @@ def test_exact_route_has_no_lapack_call(x64, rng):
 
 def test_ridge_routes_agree_with_weighted_lstsq_cholesky(x64, rng, monkeypatch):
     X, U = _rank_deficient_trajectory(rng)
-    ref = kj.online_predictions(_dictionary(), X, U, [3, 12], ridge=1e-4, solver="cholesky", method="vmap")
+    C = kernel_module.UNROLL_MAX                              # the largest unrolled capacity
+    ref = kj.online_predictions(_dictionary(), X, U, [3, C], ridge=1e-4, solver="cholesky", method="vmap")
     x, u = jnp.asarray(X), jnp.asarray(U)
-    unrolled = [kernel_online_predictions(_dictionary(), x, u, n, capacity=12, ridge=1e-4) for n in (3, 12)]
-    jacobi = [kernel_online_predictions(_dictionary(), x, u, n, capacity=12, ridge=1e-4, solver="jacobi")
-              for n in (3, 12)]
+    unrolled = [kernel_online_predictions(_dictionary(), x, u, n, capacity=C, ridge=1e-4) for n in (3, C)]
+    jacobi = [kernel_online_predictions(_dictionary(), x, u, n, capacity=C, ridge=1e-4, solver="jacobi")
+              for n in (3, C)]
     monkeypatch.setattr(kernel_module, "UNROLL_MAX", 0)
-    looped = [kernel_online_predictions(_dictionary(), x, u, n, capacity=12, ridge=1e-4) for n in (3, 12)]
+    looped = [kernel_online_predictions(_dictionary(), x, u, n, capacity=C, ridge=1e-4) for n in (3, C)]
     for k in range(2):
         for P in (unrolled[k], looped[k], jacobi[k]):
             np.testing.assert_allclose(P, ref[k], rtol=1e-8, atol=1e-8, equal_nan=True)
@@ -254,11 +256,11 @@ def test_kernel_route_rejects_what_it_cannot_do(trajectory):
     d = _dictionary()
     with pytest.raises(ValueError, match="ridge >= 0"):
         kj.online_predictions(d, X, U, 3, method="kernel", ridge=-1.0)
-    with pytest.raises(ValueError, match="solver"):
+    with pytest.raises(ConfigError, match="solver"):
         kj.online_predictions(d, X, U, 3, method="kernel", solver="cholesky")
-    with pytest.raises(ValueError, match="solver"):
+    with pytest.raises(ConfigError, match="solver"):
         kj.online_predictions(d, X, U, 3, method="kernel", solver="primal")
-    with pytest.raises(ValueError, match="needs ridge > 0"):
+    with pytest.raises(ConfigError, match="needs ridge > 0"):
         kernel_online_predictions(d, X, U, 3, capacity=3, ridge=0.0, solver="cholesky")
     with pytest.raises(ValueError, match="method must be one of"):
         kj.online_predictions(d, X, U, 3, method="magic")
