@@ -2,7 +2,9 @@
 //
 // The protocol is specified in koopjax/hardware/protocol.py; the host driver is
 // koopjax/hardware/programmable_air.py and koopjax/hardware/emulators/firmware.py
-// implements the same rules in Python (the tests run against that emulator).
+// implements the same rules in Python. This sketch itself is tested built for the host
+// (firmware/host_shim) and built for the ATmega328P and run in simavr (firmware/Makefile,
+// firmware/sim); see firmware/README.md.
 //
 // Safety, in order of precedence:
 //   * boot, STOP, watchdog expiry: pumps off, valves vented, disarmed;
@@ -12,10 +14,13 @@
 //   * AVR hardware watchdog (500 ms): a hung sketch resets the board, which boots vented.
 //
 // Needs the Programmable-Air Arduino library (programmable_air.h) for pin setup, valves and
-// the pressure sensor. Pump PWM is written with analogWrite for 8-bit resolution (the
+// the pressure sensor; firmware/board/ has a board-support stand-in with the same calls and
+// pin map, used by the Debian-only AVR build (firmware/Makefile). Pump PWM is written with analogWrite for 8-bit resolution (the
 // library's switchOnPump takes whole percent, too coarse for a 20-35 % window).
 
 #include <EEPROM.h>
+#include <avr/interrupt.h>
+#include <avr/sleep.h>
 #include <avr/wdt.h>
 #include "programmable_air.h"
 
@@ -27,10 +32,13 @@
 #define EEPROM_MAGIC_ADDR 1
 #define EEPROM_MAGIC 0x4B  // 'K': the id byte has been written by SETID
 
-// Inflation pump pin. Programmable-Air routes pump 2 (pressure side) to D11 on the boards we
-// know; check programmable_air.h of your library version and change it here if needed.
-#define PRESSURE_PUMP_PIN 11
-#define VACUUM_PUMP_PIN 10
+// Pumps and sensor in the Programmable-Air library's numbering (programmable_air.h): pump 2 is
+// the pressure pump (D11), pump 1 the vacuum pump (D10); sensors are numbered from 1 and
+// sensor 1 (A3) is the board's own.
+#define PRESSURE_PUMP_PIN (pump[1])
+#define VACUUM_PUMP_PIN (pump[0])
+#define PRESSURE_SENSOR 1
+#define PRESSURE_SAMPLES 4
 
 // Pressure sensor calibration: gauge kPa = (raw - ATM_RAW) * KPA_PER_COUNT. Measure ATM_RAW
 // with the valves vented (firmware/README.md, "Calibration").
@@ -89,7 +97,7 @@ static void safe_state() {
 }
 
 static float pressure_kpa() {
-  return (readPressure(0, 4) - ATM_RAW) * KPA_PER_COUNT;
+  return (readPressure(PRESSURE_SENSOR, PRESSURE_SAMPLES) - ATM_RAW) * KPA_PER_COUNT;
 }
 
 static bool parse_uint(const char *s, long *out) {
@@ -198,6 +206,21 @@ static void handle_line() {
   }
 }
 
+// Idles the CPU until the next interrupt (a UART byte, the 1 ms timer tick): between lines the
+// loop has nothing to do. Timers (pump PWM, millis) and the UART run on in idle mode. The check
+// runs with interrupts off and sei() takes effect only after sleep_cpu(), so a byte that arrives
+// just before cannot be slept through.
+static void idle_until_interrupt() {
+  cli();
+  if (Serial.available() == 0) {
+    sleep_enable();
+    sei();
+    sleep_cpu();
+    sleep_disable();
+  }
+  sei();
+}
+
 void setup() {
   MCUSR = 0;
   wdt_disable();
@@ -209,6 +232,7 @@ void setup() {
   snprintf(buf, sizeof(buf), "0 EVT BOOT %u", board_id);
   send_line(buf);
   last_cmd = millis();
+  set_sleep_mode(SLEEP_MODE_IDLE);
   wdt_enable(WDTO_500MS);
 }
 
@@ -231,4 +255,5 @@ void loop() {
     safe_state();
     send_line("0 EVT WDOG");
   }
+  idle_until_interrupt();
 }

@@ -11,14 +11,27 @@ Methods (``METHODS``):
 
 * ``acd_edmd`` — EDMD with inputs in the dictionary (paper eq. 2), dictionaries
   ``gripper`` (paper §III-C, Hermite ``order``, tip ``coordinate``, ``cross_terms`` on/off),
-  ``polynomial`` (total ``degree``, inputs by Kronecker product) or ``rbf`` (thin-plate,
-  ``n_centers`` random centres drawn with ``seed``); ``ridge`` and ``prior``
-  (``"none"`` / ``"previous"``) regularise the fit;
+  ``polynomial`` (total ``degree``, inputs by Kronecker product), ``rbf`` (thin-plate,
+  ``n_centers`` random centres drawn with ``seed``) or ``acd`` (the generic ACD over any
+  dataset's own states: one sub-space per state, Hermite up to ``order`` or, for a state
+  marked periodic in ``spaces``, ``[1, sin θ] ⊗ [1, cos θ]``); ``ridge`` and ``prior``
+  (``"none"`` / ``"previous"``) regularise the fit, ``rcond`` and ``solver`` choose the
+  least-squares tolerance and route (:func:`koopjax.estimators.linalg.weighted_lstsq`);
 * ``edmdc`` — Korda–Mezić ``z+ = A z + B u`` on a state-only ``identity``, ``polynomial``
-  or ``rbf`` dictionary;
+  or ``rbf`` dictionary (``ridge``, ``rcond``, ``solver`` as above);
 * ``sindy`` — discrete-time SINDy (LASSO ``alpha``);
 * ``lstm`` — one-layer LSTM (``hidden`` units, ``num_steps`` Adam steps per window);
-* ``persistence`` — ``x_{t+1} = x_t``, the floor every method must beat.
+* ``persistence`` — ``x_{t+1} = x_t``, the floor every method must beat;
+* ``acd_edmd_prior``, ``acd_edmd_gated``, ``acd_edmd_kalman`` — adaptive ACD-EDMD anchored to
+  a prior fitted on the training dataset (:mod:`koopjax.estimators.adaptive`): ``ridge`` is
+  ``λ``, ``prior_weight`` ``β``, ``threshold`` ``τ``, ``process_noise`` ``q``, ``noise`` ``r``
+  (0: the offline residual variance), ``forgetting`` ``ρ``, ``anchor`` ``"prior"``/``"previous"``.
+
+Adding a method: name it in :data:`METHODS` (and :data:`DICTIONARIES` if it has a
+dictionary), add any new hyper-parameter as a :class:`Design` field with a default, list the
+fields the method uses in :data:`METHOD_FIELDS` (they become config keys
+``config.<method>.<field>`` through :func:`koopjax.evaluation.runner.base_config`), validate
+them in :func:`validate_design` and build the estimator in :func:`build_design`.
 
 Not jittable: builds Python objects (the built estimators are pure).
 """
@@ -38,11 +51,16 @@ from koopjax.dictionaries.polynomial import identity_dictionary, polynomial_dict
 from koopjax.dictionaries.rbf import rbf_dictionary
 from koopjax.errors import ConfigError
 
-METHODS = ("acd_edmd", "edmdc", "sindy", "lstm", "persistence")
-DICTIONARIES = {"acd_edmd": ("gripper", "polynomial", "rbf"),
+ADAPTIVE_METHODS = ("acd_edmd_prior", "acd_edmd_gated", "acd_edmd_kalman")
+METHODS = ("acd_edmd", "edmdc", "sindy", "lstm", "persistence") + ADAPTIVE_METHODS
+DICTIONARIES = {"acd_edmd": ("gripper", "polynomial", "rbf", "acd"),
                 "edmdc": ("identity", "polynomial", "rbf")}
+DICTIONARIES.update({m: DICTIONARIES["acd_edmd"] for m in ADAPTIVE_METHODS})
+ANCHORS = ("prior", "previous")
 PRIORS = ("none", "previous")
+SOLVERS = ("auto", "primal", "dual", "cholesky")  # koopjax.estimators.linalg.weighted_lstsq routes
 COORDINATES = ("x", "y", "z")
+SPACES = ("R", "S1")  # sub-spaces of the ``acd`` dictionary: Euclidean, angle
 _AXES = COORDINATES
 
 
@@ -61,9 +79,16 @@ class Design:
       seed: seed of the RBF centres (uniform in the normalised box ``[-1, 1]^n``).
       ridge: Tikhonov weight ``λ`` (EDMD/EDMDc).
       prior: ``"none"`` (ridge toward zero) or ``"previous"`` (toward the previous window).
-      rcond: pseudo-inverse tolerance (None: dtype default).
+      rcond: pseudo-inverse tolerance (None: the estimator's default).
+      solver: least-squares route, one of :data:`SOLVERS` (``"auto"``: by shape).
       alpha: LASSO weight (SINDy).
       hidden, num_steps: LSTM size and Adam steps per window.
+      spaces: sub-space of each state for the ``acd`` dictionary, space-separated ``R``
+        (Euclidean) or ``S1`` (angle in radians: give it the bounds ``(-1, 1)``, i.e. no
+        normalisation, as the generic evaluation does), e.g. ``"R R S1"``; empty:
+        every state Euclidean.
+      prior_weight, threshold, process_noise, noise, forgetting, directional, anchor: adaptive
+        methods' ``β, τ, q, r, ρ, δ`` and anchor (see :func:`koopjax.estimators.adaptive.adaptive_estimator`).
     """
 
     method: str
@@ -77,9 +102,18 @@ class Design:
     ridge: float = 0.0
     prior: str = "none"
     rcond: float | None = None
+    solver: str = "auto"
     alpha: float = 1e-3
     hidden: int = 20
     num_steps: int = 100
+    spaces: str = ""
+    prior_weight: float = 0.0
+    threshold: float = 0.0
+    process_noise: float = 0.0
+    noise: float = 0.0
+    forgetting: float = 1.0
+    directional: float = 0.0
+    anchor: str = "prior"
 
     @property
     def label(self) -> str:
@@ -91,12 +125,26 @@ class Design:
                 d = f"poly^{self.degree}"
             elif self.dictionary == "rbf":
                 d = f"rbf[{self.n_centers}] s{self.seed}"
+            elif self.dictionary == "acd":
+                d = f"acd^{self.order}" + (f"[{self.spaces.replace(' ', ',')}]" if "S1" in self.spaces else "")
             else:
                 d = self.dictionary
             reg = f" λ={self.ridge:g}" if self.ridge else ""
             reg += " prior=prev" if self.prior == "previous" else ""
+            reg += f" rcond={self.rcond:g}" if self.rcond is not None else ""
+            reg += f" {self.solver}" if self.solver != "auto" else ""
             name = "ACD-EDMD" if self.method == "acd_edmd" else "EDMDc"
             return f"{name} {d}{reg}"
+        if self.method in ADAPTIVE_METHODS:
+            d = Design(**{**self.to_dict(), "method": "acd_edmd", "ridge": 0.0, "prior": "none"}).label[len("ACD-EDMD "):]
+            kind = self.method[len("acd_edmd_"):]
+            parts = {"prior": f"λ={self.ridge:g} β={self.prior_weight:g}",
+                     "gated": f"τ={self.threshold:g} λ={self.ridge:g}",
+                     "kalman": f"q={self.process_noise:g} r={self.noise or 'offline'} ρ={self.forgetting:g} "
+                               f"λ={self.ridge:g} β={self.prior_weight:g}"
+                               + (f" δ={self.directional:g}" if self.directional else "")}[kind]
+            anchor = " anchor=prev" if self.anchor == "previous" and kind != "kalman" else ""
+            return f"ACD-EDMD {kind} {d} {parts}{anchor}"
         if self.method == "sindy":
             return f"SINDy α={self.alpha:g}"
         if self.method == "lstm":
@@ -107,7 +155,8 @@ class Design:
     def display_method(self) -> str:
         """The method as the paper names it."""
         return {"acd_edmd": "ACD-EDMD", "edmdc": "EDMDc", "sindy": "SINDy", "lstm": "LSTM",
-                "persistence": "persistence"}[self.method]
+                "persistence": "persistence", "acd_edmd_prior": "ACD-EDMD prior",
+                "acd_edmd_gated": "ACD-EDMD gated", "acd_edmd_kalman": "ACD-EDMD Kalman"}[self.method]
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)
@@ -124,13 +173,40 @@ def validate_design(design: Design, where: str = "config") -> None:
                               f"choose from {', '.join(allowed)}")
     if design.coordinate not in COORDINATES:
         raise ConfigError(f"{where}: unknown tip coordinate {design.coordinate!r}; choose x, y or z")
+    if any(s not in SPACES for s in design.spaces.split()):
+        raise ConfigError(f"{where}: spaces {design.spaces!r}: each state's sub-space must be one of "
+                          f"{', '.join(SPACES)}, separated by spaces")
     if design.prior not in PRIORS:
         raise ConfigError(f"{where}: unknown prior {design.prior!r}; choose from {', '.join(PRIORS)}")
+    if design.solver not in SOLVERS:
+        raise ConfigError(f"{where}: unknown solver {design.solver!r}; choose from {', '.join(SOLVERS)}")
+    if design.solver == "cholesky" and design.ridge <= 0:
+        raise ConfigError(f"{where}: solver 'cholesky' needs ridge > 0 (design {design.label}); "
+                          "use 'auto', 'primal' or 'dual' for ridge = 0")
+    if design.rcond is not None and not (isinstance(design.rcond, (int, float)) and not isinstance(design.rcond, bool)
+                                         and 0.0 < float(design.rcond) < 1.0):
+        raise ConfigError(f"{where}: rcond must be none (the default tolerance) or a number in (0, 1); "
+                          f"got {design.rcond!r}")
     if design.ridge < 0 or design.order < 1 or design.degree < 1 or design.n_centers < 1:
         raise ConfigError(f"{where}: need ridge >= 0, order >= 1, degree >= 1, n_centers >= 1; got {design}")
+    if design.method in ADAPTIVE_METHODS:
+        _validate_adaptive(design, where)
     if design.prior == "previous" and design.ridge <= 0:
         raise ConfigError(f"{where}: prior 'previous' pulls toward the previous fit through the ridge; "
                           f"set ridge > 0 (design {design.label})")
+
+
+def _validate_adaptive(design: Design, where: str) -> None:
+    if design.anchor not in ANCHORS:
+        raise ConfigError(f"{where}: unknown anchor {design.anchor!r}; choose from {', '.join(ANCHORS)}")
+    if design.method != "acd_edmd_gated" and design.ridge <= 0:
+        raise ConfigError(f"{where}: {design.method} needs ridge > 0 (the prior precision λ I keeps the "
+                          f"update well posed); got ridge={design.ridge}")
+    if not (0 <= design.prior_weight <= 1 and design.threshold >= 0 and design.process_noise >= 0
+            and design.noise >= 0 and 0 < design.forgetting <= 1 and 0 <= design.directional <= 1):
+        raise ConfigError(f"{where}: {design.method} needs 0 <= prior_weight <= 1, threshold >= 0, "
+                          f"process_noise >= 0, noise >= 0, 0 < forgetting <= 1 and 0 <= directional <= 1; "
+                          f"got {design}")
 
 
 def gripper_design_dictionary(n_fingers: int, coordinate: str, order: int, cross_terms: bool,
@@ -170,7 +246,7 @@ def build_dictionary(design: Design, state_dim: int, input_dim: int) -> Dictiona
     Raises:
       ConfigError: the gripper dictionary needs ``3 · fingers`` states.
     """
-    with_inputs = design.method == "acd_edmd"
+    with_inputs = design.method != "edmdc"
     m = input_dim if with_inputs else 0
     if design.dictionary == "gripper":
         if state_dim % 3:
@@ -185,6 +261,15 @@ def build_dictionary(design: Design, state_dim: int, input_dim: int) -> Dictiona
         return rbf_dictionary(centers, input_dim=m, inputs="kron" if with_inputs else "none")
     if design.dictionary == "identity":
         return identity_dictionary(state_dim, 0)
+    if design.dictionary == "acd":
+        from koopjax.dictionaries.acd import acd_dictionary
+
+        spaces = tuple(design.spaces.split()) or ("R",) * state_dim
+        if len(spaces) != state_dim:
+            raise ConfigError(f"dictionary 'acd': spaces {design.spaces!r} names {len(spaces)} sub-spaces for "
+                              f"{state_dim} states")
+        return acd_dictionary(spaces, design.order, m, include_state="S1" in spaces,
+                              inputs="kron" if with_inputs else "none")
     raise ConfigError(f"unknown dictionary {design.dictionary!r}")
 
 
@@ -208,7 +293,7 @@ class BuiltDesign(NamedTuple):
 
 
 def build_design(design: Design, state_dim: int, input_dim: int, *, state_bounds, input_bounds,
-                 dtype=jnp.float32, kernel: bool = True) -> BuiltDesign:
+                 dtype=jnp.float32, kernel: bool = True, prior_window=None) -> BuiltDesign:
     """Builds an estimator for ``design`` on data with ``state_dim`` states and ``input_dim`` inputs.
 
     Args:
@@ -217,9 +302,14 @@ def build_design(design: Design, state_dim: int, input_dim: int, *, state_bounds
       state_bounds, input_bounds: ``(lo, hi)`` normalisation boxes (physical units).
       dtype: dtype of the arrays.
       kernel: allow the kernel route (one-step predictions only; no rollout).
+      prior_window: every training pair as a :class:`~koopjax.estimators.base.Window`; the
+        adaptive methods fit their prior on it (in the design's normalisation).
 
     Returns:
       :class:`BuiltDesign`.
+
+    Raises:
+      ConfigError: an invalid design, or an adaptive method without ``prior_window``.
     """
     from koopjax.estimators.edmd import edmd_estimator
     from koopjax.estimators.edmdc import edmdc_estimator
@@ -227,21 +317,24 @@ def build_design(design: Design, state_dim: int, input_dim: int, *, state_bounds
 
     validate_design(design)
     cast = lambda tree: jax.tree_util.tree_map(lambda a: jnp.asarray(a, dtype), tree)
+    if design.method in ADAPTIVE_METHODS:
+        return _build_adaptive(design, state_dim, input_dim, state_bounds, input_bounds, cast, prior_window)
     if design.method in ("acd_edmd", "edmdc"):
         d = build_dictionary(design, state_dim, input_dim)
         d = d.with_bounds(state_bounds, input_bounds if design.method == "acd_edmd" else None)
         d = cast(d)
-        if design.method == "acd_edmd" and kernel and design.ridge > 0 and design.prior == "none":
+        if (design.method == "acd_edmd" and kernel and design.ridge > 0 and design.prior == "none"
+                and design.solver == "auto"):
             arrays = (d, jnp.asarray(design.ridge, dtype))
             return BuiltDesign(design, "kernel", ("kernel", d.spec), d.spec, arrays)
         if design.method == "acd_edmd":
             est = edmd_estimator(d, rcond=design.rcond, ridge=design.ridge,
                                  prior="previous" if design.prior == "previous" else None,
-                                 solver="dual" if design.ridge == 0 else "auto")
+                                 solver=design.solver)
             route = "scan" if design.prior == "previous" else "vmap"
             key = ("edmd", d.spec, est.fit, route)
         else:
-            est = edmdc_estimator(d, rcond=design.rcond, ridge=design.ridge)
+            est = edmdc_estimator(d, rcond=design.rcond, ridge=design.ridge, solver=design.solver)
             route = "vmap"
             key = ("edmdc", d.spec, est.fit, route)
         return BuiltDesign(design, route, key, est, None)
@@ -260,6 +353,31 @@ def build_design(design: Design, state_dim: int, input_dim: int, *, state_bounds
 
 
 _BASELINES: dict = {}
+
+
+def _build_adaptive(design, state_dim, input_dim, state_bounds, input_bounds, cast, prior_window) -> BuiltDesign:
+    from koopjax.estimators.adaptive import jit_prior_from_window, adaptive_estimator, sequential
+
+    if prior_window is None:
+        raise ConfigError(f"method {design.method!r} fits its prior on a training dataset: pass --train DIR "
+                          f"(or set config.train_data)")
+    d = cast(build_dictionary(design, state_dim, input_dim).with_bounds(state_bounds, input_bounds))
+    window = cast(prior_window)
+    prior = jit_prior_from_window(d, window, _prior_options(design))
+    kind = design.method[len("acd_edmd_"):]
+    est = adaptive_estimator(d, prior, kind, prior_weight=design.prior_weight, ridge=design.ridge,
+                             threshold=design.threshold, process_noise=design.process_noise,
+                             noise=design.noise or None, forgetting=design.forgetting,
+                             directional=design.directional,
+                             anchor=design.anchor, rcond=design.rcond)
+    route = "scan" if sequential(kind, design.anchor) else "vmap"
+    return BuiltDesign(design, route, ("adaptive", d.spec, est.fit, route), est, None)
+
+
+def _prior_options(design: Design):
+    from koopjax.estimators.edmd import EDMDOptions
+
+    return EDMDOptions(rcond=design.rcond)
 
 
 # ----------------------------------------------------------------------------- from configs
@@ -309,6 +427,8 @@ def expand_grid(method: str, grid) -> list[Design]:
         kw = dict(zip(keys, values))
         if "prior" in kw and kw["prior"] is None:  # ``--config.acd_edmd.prior=none`` parses to None
             kw["prior"] = "none"
+        if isinstance(kw.get("rcond"), str) and kw["rcond"].lower() in ("none", "null", ""):
+            kw["rcond"] = None
         if "cross_terms" in kw and isinstance(kw["cross_terms"], str):
             kw["cross_terms"] = kw["cross_terms"].lower() in ("true", "1", "yes")
         design = Design(method=method, **kw)
@@ -320,20 +440,29 @@ def expand_grid(method: str, grid) -> list[Design]:
     return list(dict.fromkeys(_canonical(d) for d in designs))
 
 
+# The Design fields each method uses (its config keys); dictionary-specific fields are added
+# from DICTIONARY_FIELDS by the design's dictionary.
+METHOD_FIELDS = {
+    "acd_edmd": ("dictionary", "ridge", "rcond", "solver", "prior"),
+    "edmdc": ("dictionary", "ridge", "rcond", "solver"),
+    "sindy": ("alpha",),
+    "lstm": ("hidden", "num_steps"),
+    "persistence": (),
+    "acd_edmd_prior": ("dictionary", "ridge", "rcond", "prior_weight", "anchor"),
+    "acd_edmd_gated": ("dictionary", "ridge", "rcond", "threshold", "anchor"),
+    "acd_edmd_kalman": ("dictionary", "ridge", "rcond", "prior_weight", "process_noise", "noise", "forgetting",
+                        "directional"),
+}
+DICTIONARY_FIELDS = {"gripper": ("order", "coordinate", "cross_terms"), "polynomial": ("degree",),
+                     "rbf": ("n_centers", "seed"), "identity": (), "acd": ("order", "spaces")}
+
+
 def _canonical(d: Design) -> Design:
     """Resets the fields a design does not use, so duplicates collapse."""
-    base = Design(method=d.method)
-    keep = {"method"}
-    if d.method in ("acd_edmd", "edmdc"):
-        keep |= {"dictionary", "ridge", "rcond"}
-        keep |= {"prior"} if d.method == "acd_edmd" else set()
-        keep |= {"gripper": {"order", "coordinate", "cross_terms"}, "polynomial": {"degree"},
-                 "rbf": {"n_centers", "seed"}}.get(d.dictionary, set())
-    elif d.method == "sindy":
-        keep |= {"alpha"}
-    elif d.method == "lstm":
-        keep |= {"hidden", "num_steps"}
-    return dataclasses.replace(base, **{k: getattr(d, k) for k in keep})
+    keep = set(METHOD_FIELDS.get(d.method, ()))
+    if "dictionary" in keep:
+        keep |= set(DICTIONARY_FIELDS.get(d.dictionary, ()))
+    return dataclasses.replace(Design(method=d.method), **{k: getattr(d, k) for k in keep})
 
 
 def designs_from_config(config) -> list[Design]:

@@ -209,7 +209,9 @@ def kernel_online_fit(dictionary: Dictionary, X, U, n_t, *, capacity: int, ridge
         else:
             beta = _cholesky_solve_looped(S, win.k)
         rank = jnp.minimum(jnp.sum(win.w > 0, axis=0), dictionary.dim)
-    pred = jnp.sum((beta * win.w)[:, :, None] * win.Y, axis=0)   # (T, n)
+    # A contraction, not a broadcast product + sum: XLA CPU (jaxlib 0.10.2) returned zeros for the
+    # latter in float32 under a vmap over trials and over N_T (the float32 test catches it).
+    pred = jnp.einsum("at,atn->tn", beta * win.w, win.Y)      # (T, n)
     if prior_readout is not None:
         pred = pred + Psi @ prior_readout
     pred = dictionary.denormalize_state(pred)

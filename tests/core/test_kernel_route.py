@@ -20,7 +20,7 @@ from koopjax.estimators.small_eigh import (default_sweeps, jacobi_eigh, jacobi_e
                                            pinv_psd_solve_minor)
 from koopjax.online import kernel as kernel_module
 from koopjax.online.kernel import kernel_online_fit, kernel_online_predictions
-from koopjax.online.loop import _kernel_jit, _online_jit
+from koopjax.online.loop import _kernel_call, _online_jit
 from koopjax.online.windows import pair_arrays, sliding_window
 from koopjax.plants.synthetic import synthetic_gripper_trajectory
 
@@ -208,7 +208,8 @@ def test_exact_route_has_no_lapack_call(x64, rng):
     X, U = (jnp.asarray(a) for a in _rank_deficient_trajectory(rng))
     d = _dictionary()
     n_ts = jnp.array([3, 5], jnp.int32)
-    hlo = _kernel_jit.lower(d, X, U, n_ts, None, 5, 0.0, None, "jacobi").compile().as_text()
+    hlo = _kernel_call.lower(d, None, X[None], U[None], n_ts, None, capacity=5, ridge=0.0,
+                             solver="jacobi").compile().as_text()      # what online_predictions runs
     assert _custom_calls(hlo) == []
     est = kj.edmd_estimator(d, solver="dual")
     p0 = est.init(sliding_window(pair_arrays(X, U, 5), 0, 5, 5))
