@@ -28,7 +28,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from koopjax.dictionaries.base import Dictionary
-from koopjax.errors import DataError, ShapeError
+from koopjax.errors import ConfigError, DataError, ShapeError
 from koopjax.estimators.base import Estimator
 from koopjax.estimators.edmd import edmd_estimator
 from koopjax.online.kernel import kernel_online_predictions
@@ -75,6 +75,9 @@ def online_scan(fit, predict, X, U, n_t, params0, *, capacity: int, method: str 
     else:
         raise ValueError(f"online_scan: method must be 'scan' or 'vmap'; got {method!r}")
     return jnp.concatenate([jnp.full((1, X.shape[1]), jnp.nan, P.dtype), P], axis=0)
+
+
+_KERNEL_SOLVER = {"auto": "auto", "cholesky": "cholesky", "dual": "jacobi"}  # online_predictions solver='...'
 
 
 def _as_estimator(model, rcond, ridge, prior, solver) -> Estimator:
@@ -131,8 +134,8 @@ def _estimator_call(X, U, n_ts, *, init, fit, predict, capacity, method):
     return jax.vmap(_one)(X, U)
 
 
-@partial(jax.jit, static_argnames=("capacity", "ridge"))
-def _kernel_call(dictionary, prior_readout, X, U, n_ts, *, capacity, ridge):
+@partial(jax.jit, static_argnames=("capacity", "ridge", "solver"))
+def _kernel_call(dictionary, prior_readout, X, U, n_ts, rcond=None, *, capacity, ridge, solver="auto"):
     """The kernel route for a batch ``X (B, T + 1, n)``: ``(B, K, T + 1, n)`` (one program)."""
     TRACE_COUNT["online"] += 1
     dictionary = jax.tree_util.tree_map(lambda a: jnp.asarray(a, X.dtype), dictionary)
@@ -140,7 +143,8 @@ def _kernel_call(dictionary, prior_readout, X, U, n_ts, *, capacity, ridge):
 
     def _one(x, u):
         return jax.vmap(lambda nt: kernel_online_predictions(dictionary, x, u, nt, capacity=capacity, ridge=ridge,
-                                                             prior_readout=readout))(n_ts)
+                                                             prior_readout=readout, rcond=rcond,
+                                                             solver=solver))(n_ts)
 
     return jax.vmap(_one)(X, U)
 
@@ -205,7 +209,8 @@ def online_predictions(model, X, U, window: int | Sequence[int], *, capacity: in
         ``"scan"`` (sequential, any estimator, any prior), ``"vmap"`` (all steps in
         parallel; estimators that ignore the previous fit) or ``"kernel"`` (the
         sliding-window dual route of :mod:`koopjax.online.kernel`, fastest; needs a
-        Dictionary, ``ridge > 0`` and no ``"previous"`` prior).
+        Dictionary and no ``"previous"`` prior; ``ridge > 0`` uses its Cholesky solver,
+        ``ridge = 0`` or ``solver="dual"`` its LAPACK-free Jacobi pseudo-inverse).
 
     Returns:
       ``([B,] [K,] T + 1, n)``: ``(T + 1, n)`` for one trajectory and an int window, with a
@@ -227,11 +232,15 @@ def online_predictions(model, X, U, window: int | Sequence[int], *, capacity: in
     if method == "auto":
         method = "vmap" if isinstance(model, Dictionary) and not isinstance(prior, str) else "scan"
     if method == "kernel":
-        if not isinstance(model, Dictionary) or ridge <= 0 or isinstance(prior, str):
-            raise ValueError("online_predictions: method='kernel' needs a Dictionary, ridge > 0 and "
+        if not isinstance(model, Dictionary) or ridge < 0 or isinstance(prior, str):
+            raise ValueError("online_predictions: method='kernel' needs a Dictionary, ridge >= 0 and "
                              "prior=None or a fitted EDMDModel (not 'previous'); use method='scan'")
+        if solver not in _KERNEL_SOLVER or (solver == "cholesky" and ridge <= 0):
+            raise ConfigError(f"online_predictions: method='kernel' takes solver 'auto', 'dual' or 'cholesky' "
+                              f"(ridge > 0); got solver={solver!r} with ridge={ridge!r}")
         readout = None if prior is None else prior.readout
-        P = _kernel_call(model, readout, Xb, Ub, n_ts, capacity=capacity, ridge=float(ridge))
+        P = _kernel_call(model, readout, Xb, Ub, n_ts, None if rcond is None else np.asarray(rcond, Xb.dtype),
+                         capacity=capacity, ridge=float(ridge), solver=_KERNEL_SOLVER[solver])
     elif isinstance(model, Dictionary):
         if isinstance(prior, str) and prior != "previous":
             raise ValueError(f"online_predictions: prior must be None, 'previous' or an EDMDModel; got {prior!r}")

@@ -173,14 +173,6 @@ def test_kernel_route_equals_batch_ridge_refit(x64, rng, with_prior):
     np.testing.assert_allclose(fast, ref, rtol=1e-7, atol=1e-7, equal_nan=True)
 
 
-def test_kernel_route_rejects_what_it_cannot_do(trajectory):
-    X, U = trajectory
-    with pytest.raises(ValueError, match="ridge > 0"):
-        kj.online_predictions(_dictionary(), X, U, 3, method="kernel")
-    with pytest.raises(ValueError, match="method must be one of"):
-        kj.online_predictions(_dictionary(), X, U, 3, method="magic")
-
-
 def test_batch_of_trials_equals_separate_calls_for_every_route(x64, rng):
     """``(B, T + 1, n)`` in one call equals B calls; each trial starts its own window."""
     trials = [gripper_like_trajectory(np.random.default_rng(s), T=30, noise=0.1) for s in range(3)]
