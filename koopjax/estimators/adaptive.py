@@ -130,8 +130,9 @@ jit_prior_from_window = jax.jit(prior_from_window, static_argnums=(2,))
 
 def prior_model(dictionary: Dictionary, prior: GaussianPrior) -> EDMDModel:
     """The offline model of a prior as an :class:`EDMDModel` (for ``predict``/``rollout``)."""
+    zero = jnp.zeros((), jnp.asarray(prior.readout).dtype)
     return EDMDModel(dictionary, prior.readout, None, jnp.asarray(jnp.linalg.matrix_rank(prior.gram), jnp.int32),
-                     jnp.asarray(prior.count, jnp.int32))
+                     jnp.asarray(prior.count, jnp.int32), zero, zero)
 
 
 class AdaptiveHyper(NamedTuple):
@@ -163,8 +164,10 @@ class AdaptiveParams(NamedTuple):
       precision: ``(N, N)`` ``Λ₀ = β S_off + λ I`` (prior-anchored; zeros otherwise).
       covariance: ``(N, N)`` ``C₀ = Λ₀⁻¹`` (prior-anchored), or the Kalman ``P``.
       hyper: :class:`AdaptiveHyper`.
-      last: ``(2n + m,)`` the newest pair ``(x, u, x_next)`` the Kalman tracker has used (NaN
-        before the first), so a fit repeated on the same window is not a second step.
+      last: ``(2n + m + 1,)`` the newest pair ``(x, u, x_next)`` the Kalman tracker has used and
+        a last entry 1 once there is one (all zeros before the first), so a fit repeated on the
+        same window is not a second step. Finite, so a controller's finiteness check of the
+        parameters holds.
     """
 
     model: EDMDModel
@@ -249,8 +252,8 @@ def adaptive_estimator(dictionary: Dictionary, prior: GaussianPrior, kind: str, 
         dtype = window.X.dtype
         cast = lambda a: jnp.asarray(a, dtype)  # noqa: E731
         model = EDMDModel(jax.tree_util.tree_map(cast, dictionary), cast(K0), None,
-                          jnp.zeros((), jnp.int32), jnp.zeros((), jnp.int32))
-        last = jnp.full((2 * n + window.U.shape[-1],), jnp.nan, dtype)
+                          jnp.zeros((), jnp.int32), jnp.zeros((), jnp.int32), cast(0.0), cast(0.0))
+        last = jnp.zeros((2 * n + window.U.shape[-1] + 1,), dtype)
         return AdaptiveParams(model, cast(K0), cast(precision), cast(covariance),
                               AdaptiveHyper(*(cast(h) for h in hyper)), last)
 
@@ -355,12 +358,13 @@ class _AdaptiveFit:
             psi = d.lift(window.X[-1], window.U[-1])
             y = d.normalize_state(window.X_next[-1])
             pair = jnp.concatenate([window.X[-1], window.U[-1], window.X_next[-1]])
-            fresh = (window.weights[-1] > 0) & ~jnp.all(pair == params.last)
+            seen = (params.last[-1] > 0) & jnp.all(pair == params.last[:-1])
+            fresh = (window.weights[-1] > 0) & ~seen
             K, P = kalman_step(model.readout, params.covariance, psi, y, fresh.astype(psi.dtype),
                                h.process_noise, h.noise, h.forgetting, h.directional)
             count = window.count().astype(jnp.int32)
             model = model._replace(readout=K, count=count, rank=jnp.minimum(count, K.shape[0]).astype(jnp.int32))
-            return params._replace(model=model, covariance=P, last=jnp.where(fresh, pair, params.last))
+            return params._replace(model=model, covariance=P, last=jnp.where(fresh, jnp.append(pair, 1.0).astype(params.last.dtype), params.last))
         K0 = params.anchor if self.anchor == "prior" else model.readout
         Pw, Rw = _weighted(params, window, K0)
         if self.kind == "prior":

@@ -41,6 +41,8 @@ class EDMDModel(NamedTuple):
       count: ``()`` number of snapshot pairs used.
       discarded_energy: ``()`` fraction of the Gram's trace in discarded eigenvalues.
       condition: ``()`` condition number of the kept part of the Gram (``κ(Ψ_w)²``).
+        Fits always fill both; a model built by hand should too (zeros), so that it has the
+        pytree structure of a fitted one (a controller ``where``s between the two).
     """
 
     dictionary: Dictionary

@@ -29,7 +29,7 @@ import numpy as np
 
 from koopjax.dictionaries.base import Dictionary
 from koopjax.errors import ConfigError, DataError, ShapeError
-from koopjax.estimators.base import Estimator
+from koopjax.estimators.base import Estimator, Window
 from koopjax.estimators.edmd import edmd_estimator
 from koopjax.online.kernel import kernel_online_predictions
 from koopjax.online.windows import pair_arrays, sliding_window
@@ -123,15 +123,23 @@ def _dictionary_call(dictionary, prior, X, U, n_ts, *, options, capacity, method
     return jax.vmap(_one)(X, U)
 
 
-@partial(jax.jit, static_argnames=("init", "fit", "predict", "capacity", "method"))
-def _estimator_call(X, U, n_ts, *, init, fit, predict, capacity, method):
+def _params_from_shapes(init, X, U, capacity: int):
+    """An estimator's initial parameters, from an empty window of the data's shapes and dtype.
+
+    ``init`` depends only on the window's shapes (the :class:`Estimator` contract), so it runs
+    once on the host and its parameters enter the compiled call as arrays: estimators that
+    differ only in the numbers they close over then share one compilation.
+    """
+    zeros = lambda k: jnp.zeros((capacity, k), X.dtype)  # noqa: E731
+    n, m = X.shape[-1], U.shape[-1]
+    return init(Window(zeros(n), zeros(m), zeros(n), zeros(m), jnp.zeros((capacity,), X.dtype)))
+
+
+@partial(jax.jit, static_argnames=("fit", "predict", "capacity", "method"))
+def _estimator_call(X, U, n_ts, params0, *, fit, predict, capacity, method):
     """Any estimator for a batch ``X (B, T + 1, n)``: ``(B, K, T + 1, n)`` (one program)."""
     TRACE_COUNT["online"] += 1
-
-    def _one(x, u):
-        return _predict_many(fit, predict, _init_params(init, x, u, capacity), x, u, n_ts, capacity, method)
-
-    return jax.vmap(_one)(X, U)
+    return jax.vmap(lambda x, u: _predict_many(fit, predict, params0, x, u, n_ts, capacity, method))(X, U)
 
 
 @partial(jax.jit, static_argnames=("capacity", "ridge", "solver"))
@@ -250,7 +258,8 @@ def online_predictions(model, X, U, window: int | Sequence[int], *, capacity: in
                              capacity=capacity, method=method)
     else:
         est = _as_estimator(model, rcond, ridge, prior, solver)
-        P = _estimator_call(Xb, Ub, n_ts, init=est.init, fit=est.fit, predict=est.predict, capacity=capacity,
+        params0 = _params_from_shapes(est.init, Xb, Ub, capacity)
+        P = _estimator_call(Xb, Ub, n_ts, params0, fit=est.fit, predict=est.predict, capacity=capacity,
                             method=method)
     if scalar:
         P = P[:, 0]

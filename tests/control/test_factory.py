@@ -70,7 +70,8 @@ def _offline_params():
     rng = np.random.default_rng(0)
     readout = jnp.asarray(0.05 * rng.normal(size=(d.dim, d.state_dim)), jnp.float32)
     d = jax.tree_util.tree_map(lambda a: jnp.asarray(a, jnp.float32), d)
-    model = EDMDModel(d, readout, None, jnp.zeros((), jnp.int32), jnp.zeros((), jnp.int32))
+    model = EDMDModel(d, readout, None, jnp.zeros((), jnp.int32), jnp.zeros((), jnp.int32),
+                      jnp.zeros((), jnp.float32), jnp.zeros((), jnp.float32))
     return EDMDParams(model, readout)
 
 
