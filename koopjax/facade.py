@@ -82,6 +82,16 @@ class _Base:
         return np.asarray(rollout(self.model_, jnp.asarray(x0, self.dtype_), jnp.asarray(U, self.dtype_)))
 
 
+def _data_box(bounds, *arrays, margin: float = 0.1):
+    """``bounds`` if given, else each column's finite range of ``arrays`` widened by ``margin``."""
+    if bounds is not None:
+        return bounds
+    A = np.concatenate([np.asarray(a, np.float64) for a in arrays])
+    lo, hi = np.nanmin(A, axis=0), np.nanmax(A, axis=0)
+    span = np.maximum(hi - lo, 1e-6)
+    return lo - margin * span, hi + margin * span
+
+
 class EDMD(_Base):
     """(ACD-)EDMD with inputs in the dictionary; defaults to the paper's gripper dictionary.
 
@@ -89,7 +99,9 @@ class EDMD(_Base):
       dictionary: a :class:`~koopjax.dictionaries.Dictionary`; ``None`` builds
         ``gripper_dictionary()`` normalised by ``state_bounds`` / ``input_bounds``.
       rcond, ridge: see :func:`koopjax.fit_edmd`.
-      state_bounds, input_bounds: normalisation boxes for the default dictionary.
+      state_bounds, input_bounds: ``(lo, hi)`` normalisation boxes for the default dictionary
+        (physical units); ``None`` (default) takes each from the training data: every
+        column's range plus 10 % on each side, as ``koopjax evaluate`` does.
 
     Fitted attributes: ``model_`` (:class:`~koopjax.EDMDModel`), ``koopman_matrix_``
     ``(N, N)``, ``readout_`` ``(N, n)``, ``rank_``, ``feature_names_``, ``n_states_``,
@@ -97,7 +109,7 @@ class EDMD(_Base):
     """
 
     def __init__(self, dictionary: Dictionary | None = None, *, rcond=None, ridge: float = 0.0,
-                 state_bounds=(-100.0, 100.0), input_bounds=(0.20, 0.35)):
+                 state_bounds=None, input_bounds=None):
         self.dictionary = dictionary
         self.rcond = rcond
         self.ridge = ridge
@@ -107,7 +119,8 @@ class EDMD(_Base):
     def fit(self, X, U, X_next=None):
         """Fits on a trajectory ``(X (T+1, n), U (T, m))`` or pairs ``(X, U, X_next)``."""
         Xc, Uc, Xn = _pairs(X, U, X_next)
-        d = self.dictionary or gripper_dictionary().with_bounds(self.state_bounds, self.input_bounds)
+        d = self.dictionary or gripper_dictionary().with_bounds(
+            _data_box(self.state_bounds, Xc, Xn), _data_box(self.input_bounds, Uc))
         U_next = np.vstack([Uc[1:], Uc[-1:]]) if X_next is None else None
         self.model_ = fit_edmd(d, Xc, Uc, Xn, U_next, rcond=self.rcond, ridge=self.ridge)
         self.koopman_matrix_ = None if self.model_.K is None else np.asarray(self.model_.K)

@@ -14,7 +14,10 @@ def test_edmd_facade_matches_fit_edmd(x64, rng):
     X, U = gripper_like_trajectory(rng, T=40)
     est = EDMD(rcond=1e-10)
     assert est.fit(X, U) is est
-    d = kj.gripper_dictionary().with_bounds((-100, 100), (0.2, 0.35))
+    lo, hi = X.min(0), X.max(0)  # the default boxes: the data's range plus 10 % on each side
+    ulo, uhi = U.min(0), U.max(0)
+    d = kj.gripper_dictionary().with_bounds((lo - 0.1 * (hi - lo), hi + 0.1 * (hi - lo)),
+                                            (ulo - 0.1 * (uhi - ulo), uhi + 0.1 * (uhi - ulo)))
     model = kj.fit_edmd(d, X[:-1], U, X[1:], np.vstack([U[1:], U[-1:]]), rcond=1e-10)
     np.testing.assert_allclose(est.readout_, model.readout, rtol=1e-10, atol=1e-12)
     assert est.koopman_matrix_.shape == (29, 29) and len(est.feature_names_) == 29
@@ -22,6 +25,10 @@ def test_edmd_facade_matches_fit_edmd(x64, rng):
     np.testing.assert_allclose(est.predict(X[:-1], U), direct, rtol=1e-10, atol=1e-9)
     assert est.score(X, U) == pytest.approx(r2_score(X[1:], direct))
     assert est.simulate(X[0], U[:5]).shape == (6, 9)
+    fixed = EDMD(rcond=1e-10, state_bounds=(-100, 100), input_bounds=(0.2, 0.35)).fit(X, U)
+    boxed = kj.fit_edmd(kj.gripper_dictionary().with_bounds((-100, 100), (0.2, 0.35)), X[:-1], U, X[1:],
+                        np.vstack([U[1:], U[-1:]]), rcond=1e-10)
+    np.testing.assert_allclose(fixed.readout_, boxed.readout, rtol=1e-10, atol=1e-12)
 
 
 def test_edmdc_facade_recovers_linear_system(x64, rng):
