@@ -40,17 +40,9 @@ from koopjax.online.loop import _online_jit
 from koopjax.online.windows import pair_arrays, sliding_window
 from koopjax.plants.synthetic import synthetic_gripper_trajectory
 
+from bench_online_fit import best_time  # noqa: E402  (a sibling script: run from experiments/ or the repo root)
+
 RIDGE = 1e-4  # Tikhonov weight of the ridge kernel route (relative to the mean squared residual)
-
-
-def best_time(fn, repeats):
-    fn()  # compile / warm up
-    times = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t0)
-    return min(times)
 
 
 def window_grams(d, X, U, n_t, limit=2000):
