@@ -1,4 +1,10 @@
-"""The host driver against the firmware emulator over socket:// and a pty."""
+"""The host driver against the firmware emulator over socket:// and a pty.
+
+The emulated boards' watchdogs run on a :class:`SimulatedClock` that moves only when a test
+moves it: a loaded machine can delay a command by seconds without tripping a watchdog, and the
+watchdog tests trip it by advancing the clock past the limit, not by waiting for real time.
+Replies still travel over real sockets and ptys, so their timeouts are wall-clock and generous.
+"""
 
 import time
 
@@ -9,6 +15,7 @@ from hypothesis import strategies as st
 
 from hw_fakes import REPLY_TIMEOUT, wait_until
 from koopjax.errors import HardwareError, SafetyError
+from koopjax.hardware.clock import SimulatedClock
 from koopjax.hardware import protocol as P
 from koopjax.hardware.emulators.firmware import FirmwareEmulator
 from koopjax.hardware.programmable_air import PneumaticBank, ProgrammableAirBoard
@@ -21,9 +28,17 @@ def _board(emu, board_id, **kw):
     return ProgrammableAirBoard(emu.url, board_id, duty_min=LO, duty_max=HI, boot_timeout=0.5, **kw)
 
 
+def _emulator(board_id, **kw):
+    """A board whose watchdog reads its own simulated clock (``emu.sim_clock``), standing still."""
+    clock = SimulatedClock()
+    e = FirmwareEmulator(board_id, clock=clock.now, **kw)
+    e.sim_clock = clock
+    return e
+
+
 @pytest.fixture(params=["socket", "pty"])
 def emu(request):
-    e = FirmwareEmulator(1, transport=request.param)
+    e = _emulator(1, transport=request.param)
     yield e
     e.close()
 
@@ -86,13 +101,17 @@ def test_reply_that_never_comes_is_a_clear_error_and_watchdog_vents(emu):
     with pytest.raises(HardwareError, match=r"no reply to SET within 0.100 s .*after 3 attempts"):
         b.set_duty(0.3)
     assert time.monotonic() - t0 < 3.0  # gave up after its 3 x 0.1 s, not hung (slack for load)
-    assert wait_until(lambda: emu.core.is_safe)  # the host is silent now: the firmware watchdog must act
+    emu.sim_clock.advance(0.199)
+    time.sleep(0.05)  # give the board's thread turns: inside the limit nothing may happen
+    assert emu.core.armed and emu.core.watchdog_trips == 0
+    emu.sim_clock.advance(0.002)  # the host is silent past 200 ms: the firmware watchdog must act
+    assert wait_until(lambda: emu.core.is_safe)
     assert emu.core.watchdog_trips == 1
     b.close()
 
 
 def test_unplug_then_reconnect():
-    emu = FirmwareEmulator(2)
+    emu = _emulator(2)
     try:
         b = _board(emu, 2, watchdog_ms=200)
         b.arm()
@@ -101,6 +120,8 @@ def test_unplug_then_reconnect():
         with pytest.raises(HardwareError, match="lost|no reply"):
             for _ in range(5):
                 b.set_duty(0.3)
+        assert emu.core.armed  # unplugged, but its watchdog has not run out yet (no time passed)
+        emu.sim_clock.advance(0.201)
         assert wait_until(lambda: emu.core.is_safe)  # watchdog on the board side
         emu.replug()
         b.reconnect()
@@ -111,7 +132,7 @@ def test_unplug_then_reconnect():
 
 
 def test_stale_replies_are_dropped():
-    emu = FirmwareEmulator(1)
+    emu = _emulator(1)
     try:
         b = _board(emu, 1)
         seq = b.send("PING")       # never read: its reply is stale for the next command
@@ -124,7 +145,7 @@ def test_stale_replies_are_dropped():
 
 @pytest.fixture(scope="module")
 def bank_pair():
-    e1, e2 = FirmwareEmulator(1), FirmwareEmulator(2)
+    e1, e2 = _emulator(1), _emulator(2)  # standing clocks: a slow example cannot trip a watchdog
     bank = PneumaticBank([_board(e1, 1), _board(e2, 2)], (0, 1), LO, HI)
     bank.arm()
     yield bank, e1, e2

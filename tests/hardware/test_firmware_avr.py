@@ -18,6 +18,7 @@ import time
 import numpy as np
 import pytest
 
+from hw_fakes import REPLY_TIMEOUT, WAIT_S
 from firmware_boards import FIRMWARE, SKETCH, avr_build, require_avr_tools  # noqa: F401
 from koopjax.errors import HardwareError
 from koopjax.hardware import protocol as P
@@ -48,8 +49,12 @@ def sim(avr_build):
 
 
 def _open(board, board_id=2, **kw):
-    kw.setdefault("reply_timeout", 0.3)
-    return ProgrammableAirBoard(board.url, board_id, duty_min=0.2, duty_max=0.35, boot_timeout=0.5, **kw)
+    # simavr keeps the MCU's clock at wall pace, so a watchdog that is not what a test is about
+    # gets the protocol's longest limit, and replies get the suite's load-proof timeout
+    kw.setdefault("reply_timeout", REPLY_TIMEOUT)
+    kw.setdefault("watchdog_ms", 5000)
+    kw.setdefault("boot_timeout", 5.0)  # EVT BOOT follows the reset on open; a starved simavr sends it late
+    return ProgrammableAirBoard(board.url, board_id, duty_min=0.2, duty_max=0.35, **kw)
 
 
 def _make(*args):
@@ -147,11 +152,11 @@ def test_software_watchdog_vents_on_silence_timed_on_the_mcu(sim):
     host.set_duty(0.3)
     assert board.wait_for(lambda b: b.pins.valve == "BLOW")
     last_rx = board.rx[-1]
-    assert board.wait_for(lambda b: b.pins.safe, timeout=2.0)
+    assert board.wait_for(lambda b: b.pins.safe, timeout=WAIT_S)
     tripped = next(p.cycle for p in board.pin_log if p.cycle > last_rx and p.safe)
     # millis() - last_cmd > wdog_ms, with last_cmd taken ~1 ms after the line arrived
     assert wdog_ms < _ms(tripped - last_rx) < wdog_ms + 3.0
-    assert P.parse_reply(host._readline(time.monotonic() + 0.5)) == P.Reply(0, "EVT", ("WDOG",))
+    assert P.parse_reply(host._readline(time.monotonic() + WAIT_S)) == P.Reply(0, "EVT", ("WDOG",))
     host.close()
 
 
@@ -163,7 +168,7 @@ def test_hardware_watchdog_resets_a_hung_mcu_into_the_vented_state(sim):
     assert board.wait_for(lambda b: b.pins.pump > 0 and b.pins.valve == "BLOW")
     board.hang()
     assert board.wait_for(lambda b: b.hangs)
-    assert board.wait_for(lambda b: any(c == "watchdog" for _, c in b.resets), timeout=3.0)
+    assert board.wait_for(lambda b: any(c == "watchdog" for _, c in b.resets), timeout=WAIT_S)
     hung, reset = board.hangs[-1], next(t for t, c in board.resets if c == "watchdog")
     # until the reset, the hung MCU held its pins: pump on, blowing
     assert all(p.pump > 0 and p.valve == "BLOW" for p in board.pin_log if hung <= p.cycle < reset)

@@ -31,6 +31,10 @@ def board(request):
 
 
 def _open(board, board_id=2, **kw):
+    # The firmware runs in real time here (its own millis()), so a watchdog that is not what a
+    # test is about gets the protocol's longest limit: a test process starved for a second on a
+    # loaded machine must not trip it.
+    kw.setdefault("watchdog_ms", 5000)
     return ProgrammableAirBoard(board.path, board_id, duty_min=0.2, duty_max=0.35, boot_timeout=0.5,
                                 reply_timeout=REPLY_TIMEOUT, **kw)
 
@@ -41,7 +45,7 @@ def _wait_state(board, want):
 
 
 def test_sketch_handshake_set_and_stop(board):
-    host = _open(board, watchdog_ms=800)
+    host = _open(board, watchdog_ms=4000)
     assert host.firmware_version == "0.1.0"
     host.arm()
     kpa = host.set_duty(0.30)

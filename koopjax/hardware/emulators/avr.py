@@ -269,8 +269,12 @@ class AvrBoard:
                     self.errors.append(line.strip())
                 self._cond.notify_all()
 
-    def wait_for(self, predicate, timeout: float = 2.0) -> bool:
-        """Waits until ``predicate(self)`` holds (re-checked on every report); its last value."""
+    def wait_for(self, predicate, timeout: float = 10.0) -> bool:
+        """Waits until ``predicate(self)`` holds (re-checked on every report); its last value.
+
+        ``timeout`` is wall seconds and generous: simavr runs in its own process, which a loaded
+        machine can starve for a second or more; the bound is for a harness that is broken.
+        """
         deadline = time.monotonic() + timeout
         with self._cond:
             while not predicate(self):
@@ -288,7 +292,7 @@ class AvrBoard:
             except (BrokenPipeError, ValueError) as err:
                 raise HardwareError(f"the simavr harness for board {self.board_id} has exited ({err})") from err
 
-    def _ask(self, kind: str, line: str, timeout: float = 2.0) -> str:
+    def _ask(self, kind: str, line: str, timeout: float = 10.0) -> str:
         with self._cond:
             n = len(self._replies[kind])
         self._send(line)
