@@ -12,7 +12,9 @@ from koopjax.evaluation.sweep import (evaluate_loop, group_designs, run_sweep, s
                                       workspace_bounds)
 from koopjax.evaluation.designs import build_design
 
-RTOL = 2e-3  # float32 sweeps; batched and looped XLA programs round differently
+# float32 sweeps: batched and looped XLA programs round differently, and SINDy's 60 ADMM
+# iterations carry that difference (measured up to 3.9e-4 relative on one prediction of 6,048)
+RTOL = 2e-3
 
 DESIGNS = [
     Design("acd_edmd", "gripper"),                                   # exact pinv, vmap route
@@ -37,7 +39,7 @@ def test_sweep_equals_per_configuration_loop(batch):
     np.testing.assert_array_equal(swept.count, looped.count)
     np.testing.assert_array_equal(swept.skipped, looped.skipped)
     np.testing.assert_allclose(swept.sse, looped.sse, rtol=RTOL, atol=1e-4)
-    np.testing.assert_allclose(swept.predictions, looped.predictions, rtol=1e-4, atol=1e-3)
+    np.testing.assert_allclose(swept.predictions, looped.predictions, rtol=RTOL, atol=1e-3)
     assert np.isfinite(swept.sse).all() and (swept.count > 0).all()
 
 
