@@ -10,7 +10,8 @@ Prints, for N_T = 3, 5, 10 and the paper's 29-term gripper dictionary:
 
 and first, the per-call cost of the public API (issue 14 §2): a whole
 ``koopjax.online_predictions`` call on one trajectory of 60 and of 200 steps, exact route
-(ridge = 0, ``method="scan"`` and the default ``"auto"``, which is ``"vmap"`` here), host-side checks included, against the NumPy
+(ridge = 0: ``method="scan"``, ``"vmap"`` and the default ``"auto"``, which is the kernel route's
+Jacobi pseudo-inverse here), host-side checks included, against the NumPy
 float64 per-window ``pinv`` loop on the same trajectory, side by side; and one batched call on
 ``B`` equal-length trials ``(B, T + 1, n)`` per trial.
 
@@ -62,8 +63,9 @@ def per_call_table(d, n_t: int, repeats: int, batch: int):
     shift, scale = np.asarray(d.params["shift"]), np.asarray(d.params["scale"])
     print(f"Per call, exact route (ridge = 0), N_T = {n_t}: koopjax.online_predictions (float32, checks "
           f"included) vs NumPy float64 pinv loop; best of {repeats}")
-    head = (f"{'T':>4} | {'numpy call':>10} | {'scan call':>9} | {'auto call':>9} | {'numpy/scan':>10} | "
-            f"{'numpy/auto':>10} | {'batch/trial':>11} | {'numpy/batch':>11} | {'kernel λ=0':>10} | {'numpy/kernel':>12}")
+    head = (f"{'T':>4} | {'numpy call':>10} | {'scan call':>9} | {'vmap call':>9} | {'auto call':>9} | "
+            f"{'numpy/scan':>10} | {'numpy/vmap':>10} | {'numpy/auto':>10} | {'batch/trial':>11} | {'numpy/batch':>11} | "
+            f"{'rank-rev.':>9} | {'numpy/rr':>8}")
     print(head)
     print("-" * len(head))
     for T in (60, 200):
@@ -71,23 +73,22 @@ def per_call_table(d, n_t: int, repeats: int, batch: int):
         X32, U32 = X.astype(np.float32), U.astype(np.float32)
         t_np = best_time(lambda: online_predictions_numpy(gripper_lift, X, U, n_t, rcond=1e-12, shift=shift,
                                                           scale=scale), max(1, repeats // 2))
-        t_scan = best_time(lambda: kj.online_predictions(d, X32, U32, n_t, method="scan").block_until_ready(),
-                           repeats)
-        t_vmap = best_time(lambda: kj.online_predictions(d, X32, U32, n_t).block_until_ready(), repeats)
+        call = lambda x, u, **kw: kj.online_predictions(d, x, u, n_t, **kw).block_until_ready()  # noqa: E731
+        t_scan = best_time(lambda: call(X32, U32, method="scan"), repeats)
+        t_vmap = best_time(lambda: call(X32, U32, method="vmap"), repeats)
+        t_auto = best_time(lambda: call(X32, U32), repeats)
         Xb = np.stack([trajectory(np.random.default_rng(T + s), T)[0] for s in range(batch)]).astype(np.float32)
         Ub = np.stack([trajectory(np.random.default_rng(T + s), T)[1] for s in range(batch)]).astype(np.float32)
-        t_batch = best_time(lambda: kj.online_predictions(d, Xb, Ub, n_t).block_until_ready(), repeats) / batch
-        try:  # the exact route on the element-wise kernel solve, where this build has it
-            t_kern = best_time(lambda: kj.online_predictions(d, X32, U32, n_t, method="kernel").block_until_ready(),
-                               repeats)
-            kern = f"{t_kern * 1e3:>7.3f} ms | {t_np / t_kern:>11.0f}×"
-        except ValueError:
-            kern = f"{'n/a':>10} | {'n/a':>12}"
+        t_batch = best_time(lambda: call(Xb, Ub), repeats) / batch
+        t_rr = best_time(lambda: call(X32, U32, method="kernel", solver="rank_revealing"), repeats)
         print(f"{T:>4} | {t_np * 1e3:>7.2f} ms | {t_scan * 1e3:>6.3f} ms | {t_vmap * 1e3:>6.3f} ms | "
-              f"{t_np / t_scan:>9.0f}× | {t_np / t_vmap:>9.0f}× | {t_batch * 1e3:>8.3f} ms | {t_np / t_batch:>10.0f}× | "
-              + kern)
-    print("(per-step ratios equal the per-call ratios: both sides evaluate the same T steps; 'kernel λ=0' is "
-          "method='kernel' with ridge = 0, n/a where the kernel route still needs ridge > 0)")
+              f"{t_auto * 1e3:>6.3f} ms | {t_np / t_scan:>9.0f}× | {t_np / t_vmap:>9.0f}× | {t_np / t_auto:>9.0f}× | "
+              f"{t_batch * 1e3:>8.3f} ms | {t_np / t_batch:>10.0f}× | {t_rr * 1e3:>6.3f} ms | {t_np / t_rr:>7.0f}×",
+              flush=True)
+    print("(per-step ratios equal the per-call ratios: both sides evaluate the same T steps. scan: lax.scan with "
+          "LAPACK eigh per window; vmap: all windows at once, LAPACK eigh per window; auto: the default, the "
+          "kernel route with its Jacobi pseudo-inverse (no LAPACK); batch/trial: one auto call on "
+          f"{batch} trials, per trial; rank-rev.: method='kernel', solver='rank_revealing')")
     print()
 
 

@@ -14,7 +14,7 @@ a window never spans two trials.
 Per-call cost: :func:`online_predictions` checks its arguments on the host in NumPy (shapes,
 window lengths, at least one finite pair per trial) and then makes exactly one jitted call
 that builds the pair buffer, the initial parameters and every window inside the compiled
-program — no eager JAX operations and no host round trips before it. Calls with the same
+program — no eager JAX operations and no host round trips before or after it. Calls with the same
 shapes, dtypes, options and dictionary spec reuse one compilation (``TRACE_COUNT``).
 """
 
@@ -77,7 +77,9 @@ def online_scan(fit, predict, X, U, n_t, params0, *, capacity: int, method: str 
     return jnp.concatenate([jnp.full((1, X.shape[1]), jnp.nan, P.dtype), P], axis=0)
 
 
-_KERNEL_SOLVER = {"auto": "auto", "cholesky": "cholesky", "dual": "jacobi"}  # online_predictions solver='...'
+# online_predictions(solver=...) -> the kernel route's solver ("dual": pinv semantics exactly)
+_KERNEL_SOLVER = {"auto": "auto", "cholesky": "cholesky", "dual": "jacobi", "jacobi": "jacobi",
+                  "rank_revealing": "rank_revealing"}
 
 
 def _as_estimator(model, rcond, ridge, prior, solver) -> Estimator:
@@ -108,8 +110,15 @@ def _online_many(fit, predict, X, U, n_ts, params0, capacity, method):
 _online_jit = jax.jit(_online_many, static_argnums=(0, 1, 6, 7))
 
 
-@partial(jax.jit, static_argnames=("options", "capacity", "method"))
-def _dictionary_call(dictionary, prior, X, U, n_ts, *, options, capacity, method):
+def _shaped(P, squeeze):
+    """``P (B, K, T + 1, n)`` without the axes named in ``squeeze`` ("window", "batch"), in-program."""
+    if "window" in squeeze:
+        P = P[:, 0]
+    return P[0] if "batch" in squeeze else P
+
+
+@partial(jax.jit, static_argnames=("options", "capacity", "method", "squeeze"))
+def _dictionary_call(dictionary, prior, X, U, n_ts, *, options, capacity, method, squeeze=()):
     """EDMD on ``dictionary`` for a batch ``X (B, T + 1, n)``: ``(B, K, T + 1, n)`` (one program)."""
     TRACE_COUNT["online"] += 1
     rcond, ridge, prior_mode, solver = options
@@ -120,7 +129,7 @@ def _dictionary_call(dictionary, prior, X, U, n_ts, *, options, capacity, method
     def _one(x, u):
         return _predict_many(est.fit, est.predict, _init_params(est.init, x, u, capacity), x, u, n_ts, capacity, method)
 
-    return jax.vmap(_one)(X, U)
+    return _shaped(jax.vmap(_one)(X, U), squeeze)
 
 
 def _params_from_shapes(init, X, U, capacity: int):
@@ -135,15 +144,16 @@ def _params_from_shapes(init, X, U, capacity: int):
     return init(Window(zeros(n), zeros(m), zeros(n), zeros(m), jnp.zeros((capacity,), X.dtype)))
 
 
-@partial(jax.jit, static_argnames=("fit", "predict", "capacity", "method"))
-def _estimator_call(X, U, n_ts, params0, *, fit, predict, capacity, method):
+@partial(jax.jit, static_argnames=("fit", "predict", "capacity", "method", "squeeze"))
+def _estimator_call(X, U, n_ts, params0, *, fit, predict, capacity, method, squeeze=()):
     """Any estimator for a batch ``X (B, T + 1, n)``: ``(B, K, T + 1, n)`` (one program)."""
     TRACE_COUNT["online"] += 1
-    return jax.vmap(lambda x, u: _predict_many(fit, predict, params0, x, u, n_ts, capacity, method))(X, U)
+    return _shaped(jax.vmap(lambda x, u: _predict_many(fit, predict, params0, x, u, n_ts, capacity, method))(X, U),
+                   squeeze)
 
 
-@partial(jax.jit, static_argnames=("capacity", "ridge", "solver"))
-def _kernel_call(dictionary, prior_readout, X, U, n_ts, rcond=None, *, capacity, ridge, solver="auto"):
+@partial(jax.jit, static_argnames=("capacity", "ridge", "solver", "squeeze"))
+def _kernel_call(dictionary, prior_readout, X, U, n_ts, rcond=None, *, capacity, ridge, solver="auto", squeeze=()):
     """The kernel route for a batch ``X (B, T + 1, n)``: ``(B, K, T + 1, n)`` (one program)."""
     TRACE_COUNT["online"] += 1
     dictionary = jax.tree_util.tree_map(lambda a: jnp.asarray(a, X.dtype), dictionary)
@@ -154,7 +164,7 @@ def _kernel_call(dictionary, prior_readout, X, U, n_ts, rcond=None, *, capacity,
                                                              prior_readout=readout, rcond=rcond,
                                                              solver=solver))(n_ts)
 
-    return jax.vmap(_one)(X, U)
+    return _shaped(jax.vmap(_one)(X, U), squeeze)
 
 
 def _float_array(value, dtype=None):
@@ -212,13 +222,16 @@ def online_predictions(model, X, U, window: int | Sequence[int], *, capacity: in
       capacity: static window capacity (default ``max(window)``); keep it fixed across calls
         to reuse one compilation.
       rcond, ridge, prior, solver: EDMD options, see :func:`koopjax.estimators.edmd.edmd_estimator`.
-      method: ``"auto"`` (default: ``"vmap"`` for a Dictionary without the ``"previous"``
-        prior, whose fits ignore the previous window, else ``"scan"``; same answers),
+      method: ``"auto"`` (default: for a Dictionary with inputs and without the
+        ``"previous"`` prior ``"kernel"``, unless ``solver`` names a route only ``"vmap"``
+        has (``"primal"``, ``"svd"``); ``"scan"`` otherwise; same answers),
         ``"scan"`` (sequential, any estimator, any prior), ``"vmap"`` (all steps in
         parallel; estimators that ignore the previous fit) or ``"kernel"`` (the
         sliding-window dual route of :mod:`koopjax.online.kernel`, fastest; needs a
         Dictionary and no ``"previous"`` prior; ``ridge > 0`` uses its Cholesky solver,
-        ``ridge = 0`` or ``solver="dual"`` its LAPACK-free Jacobi pseudo-inverse).
+        ``ridge = 0`` or ``solver="dual"`` its LAPACK-free Jacobi pseudo-inverse, and
+        ``solver="rank_revealing"`` its faster rank-revealing Cholesky, see
+        :mod:`koopjax.online.kernel`).
 
     Returns:
       ``([B,] [K,] T + 1, n)``: ``(T + 1, n)`` for one trajectory and an int window, with a
@@ -230,6 +243,7 @@ def online_predictions(model, X, U, window: int | Sequence[int], *, capacity: in
       trajectory without any finite pair.
     """
     Xb, Ub, n_ts, capacity, scalar, batched = _check_inputs(X, U, window, capacity)
+    squeeze = ("window",) * scalar + ("batch",) * (not batched)   # dropped inside the one jitted call
     n, m = Xb.shape[-1], Ub.shape[-1]
     if method not in METHODS:
         raise ValueError(f"online_predictions: method must be one of {METHODS}; got {method!r}")
@@ -238,29 +252,34 @@ def online_predictions(model, X, U, window: int | Sequence[int], *, capacity: in
         raise ShapeError(f"online_predictions: the dictionary expects {model.state_dim} states and "
                          f"{model.input_dim} inputs; data have {n} and {m}")
     if method == "auto":
-        method = "vmap" if isinstance(model, Dictionary) and not isinstance(prior, str) else "scan"
+        if isinstance(model, Dictionary) and not isinstance(prior, str):
+            # the kernel route gives the same fits as "vmap" (tests), without a LAPACK call
+            kernel_ok = (model.input_dim == m and ridge >= 0 and solver in _KERNEL_SOLVER
+                         and not (solver == "cholesky" and ridge <= 0))
+            method = "kernel" if kernel_ok else "vmap"
+        else:
+            method = "scan"
     if method == "kernel":
         if not isinstance(model, Dictionary) or ridge < 0 or isinstance(prior, str):
             raise ValueError("online_predictions: method='kernel' needs a Dictionary, ridge >= 0 and "
                              "prior=None or a fitted EDMDModel (not 'previous'); use method='scan'")
         if solver not in _KERNEL_SOLVER or (solver == "cholesky" and ridge <= 0):
-            raise ConfigError(f"online_predictions: method='kernel' takes solver 'auto', 'dual' or 'cholesky' "
-                              f"(ridge > 0); got solver={solver!r} with ridge={ridge!r}")
+            raise ConfigError(f"online_predictions: method='kernel' takes solver 'auto', 'rank_revealing', "
+                              f"'dual' (= 'jacobi') or 'cholesky' (ridge > 0); got solver={solver!r} with "
+                              f"ridge={ridge!r}")
         readout = None if prior is None else prior.readout
         P = _kernel_call(model, readout, Xb, Ub, n_ts, None if rcond is None else np.asarray(rcond, Xb.dtype),
-                         capacity=capacity, ridge=float(ridge), solver=_KERNEL_SOLVER[solver])
+                         capacity=capacity, ridge=float(ridge), solver=_KERNEL_SOLVER[solver], squeeze=squeeze)
     elif isinstance(model, Dictionary):
         if isinstance(prior, str) and prior != "previous":
             raise ValueError(f"online_predictions: prior must be None, 'previous' or an EDMDModel; got {prior!r}")
         mode = "previous" if isinstance(prior, str) else ("zero" if prior is None else "fixed")
         options = (None if rcond is None else float(rcond), float(ridge), mode, solver)
         P = _dictionary_call(model, None if mode != "fixed" else prior, Xb, Ub, n_ts, options=options,
-                             capacity=capacity, method=method)
+                             capacity=capacity, method=method, squeeze=squeeze)
     else:
         est = _as_estimator(model, rcond, ridge, prior, solver)
         params0 = _params_from_shapes(est.init, Xb, Ub, capacity)
         P = _estimator_call(Xb, Ub, n_ts, params0, fit=est.fit, predict=est.predict, capacity=capacity,
-                            method=method)
-    if scalar:
-        P = P[:, 0]
-    return P if batched else P[0]
+                            method=method, squeeze=squeeze)
+    return P
