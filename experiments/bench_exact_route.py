@@ -6,7 +6,6 @@ side in one run:
 
 * ``exact``: the sliding-window kernel route with ridge 0 — element-wise Jacobi pseudo-inverse
   of every window's dual Gram (:mod:`koopjax.estimators.small_eigh`), no LAPACK;
-* ``rank_rev``: the same route with its opt-in rank-revealing Cholesky (``solver="rank_revealing"``);
 * ``kernel``: the same route with ridge > 0 (element-wise Cholesky);
 * ``lapack``: today's exact route, ``method="vmap"`` with ``solver="dual"`` (one batched
   LAPACK ``eigh`` per window);
@@ -79,8 +78,7 @@ def main():
           "float32 JAX, float64 NumPy")
     print(f"dictionary: {d.dim} terms; {args.trials} trajectories x {args.steps} steps = {fits} window fits per call")
     print()
-    header = (f"{'N_T':>4} | {'sweeps':>6} | {'max off':>8} | {'exact fits/s':>13} | {'rank_rev fits/s':>15} | "
-              f"{'kernel fits/s':>13} | "
+    header = (f"{'N_T':>4} | {'sweeps':>6} | {'max off':>8} | {'exact fits/s':>13} | {'kernel fits/s':>13} | "
               f"{'lapack fits/s':>13} | {'numpy fits/s':>12} | {'exact/lapack':>12} | {'exact/numpy':>11} | "
               f"{'|exact-lapack| mm':>17}")
     print(header)
@@ -90,9 +88,6 @@ def main():
         off = float(np.max(jacobi_eigh(jnp.asarray(window_grams(d, X64, U64, n_t), jnp.float32)).off))
         exact = jax.jit(jax.vmap(lambda x, u: kernel_online_predictions(d, x, u, n_t, capacity=n_t, ridge=0.0)))
         exact_rate = fits / best_time(lambda: exact(Xb, Ub).block_until_ready(), args.repeats)
-        rr = jax.jit(jax.vmap(lambda x, u: kernel_online_predictions(d, x, u, n_t, capacity=n_t, ridge=0.0,
-                                                                     solver="rank_revealing")))
-        rr_rate = fits / best_time(lambda: rr(Xb, Ub).block_until_ready(), args.repeats)
         kernel = jax.jit(jax.vmap(lambda x, u: kernel_online_predictions(d, x, u, n_t, capacity=n_t, ridge=RIDGE)))
         kernel_rate = fits / best_time(lambda: kernel(Xb, Ub).block_until_ready(), args.repeats)
         est = kj.edmd_estimator(d, solver="dual", rcond=default_rcond(jnp.float32, d.dim))
@@ -106,12 +101,11 @@ def main():
             online_predictions_numpy(gripper_lift, X64[b], U64[b], n_t, rcond=default_rcond(np.float64, d.dim),
                                      shift=shift, scale=scale)
         numpy_rate = args.numpy_trials * (args.steps - n_t) / (time.perf_counter() - t0)
-        print(f"{n_t:>4} | {sweeps:>6} | {off:>8.1e} | {exact_rate:>13,.0f} | {rr_rate:>15,.0f} | {kernel_rate:>13,.0f} | "
+        print(f"{n_t:>4} | {sweeps:>6} | {off:>8.1e} | {exact_rate:>13,.0f} | {kernel_rate:>13,.0f} | "
               f"{lapack_rate:>13,.0f} | {numpy_rate:>12,.0f} | {exact_rate / lapack_rate:>11.1f}x | "
               f"{exact_rate / numpy_rate:>10.0f}x | {diff:>17.2e}", flush=True)
     print()
-    print("exact: koopjax.online.kernel, ridge 0 (Jacobi pseudo-inverse, rcond = 10 N eps); rank_rev: the same "
-          "route, solver='rank_revealing' (pivots <= rcond max S_ii skipped, minimum norm); kernel: the same "
+    print("exact: koopjax.online.kernel, ridge 0 (Jacobi pseudo-inverse, rcond = 10 N eps); kernel: the same "
           f"route with ridge {RIDGE:g} (Cholesky); lapack: method='vmap', solver='dual' (eigh per window, same "
           "rcond); numpy: pinv(G, rcond) @ A per window, float64, on "
           f"{args.numpy_trials} trajectories. sweeps / max off: Jacobi sweeps and the largest relative "

@@ -64,8 +64,7 @@ def per_call_table(d, n_t: int, repeats: int, batch: int):
     print(f"Per call, exact route (ridge = 0), N_T = {n_t}: koopjax.online_predictions (float32, checks "
           f"included) vs NumPy float64 pinv loop; best of {repeats}")
     head = (f"{'T':>4} | {'numpy call':>10} | {'scan call':>9} | {'vmap call':>9} | {'auto call':>9} | "
-            f"{'numpy/scan':>10} | {'numpy/vmap':>10} | {'numpy/auto':>10} | {'batch/trial':>11} | {'numpy/batch':>11} | "
-            f"{'rank-rev.':>9} | {'numpy/rr':>8}")
+            f"{'numpy/scan':>10} | {'numpy/vmap':>10} | {'numpy/auto':>10} | {'batch/trial':>11} | {'numpy/batch':>11}")
     print(head)
     print("-" * len(head))
     for T in (60, 200):
@@ -80,15 +79,14 @@ def per_call_table(d, n_t: int, repeats: int, batch: int):
         Xb = np.stack([trajectory(np.random.default_rng(T + s), T)[0] for s in range(batch)]).astype(np.float32)
         Ub = np.stack([trajectory(np.random.default_rng(T + s), T)[1] for s in range(batch)]).astype(np.float32)
         t_batch = best_time(lambda: call(Xb, Ub), repeats) / batch
-        t_rr = best_time(lambda: call(X32, U32, method="kernel", solver="rank_revealing"), repeats)
         print(f"{T:>4} | {t_np * 1e3:>7.2f} ms | {t_scan * 1e3:>6.3f} ms | {t_vmap * 1e3:>6.3f} ms | "
               f"{t_auto * 1e3:>6.3f} ms | {t_np / t_scan:>9.0f}× | {t_np / t_vmap:>9.0f}× | {t_np / t_auto:>9.0f}× | "
-              f"{t_batch * 1e3:>8.3f} ms | {t_np / t_batch:>10.0f}× | {t_rr * 1e3:>6.3f} ms | {t_np / t_rr:>7.0f}×",
+              f"{t_batch * 1e3:>8.3f} ms | {t_np / t_batch:>10.0f}×",
               flush=True)
     print("(per-step ratios equal the per-call ratios: both sides evaluate the same T steps. scan: lax.scan with "
           "LAPACK eigh per window; vmap: all windows at once, LAPACK eigh per window; auto: the default, the "
           "kernel route with its Jacobi pseudo-inverse (no LAPACK); batch/trial: one auto call on "
-          f"{batch} trials, per trial; rank-rev.: method='kernel', solver='rank_revealing')")
+          f"{batch} trials, per trial)")
     print()
 
 

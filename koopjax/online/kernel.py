@@ -10,31 +10,19 @@ The prediction ``k_tᵀ S† R`` needs one solve with the single right-hand side
 is symmetric), not ``n``. Every solve is element-wise over *all windows* (the time axis is
 the vector axis, arrays ``(C, C, T)``): no per-window LAPACK call, no tiny matrix products.
 
-Three solvers (``solver=``):
+Two solvers:
 
 * ``"cholesky"`` (ridge ``λ > 0``): a Cholesky factorisation, written out entry by entry
   for ``C <= UNROLL_MAX`` (fastest) and as a ``fori_loop`` over columns above, so the
   compiled program stays small for any capacity;
-* ``"jacobi"`` (any ``λ >= 0``; the default for ``λ = 0``, the paper's ``G†``):
-  ``numpy.linalg.pinv`` semantics, by the element-wise Jacobi eigen-solver of
-  :mod:`koopjax.estimators.small_eigh`, for any capacity. Eigenvalues of
+* ``"jacobi"`` (any ``λ >= 0``; ``λ = 0`` is the paper's ``G†``): the pseudo-inverse by the
+  element-wise Jacobi eigen-solver of :mod:`koopjax.estimators.small_eigh`. Eigenvalues of
   ``S`` at most ``rcond · λ_max(S)`` are discarded (``numpy.linalg.pinv`` semantics on the
   Gram; the non-zero eigenvalues of ``S`` are ``M_w`` times those of ``G``, so this is
   ``pinv(G, rcond)``), with ``rcond`` defaulting to ``default_rcond(dtype, N)``, ``N`` the
   number of features. Padding slots (beyond ``N_T``, or masked pairs) are zero rows and
   columns of ``S``: their eigenvalue 0 is discarded and never enters ``λ_max`` or the rank,
-  so the answer does not depend on the capacity;
-* ``"rank_revealing"`` (any ``λ >= 0``, opt-in, ``C <= UNROLL_MAX``): the entry-by-entry
-  Cholesky in slot order, except that a slot whose pivot is at most ``rcond · max_i S_ii``
-  (the sample adds nothing outside the span of the earlier kept ones) is skipped; the
-  answer is the minimum-norm solution of the kept rank-``r`` part, ``S_r† k`` with
-  ``S_r = L Lᵀ``. About 13x cheaper than Jacobi at ``C = 10``, and equal to
-  ``pinv(S, rcond) k`` whenever the window's rank is clean (full rank, or exact repeats as a
-  stalled finger or a constant input give; float64 tests). It is *not* the default: on
-  windows with a graded spectrum its rank decision is not an eigenvalue rule, and in float32
-  it is far less stable than Jacobi (float32 against float64 at the same ``rcond``, gripper
-  windows at ``N_T = 10``: up to 10 mm apart, Jacobi 0.02 mm; a pivoted variant 0.16 mm and
-  several times slower). Use it in float64, or where speed matters more than that.
+  so the answer does not depend on the capacity.
 
 The result equals :func:`koopjax.estimators.linalg.weighted_lstsq` with the same ridge and
 prior for every window (tests check it). It cannot carry a prior toward the *previous*
@@ -53,7 +41,7 @@ from koopjax.errors import ConfigError
 from koopjax.estimators.linalg import default_rcond
 from koopjax.estimators.small_eigh import pinv_psd_solve_minor
 
-KERNEL_SOLVERS = ("auto", "cholesky", "rank_revealing", "jacobi")
+KERNEL_SOLVERS = ("auto", "cholesky", "jacobi")
 # Largest capacity whose Cholesky is unrolled entry by entry. Unrolled runs 2-2.5x faster than
 # the column loop at C = 8..16 (vmapped, 64 trials x 200 steps, float32), but its compile time
 # grows as C³ (about 3 s at C = 4, 7 s at 8, 12-21 s at 12..16 on a loaded 2-core machine),
@@ -103,12 +91,8 @@ def _windows(Psi, Y, v, n_t, C: int) -> _Windows:
                     Y=Y_pad[slots[:, None] + steps[None]], m_w=jnp.sum(w, axis=0))
 
 
-def _cholesky_unrolled(S):
-    """Entry-by-entry Cholesky ``S = L Lᵀ`` of all windows; ``S[a][b]`` are ``(T,)`` arrays.
-
-    Returns ``(L, inv_diag)``: the strictly lower entries ``L[i][j]`` (``i > j``) and
-    ``1 / L_jj``, lists of ``(T,)`` arrays. A non-positive pivot gives NaN/inf (callers test it).
-    """
+def _cholesky_solve(S, r):
+    """Solves ``S β = r`` for all windows at once; ``S[a][b]`` and ``r[a]`` are ``(T,)`` arrays."""
     C = len(S)
     L = [[None] * C for _ in range(C)]
     inv_diag = [None] * C
@@ -122,12 +106,6 @@ def _cholesky_unrolled(S):
             for k in range(j):
                 s = s - L[i][k] * L[j][k]
             L[i][j] = s * inv_diag[j]
-    return L, inv_diag
-
-
-def _cholesky_solve_unrolled(L, inv_diag, r):
-    """Solves ``L Lᵀ β = r`` (``r[a]`` are ``(T,)`` arrays); ``β`` as a list."""
-    C = len(inv_diag)
     z = [None] * C
     for i in range(C):
         s = r[i]
@@ -143,28 +121,8 @@ def _cholesky_solve_unrolled(L, inv_diag, r):
     return x
 
 
-def _inverse_diagonal_unrolled(L, inv_diag):
-    """Diagonal of ``S⁻¹ = L⁻ᵀ L⁻¹``: ``(S⁻¹)_jj = Σ_i (L⁻¹)_ij²``, column ``j`` of ``L⁻¹`` by substitution."""
-    C = len(inv_diag)
-    out = []
-    for j in range(C):
-        z = {j: inv_diag[j]}
-        for i in range(j + 1, C):
-            s = L[i][j] * z[j]
-            for k in range(j + 1, i):
-                s = s + L[i][k] * z[k]
-            z[i] = -s * inv_diag[i]
-        out.append(sum(v * v for v in z.values()))
-    return out
-
-
-def _cholesky_solve(S, r):
-    """Solves ``S β = r`` for all windows at once; ``S[a][b]`` and ``r[a]`` are ``(T,)`` arrays."""
-    return _cholesky_solve_unrolled(*_cholesky_unrolled(S), r)
-
-
-def _cholesky_looped(S):
-    """``S (C, C, T) = L Lᵀ`` by a column loop: strictly lower ``L (C, C, T)`` and ``1/L_jj (C, T)``."""
+def _cholesky_solve_looped(S, r):
+    """``S β = r`` with ``S (C, C, T)``, ``r (C, T)``: column loops, compiled size independent of ``C``."""
     C = S.shape[0]
     below = jnp.arange(C)[:, None]
 
@@ -176,26 +134,12 @@ def _cholesky_looped(S):
         L = jax.lax.dynamic_update_index_in_dim(L, jnp.where(below > j, col * inv_j, 0), j, 1)
         return L, jax.lax.dynamic_update_index_in_dim(inv, inv_j, j, 0)
 
-    return jax.lax.fori_loop(0, C, _column, (jnp.zeros_like(S), jnp.zeros_like(S[0])))
+    L, inv = jax.lax.fori_loop(0, C, _column, (jnp.zeros_like(S), jnp.zeros_like(r)))
 
-
-def _forward_looped(L, inv, R):
-    """``Z = L⁻¹ R`` for ``R (C, k, T)`` (unit-diagonal-free ``L`` with ``1/L_ii`` in ``inv``)."""
-    C = L.shape[0]
-
-    def _row(i, z):          # z_i = (r_i - Σ_{k<i} L_ik z_k) / L_ii
-        s = jax.lax.dynamic_index_in_dim(R, i, 0) - jnp.sum(
-            jax.lax.dynamic_index_in_dim(L, i, 0, keepdims=False)[:, None] * z, axis=0, keepdims=True)
-        return jax.lax.dynamic_update_index_in_dim(z, s * jax.lax.dynamic_index_in_dim(inv, i, 0)[:, None], i, 0)
-
-    return jax.lax.fori_loop(0, C, _row, jnp.zeros_like(R))
-
-
-def _cholesky_solve_looped(S, r):
-    """``S β = r`` with ``S (C, C, T)``, ``r (C, T)``: column loops, compiled size independent of ``C``."""
-    L, inv = _cholesky_looped(S)
-    z = _forward_looped(L, inv, r[:, None])[:, 0]
-    C = S.shape[0]
+    def _forward(i, z):      # z_i = (r_i - Σ_{k<i} L_ik z_k) / L_ii
+        s = jax.lax.dynamic_index_in_dim(r, i, 0) - jnp.sum(
+            jax.lax.dynamic_index_in_dim(L, i, 0, keepdims=False) * z, axis=0, keepdims=True)
+        return jax.lax.dynamic_update_index_in_dim(z, s * jax.lax.dynamic_index_in_dim(inv, i, 0), i, 0)
 
     def _backward(step, x):  # x_i = (z_i - Σ_{k>i} L_ki x_k) / L_ii, i = C-1 .. 0
         i = C - 1 - step
@@ -203,65 +147,8 @@ def _cholesky_solve_looped(S, r):
             jax.lax.dynamic_index_in_dim(L, i, 1, keepdims=False) * x, axis=0, keepdims=True)
         return jax.lax.dynamic_update_index_in_dim(x, s * jax.lax.dynamic_index_in_dim(inv, i, 0), i, 0)
 
-    return jax.lax.fori_loop(0, C, _backward, jnp.zeros_like(r)), (L, inv)
-
-
-def _rank_revealing_factor(S, tol):
-    """Cholesky in slot order that skips dependent slots; ``S[a][b]``, ``tol`` are ``(T,)`` arrays.
-
-    Slot ``j`` is kept when its pivot (the part of sample ``j`` outside the span of the kept
-    earlier samples, in the Gram's metric) exceeds ``tol``; a skipped slot gets a zero column.
-    Returns ``(L, kept)``: lower ``L[i][j]`` (``i >= j``) and ``kept[j]`` (1.0 or 0.0).
-    """
-    C = len(S)
-    L = [[None] * C for _ in range(C)]
-    kept = []
-    for j in range(C):
-        d = S[j][j]
-        for k in range(j):
-            d = d - L[j][k] * L[j][k]
-        ok = (d > tol).astype(d.dtype)
-        inv = jax.lax.rsqrt(d * ok + (1 - ok)) * ok
-        L[j][j] = d * inv
-        for i in range(j + 1, C):
-            s = S[i][j]
-            for k in range(j):
-                s = s - L[i][k] * L[j][k]
-            L[i][j] = s * inv
-        kept.append(ok)
-    return L, kept
-
-
-def _rank_revealing_solve(S, k, valid, rcond):
-    """``β = S_r† k`` for every window: rank-revealing Cholesky, then the minimum-norm solve.
-
-    ``S (C, C, T)`` are the windows' PSD dual Grams, ``k (C, T)``, ``valid (C, T)`` bool. The
-    factor ``S ≈ S_r = L Lᵀ`` keeps slot ``j`` when its pivot exceeds ``rcond · max_i S_ii``
-    (:func:`_rank_revealing_factor`); ``β = L (LᵀL)⁻² Lᵀ k`` is the minimum-norm solution for
-    ``S_r`` (two solves with one Cholesky factor of ``LᵀL``, a unit diagonal on skipped
-    columns). The factor and the small solves are written out entry by entry for
-    ``C <= UNROLL_MAX``; the products with ``L`` are array operations.
-
-    Returns:
-      ``(β (C, T), rank (T,))``, the rank being the number of kept slots.
-    """
-    C, T = k.shape
-    if C > UNROLL_MAX:
-        raise ConfigError(f"kernel route: solver='rank_revealing' is written out for capacity <= {UNROLL_MAX}; "
-                          f"got capacity {C} (use solver='jacobi' or ridge > 0 with 'cholesky')")
-    dtype = S.dtype
-    S = S * (valid[:, None] & valid[None]).astype(dtype)
-    tol = rcond * jnp.max(jnp.diagonal(S, axis1=0, axis2=1), axis=1)
-    rows, kept = _rank_revealing_factor([[S[a, b] for b in range(C)] for a in range(C)], tol)
-    zero = jnp.zeros_like(tol)
-    L = jnp.stack([jnp.stack([rows[a][j] if j <= a else zero for j in range(C)]) for a in range(C)])   # (C, C, T)
-    kept = jnp.stack(kept)                                                                          # (C, T)
-    M = jnp.sum(L[:, :, None] * L[:, None], axis=0) + jnp.eye(C, dtype=dtype)[:, :, None] * (1 - kept)[None]
-    rhs = jnp.sum(L * k[:, None], axis=0)                                                           # Lᵀ k
-    Lm, inv_diag = _cholesky_unrolled([[M[a, b] for b in range(C)] for a in range(C)])
-    y = jnp.stack(_cholesky_solve_unrolled(Lm, inv_diag,
-                                           _cholesky_solve_unrolled(Lm, inv_diag, [rhs[a] for a in range(C)])))
-    return jnp.sum(L * y[None], axis=1), jnp.sum(kept, axis=0).astype(jnp.int32)
+    z = jax.lax.fori_loop(0, C, _forward, jnp.zeros_like(r))
+    return jax.lax.fori_loop(0, C, _backward, jnp.zeros_like(r))
 
 
 def _solver_for(solver: str, ridge) -> str:
@@ -272,7 +159,7 @@ def _solver_for(solver: str, ridge) -> str:
         return "jacobi" if static_ridge and ridge <= 0 else "cholesky"
     if solver == "cholesky" and static_ridge and ridge <= 0:
         raise ConfigError(f"kernel route: solver='cholesky' needs ridge > 0; got {ridge!r} "
-                          "(use solver='rank_revealing' or 'jacobi' for the pseudo-inverse)")
+                          "(use solver='jacobi' for the pseudo-inverse)")
     return solver
 
 
@@ -288,13 +175,10 @@ def kernel_online_fit(dictionary: Dictionary, X, U, n_t, *, capacity: int, ridge
       ridge: Tikhonov weight ``λ >= 0`` (as in ``weighted_lstsq``; traced ok with
         ``solver="cholesky"`` or ``"jacobi"``).
       prior_readout: optional fixed ``(N, n)`` readout to regularise toward.
-      rcond: relative cut-off of the pseudo-inverse (eigenvalues for ``"jacobi"``, pivots for
-        ``"rank_revealing"``; ``None``: ``default_rcond(dtype, N)``, ``N = dictionary.dim``).
-      solver: ``"cholesky"`` (needs ``λ > 0``); ``"jacobi"`` (the pseudo-inverse with
-        ``numpy.linalg.pinv``'s eigenvalue rule, any ``λ``, any capacity);
-        ``"rank_revealing"`` (the pseudo-inverse by a rank-revealing Cholesky, any ``λ``,
-        capacity ``<= UNROLL_MAX``; see the module notes on float32); or ``"auto"``
-        (``"jacobi"`` for a Python ``ridge <= 0``, else ``"cholesky"``); static.
+      rcond: relative eigenvalue cut-off of the ``"jacobi"`` pseudo-inverse (``None``:
+        ``default_rcond(dtype, N)``, ``N = dictionary.dim``).
+      solver: ``"cholesky"`` (needs ``λ > 0``), ``"jacobi"`` (pseudo-inverse, any ``λ``) or
+        ``"auto"`` (``"jacobi"`` for a Python ``ridge <= 0``, else ``"cholesky"``); static.
 
     Returns:
       :class:`KernelOnlineResult`.
@@ -314,20 +198,16 @@ def kernel_online_fit(dictionary: Dictionary, X, U, n_t, *, capacity: int, ridge
     win = _windows(Psi, Y, pair_ok.astype(X.dtype), n_t, C)
     eye = jnp.eye(C, dtype=X.dtype)[:, :, None]
     ridge_diag = (win.m_w * ridge)[None] * win.w                 # (C, T), zero on padding slots
-    if solver in ("rank_revealing", "jacobi"):
+    if solver == "jacobi":
         rcond = default_rcond(X.dtype, dictionary.dim) if rcond is None else rcond
-        S = win.S + eye * ridge_diag[None]
-        if solver == "rank_revealing":
-            beta, rank = _rank_revealing_solve(S, win.k, win.w > 0, rcond)
-        else:
-            beta, rank = pinv_psd_solve_minor(S, win.k, rcond)
+        beta, rank = pinv_psd_solve_minor(win.S + eye * ridge_diag[None], win.k, rcond)
     else:   # padding slots get a unit diagonal so S stays SPD; they do not couple to the rest
         S = win.S + eye * (ridge_diag + (1.0 - win.w))[None]
         if C <= UNROLL_MAX:
             beta = jnp.stack(_cholesky_solve([[S[a, b] for b in range(C)] for a in range(C)],
                                               [win.k[a] for a in range(C)]))
         else:
-            beta = _cholesky_solve_looped(S, win.k)[0]
+            beta = _cholesky_solve_looped(S, win.k)
         rank = jnp.minimum(jnp.sum(win.w > 0, axis=0), dictionary.dim)
     # A contraction, not a broadcast product + sum: XLA CPU (jaxlib 0.10.2) returned zeros for the
     # latter in float32 under a vmap over trials and over N_T (the float32 test catches it).

@@ -78,8 +78,7 @@ def online_scan(fit, predict, X, U, n_t, params0, *, capacity: int, method: str 
 
 
 # online_predictions(solver=...) -> the kernel route's solver ("dual": pinv semantics exactly)
-_KERNEL_SOLVER = {"auto": "auto", "cholesky": "cholesky", "dual": "jacobi", "jacobi": "jacobi",
-                  "rank_revealing": "rank_revealing"}
+_KERNEL_SOLVER = {"auto": "auto", "cholesky": "cholesky", "dual": "jacobi"}
 
 
 def _as_estimator(model, rcond, ridge, prior, solver) -> Estimator:
@@ -229,9 +228,7 @@ def online_predictions(model, X, U, window: int | Sequence[int], *, capacity: in
         parallel; estimators that ignore the previous fit) or ``"kernel"`` (the
         sliding-window dual route of :mod:`koopjax.online.kernel`, fastest; needs a
         Dictionary and no ``"previous"`` prior; ``ridge > 0`` uses its Cholesky solver,
-        ``ridge = 0`` or ``solver="dual"`` its LAPACK-free Jacobi pseudo-inverse, and
-        ``solver="rank_revealing"`` its faster rank-revealing Cholesky, see
-        :mod:`koopjax.online.kernel`).
+        ``ridge = 0`` or ``solver="dual"`` its LAPACK-free Jacobi pseudo-inverse).
 
     Returns:
       ``([B,] [K,] T + 1, n)``: ``(T + 1, n)`` for one trajectory and an int window, with a
@@ -264,9 +261,8 @@ def online_predictions(model, X, U, window: int | Sequence[int], *, capacity: in
             raise ValueError("online_predictions: method='kernel' needs a Dictionary, ridge >= 0 and "
                              "prior=None or a fitted EDMDModel (not 'previous'); use method='scan'")
         if solver not in _KERNEL_SOLVER or (solver == "cholesky" and ridge <= 0):
-            raise ConfigError(f"online_predictions: method='kernel' takes solver 'auto', 'rank_revealing', "
-                              f"'dual' (= 'jacobi') or 'cholesky' (ridge > 0); got solver={solver!r} with "
-                              f"ridge={ridge!r}")
+            raise ConfigError(f"online_predictions: method='kernel' takes solver 'auto', 'dual' or 'cholesky' "
+                              f"(ridge > 0); got solver={solver!r} with ridge={ridge!r}")
         readout = None if prior is None else prior.readout
         P = _kernel_call(model, readout, Xb, Ub, n_ts, None if rcond is None else np.asarray(rcond, Xb.dtype),
                          capacity=capacity, ridge=float(ridge), solver=_KERNEL_SOLVER[solver], squeeze=squeeze)

@@ -1,10 +1,8 @@
-"""The sliding-window kernel route and its element-wise solvers against float64 NumPy.
+"""The sliding-window kernel route and the element-wise Jacobi solver against float64 NumPy.
 
 Oracles: ``numpy.linalg.eigh`` for the eigen-solver; ``numpy.linalg.pinv(G, rcond) @ A`` on
-the explicit slice of every window (pairs with a NaN dropped) for the exact routes (Jacobi,
-and the rank-revealing Cholesky where the rank is clean); a loop-by-loop NumPy rank-revealing
-Cholesky followed by ``pinv`` of the kept part for the rank-revealing rule at any ``rcond``;
-the LAPACK routes of ``weighted_lstsq`` for the ridge route.
+the explicit slice of every window (pairs with a NaN dropped) for the exact route; the
+LAPACK routes of ``weighted_lstsq`` for the ridge route.
 """
 
 import re
@@ -150,15 +148,12 @@ def test_jacobi_rejects_non_square():
 
 # --- the exact (ridge = 0) sliding-window route -------------------------------------------------
 
-@pytest.mark.parametrize("n_t,solver", [(3, "rank_revealing"), (5, "rank_revealing"), (10, "rank_revealing"),
-                                         (3, "jacobi"), (10, "jacobi"),
-                                         pytest.param(35, "jacobi", marks=pytest.mark.slow)])   # 35 > rank 29
-def test_exact_route_matches_numpy_pinv_per_window(x64, rng, n_t, solver):
+@pytest.mark.parametrize("n_t", [3, 5, 10, pytest.param(35, marks=pytest.mark.slow)])   # 35 > rank 29
+def test_exact_route_matches_numpy_pinv_per_window(x64, rng, n_t):
     X, U = _rank_deficient_trajectory(rng)
     rcond = default_rcond(np.float64, FEATURES)
     ref, ref_rank, kappa = _numpy_windows(X, U, n_t, rcond)
-    res = kernel_online_fit(_dictionary(), jnp.asarray(X), jnp.asarray(U), n_t, capacity=n_t, ridge=0.0,
-                            solver=solver)
+    res = kernel_online_fit(_dictionary(), jnp.asarray(X), jnp.asarray(U), n_t, capacity=n_t, ridge=0.0)
     _assert_close(res.predictions, ref, kappa)
     has = np.isfinite(ref[:, 0])
     np.testing.assert_array_equal(np.asarray(res.rank)[has], ref_rank[has])
@@ -174,57 +169,11 @@ def test_online_predictions_exact_kernel_route(x64, rng):
     for k, n_t in enumerate((3, 5, 10)):
         ref, _, kappa = _numpy_windows(X, U, n_t, rcond)
         _assert_close(P[k], ref, kappa)
-    tight = kj.online_predictions(_dictionary(), X, U, 5, method="kernel", rcond=1e-3, solver="dual")
+    tight = kj.online_predictions(_dictionary(), X, U, 5, method="kernel", rcond=1e-3)
     ref, _, kappa = _numpy_windows(X, U, 5, 1e-3)
     assert kappa.max() <= 1e3
     _assert_close(tight, ref, kappa)
     assert np.nanmax(np.abs(tight - P[1])) > 1e-6            # rcond reaches the route
-
-
-def _numpy_rank_revealing(X, U, n_t, rcond):
-    """Per window, loop by loop: Cholesky in slot order skipping pivots ``<= rcond max S_ii``,
-    then ``pinv(L Lᵀ) k`` of the kept rank-r part (float64); predictions and ranks."""
-    d = _dictionary()
-    shift, scale = np.asarray(d.params["shift"], np.float64), np.asarray(d.params["scale"], np.float64)
-    n = X.shape[1]
-    lift = lambda x, u: gripper_lift((x - shift[:n]) / scale[:n], (u - shift[n:]) / scale[n:])
-    T = U.shape[0]
-    pred, rank = np.full((T + 1, n), np.nan), np.zeros(T + 1, int)
-    ok = lambda j: np.isfinite(X[j]).all() and np.isfinite(U[j]).all() and np.isfinite(X[j + 1]).all()
-    for t in range(n_t, T):
-        rows = [j for j in range(t - n_t, t) if ok(j)]
-        if not rows or not (np.isfinite(X[t]).all() and np.isfinite(U[t]).all()):
-            continue
-        Psi = np.stack([lift(X[j], U[j]) for j in rows])
-        Y = (X[np.array(rows) + 1] - shift[:n]) / scale[:n]
-        S = Psi @ Psi.T
-        L = np.zeros_like(S)
-        tol = rcond * S.diagonal().max()
-        for j in range(len(rows)):
-            piv = S[j, j] - L[j, :j] @ L[j, :j]
-            if piv > tol:
-                L[j, j] = np.sqrt(piv)
-                L[j + 1:, j] = (S[j + 1:, j] - L[j + 1:, :j] @ L[j, :j]) / L[j, j]
-        rank[t + 1] = np.count_nonzero(L.diagonal())
-        alpha = np.linalg.pinv(L @ L.T, rcond=1e-12, hermitian=True) @ (Psi @ lift(X[t], U[t]))
-        pred[t + 1] = (Y.T @ alpha) * scale[:n] + shift[:n]
-    return pred, rank
-
-
-@pytest.mark.parametrize("rcond", [None, 1e-3, 1e-1])
-def test_rank_revealing_rule_matches_its_numpy_oracle(x64, rng, rcond):
-    X, U = _rank_deficient_trajectory(rng)
-    for n_t in (4, 10):
-        tol = default_rcond(np.float64, FEATURES) if rcond is None else rcond
-        ref, ref_rank = _numpy_rank_revealing(X, U, n_t, tol)
-        res = kernel_online_fit(_dictionary(), jnp.asarray(X), jnp.asarray(U), n_t, capacity=10, ridge=0.0,
-                                rcond=rcond, solver="rank_revealing")
-        has = np.isfinite(ref[:, 0])
-        np.testing.assert_array_equal(np.asarray(res.rank)[has], ref_rank[has])
-        scale = np.nanmax(np.abs(ref))
-        np.testing.assert_allclose(np.asarray(res.predictions), ref, rtol=0, atol=1e-6 * scale, equal_nan=True)
-        if rcond == 1e-1:
-            assert ref_rank[has].max() < n_t                 # the cut-off does act at this rcond
 
 
 @pytest.mark.parametrize("ridge", [0.0, 1e-4])
@@ -259,10 +208,9 @@ def test_exact_route_has_no_lapack_call(x64, rng):
     X, U = (jnp.asarray(a) for a in _rank_deficient_trajectory(rng))
     d = _dictionary()
     n_ts = jnp.array([3, 5], jnp.int32)
-    for solver in ("rank_revealing", "jacobi"):
-        hlo = _kernel_call.lower(d, None, X[None], U[None], n_ts, None, capacity=5, ridge=0.0,
-                                 solver=solver).compile().as_text()      # what online_predictions runs
-        assert _custom_calls(hlo) == [], solver
+    hlo = _kernel_call.lower(d, None, X[None], U[None], n_ts, None, capacity=5, ridge=0.0,
+                             solver="jacobi").compile().as_text()      # what online_predictions runs
+    assert _custom_calls(hlo) == []
     est = kj.edmd_estimator(d, solver="dual")
     p0 = est.init(sliding_window(pair_arrays(X, U, 5), 0, 5, 5))
     dual = _online_jit.lower(est.fit, est.predict, X, U, n_ts, p0, 5, "vmap").compile().as_text()
@@ -277,12 +225,12 @@ def test_ridge_routes_agree_with_weighted_lstsq_cholesky(x64, rng, monkeypatch):
     ref = kj.online_predictions(_dictionary(), X, U, [3, C], ridge=1e-4, solver="cholesky", method="vmap")
     x, u = jnp.asarray(X), jnp.asarray(U)
     unrolled = [kernel_online_predictions(_dictionary(), x, u, n, capacity=C, ridge=1e-4) for n in (3, C)]
-    others = [[kernel_online_predictions(_dictionary(), x, u, n, capacity=C, ridge=1e-4, solver=s)
-               for n in (3, C)] for s in ("jacobi", "rank_revealing")]
+    jacobi = [kernel_online_predictions(_dictionary(), x, u, n, capacity=C, ridge=1e-4, solver="jacobi")
+              for n in (3, C)]
     monkeypatch.setattr(kernel_module, "UNROLL_MAX", 0)
     looped = [kernel_online_predictions(_dictionary(), x, u, n, capacity=C, ridge=1e-4) for n in (3, C)]
     for k in range(2):
-        for P in (unrolled[k], looped[k], others[0][k], others[1][k]):
+        for P in (unrolled[k], looped[k], jacobi[k]):
             np.testing.assert_allclose(P, ref[k], rtol=1e-8, atol=1e-8, equal_nan=True)
 
 
@@ -317,5 +265,3 @@ def test_kernel_route_rejects_what_it_cannot_do(trajectory):
         kernel_online_predictions(d, X, U, 3, capacity=3, ridge=0.0, solver="cholesky")
     with pytest.raises(ValueError, match="method must be one of"):
         kj.online_predictions(d, X, U, 3, method="magic")
-    with pytest.raises(ConfigError, match="rank_revealing.*capacity <= 10"):
-        kernel_online_predictions(d, X, U, 3, capacity=kernel_module.UNROLL_MAX + 1, solver="rank_revealing")

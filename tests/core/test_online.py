@@ -189,10 +189,15 @@ def test_batch_of_trials_equals_separate_calls_for_every_route(x64, rng):
             np.testing.assert_allclose(batched[b], alone, rtol=1e-9, atol=1e-9, equal_nan=True)
     np.testing.assert_allclose(np.asarray(kj.online_predictions(d, Xb, Ub, 5)),
                                np.asarray(kj.online_predictions(d, Xb, Ub, [5]))[:, 0], equal_nan=True)
-    # the default route (vmap for a Dictionary without the 'previous' prior) equals the sequential scan
-    np.testing.assert_allclose(np.asarray(kj.online_predictions(d, Xb, Ub, [3, 5])),
-                               np.asarray(kj.online_predictions(d, Xb, Ub, [3, 5], method="scan")),
+    # the default route (the kernel route for a Dictionary without the 'previous' prior) is
+    # that route, and equals the sequential scan with a LAPACK solve per window
+    default = np.asarray(kj.online_predictions(d, Xb, Ub, [3, 5]))
+    np.testing.assert_array_equal(default, np.asarray(kj.online_predictions(d, Xb, Ub, [3, 5], method="kernel")))
+    np.testing.assert_allclose(default, np.asarray(kj.online_predictions(d, Xb, Ub, [3, 5], method="scan")),
                                rtol=1e-10, atol=1e-10, equal_nan=True)
+    # a solver only the per-window routes have still gets them
+    np.testing.assert_allclose(np.asarray(kj.online_predictions(d, Xb, Ub, 5, solver="svd")), default[:, 1],
+                               rtol=1e-9, atol=1e-9, equal_nan=True)
 
 
 def test_batched_calls_trace_once_and_check_on_the_host():

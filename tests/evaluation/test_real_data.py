@@ -131,7 +131,9 @@ def test_a_window_never_spans_two_trials(x64):
     assert batched.shape == (3, 2, 24, 2)
     for b, tr in enumerate(data.trials):
         alone = np.asarray(kj.online_predictions(dic, tr.X, tr.U[:-1], [3, 5]))
-        np.testing.assert_allclose(batched[b], alone, rtol=1e-10, atol=1e-10, equal_nan=True)
+        # the default (kernel) route's element-wise solve rounds differently once XLA fuses it
+        # for a batch; these windows are ill-conditioned enough to show it at 2e-9 relative
+        np.testing.assert_allclose(batched[b], alone, rtol=1e-8, atol=1e-9, equal_nan=True)
         np.testing.assert_allclose(res.predictions[0, :, b], alone, rtol=1e-8, atol=1e-9, equal_nan=True)
         assert np.isnan(alone[0, :4]).all() and np.isnan(alone[1, :6]).all()  # a fresh start in every trial
     one = np.asarray(kj.online_predictions(dic, Xb[:1], Ub[:1], 3))
