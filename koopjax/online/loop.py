@@ -94,7 +94,7 @@ def _as_estimator(model, rcond, ridge, prior, solver) -> Estimator:
 
 def _predict_many(fit, predict, params0, X, U, n_ts, capacity, method):
     """``(K, T + 1, n)`` predictions of one trajectory for every ``N_T`` in ``n_ts``."""
-    return jax.vmap(lambda nt: online_scan(fit, predict, X, U, nt, params0, capacity=capacity, method=method))(n_ts)
+    return _batched(lambda nt: online_scan(fit, predict, X, U, nt, params0, capacity=capacity, method=method), n_ts)
 
 
 def _init_params(init, X, U, capacity):
@@ -107,6 +107,17 @@ def _online_many(fit, predict, X, U, n_ts, params0, capacity, method):
 
 # Kept for callers that fit their own estimator (benchmarks): params0 given, one trajectory.
 _online_jit = jax.jit(_online_many, static_argnums=(0, 1, 6, 7))
+
+
+def _batched(fn, *args):
+    """``jax.vmap(fn)(*args)`` over the leading axis; a leading axis of size 1 is mapped by hand.
+
+    Same result; XLA CPU compiles a size-1 batch axis into markedly slower code (measured: a
+    200-step kernel-route call 0.64 ms under ``vmap`` of size 1 against 0.33 ms without).
+    """
+    if args[0].shape[0] == 1:
+        return jax.tree_util.tree_map(lambda a: a[None], fn(*(a[0] for a in args)))
+    return jax.vmap(fn)(*args)
 
 
 def _shaped(P, squeeze):
@@ -128,7 +139,7 @@ def _dictionary_call(dictionary, prior, X, U, n_ts, *, options, capacity, method
     def _one(x, u):
         return _predict_many(est.fit, est.predict, _init_params(est.init, x, u, capacity), x, u, n_ts, capacity, method)
 
-    return _shaped(jax.vmap(_one)(X, U), squeeze)
+    return _shaped(_batched(_one, X, U), squeeze)
 
 
 def _params_from_shapes(init, X, U, capacity: int):
@@ -147,7 +158,7 @@ def _params_from_shapes(init, X, U, capacity: int):
 def _estimator_call(X, U, n_ts, params0, *, fit, predict, capacity, method, squeeze=()):
     """Any estimator for a batch ``X (B, T + 1, n)``: ``(B, K, T + 1, n)`` (one program)."""
     TRACE_COUNT["online"] += 1
-    return _shaped(jax.vmap(lambda x, u: _predict_many(fit, predict, params0, x, u, n_ts, capacity, method))(X, U),
+    return _shaped(_batched(lambda x, u: _predict_many(fit, predict, params0, x, u, n_ts, capacity, method), X, U),
                    squeeze)
 
 
@@ -159,11 +170,10 @@ def _kernel_call(dictionary, prior_readout, X, U, n_ts, rcond=None, *, capacity,
     readout = None if prior_readout is None else prior_readout.astype(X.dtype)
 
     def _one(x, u):
-        return jax.vmap(lambda nt: kernel_online_predictions(dictionary, x, u, nt, capacity=capacity, ridge=ridge,
-                                                             prior_readout=readout, rcond=rcond,
-                                                             solver=solver))(n_ts)
+        return _batched(lambda nt: kernel_online_predictions(dictionary, x, u, nt, capacity=capacity, ridge=ridge,
+                                                             prior_readout=readout, rcond=rcond, solver=solver), n_ts)
 
-    return _shaped(jax.vmap(_one)(X, U), squeeze)
+    return _shaped(_batched(_one, X, U), squeeze)
 
 
 def _float_array(value, dtype=None):
