@@ -81,6 +81,11 @@ def online_scan(fit, predict, X, U, n_t, params0, *, capacity: int, method: str 
 _KERNEL_SOLVER = {"auto": "auto", "cholesky": "cholesky", "dual": "jacobi"}
 
 
+def _kernel_takes(solver, ridge) -> bool:
+    """Whether the kernel route has ``solver`` at this ``ridge`` (its Cholesky needs ridge > 0)."""
+    return solver in _KERNEL_SOLVER and not (solver == "cholesky" and ridge <= 0)
+
+
 def _as_estimator(model, rcond, ridge, prior, solver) -> Estimator:
     if isinstance(model, Dictionary):
         return edmd_estimator(model, rcond=rcond, ridge=ridge, prior=prior, solver=solver)
@@ -261,16 +266,14 @@ def online_predictions(model, X, U, window: int | Sequence[int], *, capacity: in
     if method == "auto":
         if isinstance(model, Dictionary) and not isinstance(prior, str):
             # the kernel route gives the same fits as "vmap" (tests), without a LAPACK call
-            kernel_ok = (model.input_dim == m and ridge >= 0 and solver in _KERNEL_SOLVER
-                         and not (solver == "cholesky" and ridge <= 0))
-            method = "kernel" if kernel_ok else "vmap"
+            method = "kernel" if model.input_dim == m and ridge >= 0 and _kernel_takes(solver, ridge) else "vmap"
         else:
             method = "scan"
     if method == "kernel":
         if not isinstance(model, Dictionary) or ridge < 0 or isinstance(prior, str):
             raise ValueError("online_predictions: method='kernel' needs a Dictionary, ridge >= 0 and "
                              "prior=None or a fitted EDMDModel (not 'previous'); use method='scan'")
-        if solver not in _KERNEL_SOLVER or (solver == "cholesky" and ridge <= 0):
+        if not _kernel_takes(solver, ridge):
             raise ConfigError(f"online_predictions: method='kernel' takes solver 'auto', 'dual' or 'cholesky' "
                               f"(ridge > 0); got solver={solver!r} with ridge={ridge!r}")
         readout = None if prior is None else prior.readout
