@@ -2,7 +2,8 @@
 
 For the paper's setting (29-term gripper dictionary, N_T = 5, H_p = 3, 2 inputs), the
 baselines' models and ``adaptive`` (``adaptive_acd_edmd``: the refit anchored to an offline
-model, with the grasp config's ``adaptive`` ridge and MPC constraints), prints per controller step:
+model, with the grasp config's ``adaptive`` ridge, input structure and MPC constraints), prints per
+controller step:
 
 * ``python call``: one jitted ``controller.step`` called from Python and waited for (the
   hardware loop's case: one observation in, one input out), median over many calls;
@@ -65,7 +66,7 @@ def median_call_ms(fn, calls):
     return 1e3 * float(np.median(times))
 
 
-def offline_prior(d, steps=400, seed=0):
+def offline_prior(d, steps=400, seed=0, structure=None):
     """An ACD-EDMD model fitted once on the synthetic plant under random inputs (the adaptive prior)."""
     rng = np.random.default_rng(seed)
     U = rng.uniform(0.2, 0.35, size=(steps, M))
@@ -73,7 +74,7 @@ def offline_prior(d, steps=400, seed=0):
     for u in U:
         X.append(np.asarray(synthetic_plant(jnp.asarray(X[-1]), jnp.asarray(u))))
     X = np.asarray(X)
-    model = fit_edmd(d, X[:-1], U, X[1:], rcond=1e-6, ridge=1e-6)
+    model = fit_edmd(d, X[:-1], U, X[1:], rcond=1e-6, ridge=1e-6, structure=structure)
     return EDMDParams(jax.tree_util.tree_map(lambda a: jnp.asarray(a, jnp.float32), model._replace(K=None)),
                       jnp.asarray(model.readout, jnp.float32))
 
@@ -87,10 +88,12 @@ def build(name, iterations, horizon, n_t):
         # adaptive_acd_edmd as the grasp config sets it: the refit anchored to an offline model
         # and the MPC with the config's adaptive.mpc constraints.
         from koopjax.config import load_config
+        from koopjax.control.factory import model_structure
 
-        a = load_config("grasp").adaptive
-        initial_params = offline_prior(d)
-        est = edmd_estimator(d, rcond=1e-6, ridge=float(a.ridge), prior=initial_params.model)
+        config = load_config("grasp")
+        a, structure = config.adaptive, model_structure(config, "adaptive_acd_edmd")
+        initial_params = offline_prior(d, structure=structure)
+        est = edmd_estimator(d, rcond=1e-6, ridge=float(a.ridge), prior=initial_params.model, structure=structure)
         mpc_kw = dict(trust_radius=float(a.mpc.trust_radius) or None, rate_limit=float(a.mpc.rate_limit) or None)
     elif name == "SINDy":
         from koopjax.models.sindy import sindy_estimator

@@ -48,17 +48,13 @@ def parse_sweep(items):
     return [list(combo) for combo in itertools.product(*axes)] if axes else [[]]
 
 
-def seed_setup(config):
-    """References and offline models of every plate for ``config.seed`` (computed once per seed)."""
+def seed_references(config):
+    """The desired trajectory of every plate for ``config.seed`` (computed once per seed)."""
     sim = GripperSim(grasping.sim_params(config))
     try:
-        references = {p: grasping.build_reference(sim, p, config) for p in config.plates}
+        return {p: grasping.build_reference(sim, p, config) for p in config.plates}
     finally:
         sim.close()
-    dictionary = gripper_model_dictionary(config)
-    fits = {p: grasping.fit_offline_model(config, p, dictionary, threads=int(config.threads))
-            for p in config.plates}
-    return references, fits
 
 
 def successes(logs, method, plates, objects):
@@ -94,21 +90,26 @@ def main(argv=None):
     for seed in seeds:
         cfg = base.copy_and_resolve_references()
         cfg.seed = seed
-        setups[seed] = (cfg, *seed_setup(cfg))
+        setups[seed] = (cfg, seed_references(cfg))
     ref_len = int(base.steps) + 1
+    pairs_cache = {}  # simulated offline sets, per seed, plate and offline block
 
-    def run(config, method, overrides):
-        cfg0 = config.copy_and_resolve_references()
+    def fits_of(cfg, method):
+        return grasping.offline_fits(cfg, [method], gripper_model_dictionary(cfg), threads=int(cfg.threads),
+                                     pairs_cache=pairs_cache).get(method)
+
+    def run(method, overrides):
+        cfg0 = setups[seeds[0]][0].copy_and_resolve_references()
         apply_overrides(cfg0, overrides, source="sweep")
         # Compiled once; later seeds swap the offline models (arrays) only.
-        runner = grasping.build_method(cfg0, method, ref_len, setups[seeds[0]][2])
+        runner = grasping.build_method(cfg0, method, ref_len, fits_of(cfg0, method))
         total = {p: [0] * len(objects) for p in plates}
         for seed in seeds:
-            cfg_s, references, fits = setups[seed]
+            cfg_s, references = setups[seed]
             cfg = cfg_s.copy_and_resolve_references()
             apply_overrides(cfg, overrides, source="sweep")
             if method in PRIOR_METHODS:
-                runner = runner._replace(plate_params=grasping.offline_plate_params(cfg, method, fits))
+                runner = runner._replace(plate_params=grasping.offline_plate_params(cfg, method, fits_of(cfg, method)))
             logs = grasping.run_grasp_trials(cfg, {method: runner}, references)
             for p, row in successes(logs, method, plates, objects).items():
                 total[p] = [a + b for a, b in zip(total[p], row)]
@@ -117,10 +118,10 @@ def main(argv=None):
     results = {"seeds": seeds, "trials_per_seed": int(args.trials), "objects": objects, "plates": plates,
                "baselines": {}, "cells": []}
     for b in baselines:
-        results["baselines"][b] = run(base, b, [])
+        results["baselines"][b] = run(b, [])
         print(f"{b:>40}: {_row(results['baselines'][b], plates)}", flush=True)
     for overrides in cells:
-        table = run(base, args.method, overrides)
+        table = run(args.method, overrides)
         diffs = {b: min(x - y for p in plates for x, y in zip(table[p], results["baselines"][b][p]))
                  for b in baselines}
         cell = {"overrides": overrides, "successes": table, "total": _total(table), "worst_cell_vs": diffs}

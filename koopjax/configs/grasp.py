@@ -26,6 +26,7 @@ def get_config() -> ml_collections.ConfigDict:
     c.hold_s = 3.0                     # hold after the lift (paper: 3 s)
     c.methods = ("online_acd_edmd", "open_loop", "offline_acd_edmd", "online_sindy", "adaptive_acd_edmd")
     c.dtype = "float32"
+    c.input_fingers = "1,3;2"          # fingers each board drives (DESIGN.md §3: board 1 fingers 1 and 3)
 
     # Desired trajectory: the PWM schedule (waypoints, linear in between) and what is tracked.
     r = ml_collections.ConfigDict()
@@ -66,6 +67,8 @@ def get_config() -> ml_collections.ConfigDict:
     a.threshold = 0.01                 # gated: excitation below which a direction keeps the offline model
     a.process_noise = 0.1              # kalman: random-walk variance per step
     a.forgetting = 1.0                 # kalman: forgetting factor
+    a.structured = False               # fits (the prior's included) respect input_fingers: a board's
+                                       # duty may move only the fingers it drives
     a.mpc = ml_collections.ConfigDict(dict(   # any key of `mpc`; these override it for this method
         n_t=5, initial_steps=5, horizon=3, iterations=40, rate_weight=0.1, trust_radius=0.2, rate_limit=0.0))
     c.adaptive = a
@@ -79,6 +82,7 @@ def get_config() -> ml_collections.ConfigDict:
     e.rcond = 1e-6
     e.ridge = 1e-6
     e.prior = "none"                   # "previous": ridge toward the last window's model
+    e.structured = False               # the paper's fits are unconstrained; True: respect input_fingers
     c.edmd = e
     s = ml_collections.ConfigDict()
     s.alpha = 1e-3
@@ -89,6 +93,7 @@ def get_config() -> ml_collections.ConfigDict:
     o.n_sets = 16
     o.duration_s = 16.0
     o.filter_window = 5
+    o.modes = ("pressurise", "depressurise")   # which of the sets the model is fitted on (paper: both)
     c.offline = o
 
     c.sim = _sim.sim_block()

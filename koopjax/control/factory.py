@@ -104,6 +104,34 @@ def gripper_model_dictionary(config):
     return gripper_dictionary().with_bounds((lo, hi), (config.mpc.u_min, config.mpc.u_max))
 
 
+def model_structure(config, method: str):
+    """The input structure ``method``'s fits respect, or None.
+
+    ``config.input_fingers`` says which fingers each board drives (``"1,3;2"``: board 1
+    fingers 1 and 3, board 2 finger 2, the rig of ``DESIGN.md`` §3); ``edmd.structured``
+    (the paper's methods) or ``adaptive.structured`` (``adaptive_acd_edmd``, its offline
+    prior included) switches it on. See :mod:`koopjax.dictionaries.structure`.
+
+    Raises:
+      ConfigError: a malformed ``input_fingers``.
+    """
+    from koopjax.dictionaries.structure import finger_structure
+
+    block = config.get("adaptive", None) if method == "adaptive_acd_edmd" else config.get("edmd", None)
+    if block is None or not bool(block.get("structured", False)):
+        return None
+    text = str(config.get("input_fingers", "1,3;2"))
+    try:
+        boards = [[int(f) for f in part.split(",") if f.strip()] for part in text.split(";")]
+    except ValueError as err:
+        raise ConfigError(f"config: input_fingers must read like '1,3;2' (fingers per board, boards "
+                          f"separated by ';'); got {text!r}") from err
+    if len(boards) != INPUT_DIM:
+        raise ConfigError(f"config: input_fingers names {len(boards)} board(s); the gripper has {INPUT_DIM} "
+                          f"(e.g. '1,3;2'); got {text!r}")
+    return finger_structure(boards, n_fingers=STATE_DIM // 3, where="config: input_fingers")
+
+
 def _fraction_or_none(block, key: str, where: str):
     """``block[key]`` as ``None`` (0, off) or a float in ``(0, 1]``; ConfigError naming ``where.key``."""
     value = float(block.get(key, 0.0) or 0.0)
@@ -216,11 +244,15 @@ def estimator_for(config, method: str, prior_model=None, offline_prior=None):
             raise ConfigError("adaptive_acd_edmd needs a prior model (fitted offline, as offline_acd_edmd's)")
         estimator, ridge = adaptive_settings(config)
         if estimator in ("gated", "kalman"):
+            if model_structure(config, method) is not None:
+                raise ConfigError(f"config: adaptive.structured is for the prior and recursive estimators; "
+                                  f"{estimator!r} does not take an input structure")
             if offline_prior is None:
                 raise ConfigError(f"config: adaptive.estimator {estimator!r} needs the offline fit's GaussianPrior")
             return adaptive_estimator_for(config, offline_prior)
         return edmd_estimator(gripper_model_dictionary(config), rcond=config.edmd.rcond, ridge=ridge,
-                              prior="previous" if estimator == "recursive" else prior_model)
+                              prior="previous" if estimator == "recursive" else prior_model,
+                              structure=model_structure(config, method))
     if method in ("online_acd_edmd", "offline_acd_edmd"):
         from koopjax.estimators.edmd import edmd_estimator
 
@@ -229,7 +261,8 @@ def estimator_for(config, method: str, prior_model=None, offline_prior=None):
             raise ConfigError(f"config: edmd.prior must be 'none' or 'previous'; got {prior!r}")
         use_previous = prior == "previous" and method == "online_acd_edmd"
         return edmd_estimator(gripper_model_dictionary(config), rcond=config.edmd.rcond,
-                              ridge=config.edmd.ridge, prior="previous" if use_previous else None)
+                              ridge=config.edmd.ridge, prior="previous" if use_previous else None,
+                              structure=model_structure(config, method))
     if method == "online_sindy":
         from koopjax.models.sindy import sindy_estimator
 

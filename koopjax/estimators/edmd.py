@@ -23,9 +23,11 @@ import numpy as np
 
 from koopjax import _validation as V
 from koopjax.dictionaries.base import Dictionary
+from koopjax.dictionaries.structure import as_structure, structure_groups
 from koopjax.errors import DataError, RankWarning, ShapeError
 from koopjax.estimators.base import Estimator, Window, make_window
-from koopjax.estimators.linalg import choose_route, rank_loss, weighted_lstsq
+from koopjax.estimators.linalg import (LstsqResult, choose_route, rank_loss, weighted_lstsq,
+                                       weighted_lstsq_many)
 
 
 class EDMDModel(NamedTuple):
@@ -65,12 +67,17 @@ class EDMDOptions:
       prior: ``"zero"`` (pull toward 0), ``"fixed"`` (toward the model given to the
         estimator, e.g. fitted offline) or ``"previous"`` (toward the previous window's fit).
       solver: see :func:`koopjax.estimators.linalg.weighted_lstsq`.
+      structure: ``(m, n)`` tuple of tuples of bools, input ``j`` may act on state
+        coordinate ``i`` (:mod:`koopjax.dictionaries.structure`), or None (no constraint).
+        A feature containing ``u_j`` then gets an exact zero in every target ``u_j`` may not
+        move, and each group of targets is fitted on its allowed features only.
     """
 
     rcond: float | None = None
     ridge: float = 0.0
     prior: str = "zero"
     solver: str = "auto"
+    structure: tuple | None = None
 
     def __post_init__(self):
         if self.prior not in ("zero", "fixed", "previous"):
@@ -116,10 +123,41 @@ def fit_window(dictionary: Dictionary, window: Window, options: EDMDOptions = ED
             pr = jnp.zeros((N, n), dtype) if prior_readout is None else jnp.asarray(prior_readout, dtype)
             pk = jnp.zeros((N, N), dtype) if prior_koopman is None else jnp.asarray(prior_koopman, dtype)
             prior = jnp.concatenate([pr, pk], axis=1)
-    res = weighted_lstsq(Psi_x, Y, window.weights, prior=prior, rcond=options.rcond,
-                         ridge=options.ridge, solver=options.solver)
+    if options.structure is None or not dictionary.input_dim:
+        res = weighted_lstsq(Psi_x, Y, window.weights, prior=prior, rcond=options.rcond,
+                             ridge=options.ridge, solver=options.solver)
+    else:
+        res = _structured_lstsq(dictionary, Psi_x, Y, window.weights, prior, options, with_koopman)
     K = res.W[:, n:] if with_koopman else None
     return EDMDModel(dictionary, res.W[:, :n], K, res.rank, res.count, res.discarded_energy, res.condition)
+
+
+def _structured_lstsq(dictionary: Dictionary, Psi_x, Y, weights, prior, options: EDMDOptions, with_koopman: bool):
+    """The fit under ``options.structure``: one least-squares problem per target group, one factorisation.
+
+    Group ``g`` regresses its target columns on ``Ψ`` with the disallowed features zeroed;
+    zero columns add exact zero eigenvalues, which the tolerance rule never keeps, so each
+    group is solved as if those features did not exist (and gets exact zeros there). The
+    reported rank is the smallest over the groups, the discarded energy and the condition
+    the largest.
+    """
+    masks, groups = structure_groups(dictionary.spec, options.structure, with_koopman)
+    dtype = Psi_x.dtype
+    problems = []
+    for mask, cols in zip(masks, groups):
+        m = jnp.asarray(mask, dtype)
+        pr = None if prior is None else jnp.asarray(prior, dtype)[:, cols] * m[:, None]
+        problems.append((Psi_x * m[None, :], Y[:, cols], pr))
+    # Every group has the full dictionary's N columns, so keeps an unstructured fit's tolerance.
+    results = weighted_lstsq_many(problems, weights, rcond=options.rcond, ridge=options.ridge,
+                                  solver=options.solver)
+    W = jnp.zeros((Psi_x.shape[1], Y.shape[1]), dtype)
+    for mask, cols, r in zip(masks, groups, results):
+        W = W.at[:, cols].set(r.W * jnp.asarray(mask, dtype)[:, None])
+    rank = jnp.min(jnp.stack([r.rank for r in results]))
+    disc = jnp.max(jnp.stack([r.discarded_energy for r in results]))
+    cond = jnp.max(jnp.stack([r.condition for r in results]))
+    return LstsqResult(W, rank, results[0].count, disc, cond)
 
 
 def predict(model, x, u):
@@ -184,7 +222,8 @@ def check_pairs(dictionary: Dictionary, X, U, X_next, U_next=None, where: str = 
 
 
 def fit_edmd(dictionary: Dictionary, X, U, X_next, U_next=None, *, weights=None, rcond=None,
-             ridge: float = 0.0, prior: EDMDModel | None = None, solver: str = "auto") -> EDMDModel:
+             ridge: float = 0.0, prior: EDMDModel | None = None, solver: str = "auto",
+             structure=None) -> EDMDModel:
     """Fits (ACD-)EDMD on snapshot pairs, paper eq. 2.
 
     Args:
@@ -195,6 +234,8 @@ def fit_edmd(dictionary: Dictionary, X, U, X_next, U_next=None, *, weights=None,
       weights: ``(M,)`` optional pair weights.
       rcond, ridge, solver: see :class:`EDMDOptions`.
       prior: a model whose readout (and ``K``) the ridge pulls toward, e.g. fitted offline.
+      structure: ``(m, n)`` booleans, input ``j`` may act on state ``i`` (see
+        :class:`EDMDOptions`; e.g. :func:`koopjax.dictionaries.structure.finger_structure`).
 
     Returns:
       :class:`EDMDModel`. Pairs with a non-finite entry are masked out (``model.count``).
@@ -207,7 +248,9 @@ def fit_edmd(dictionary: Dictionary, X, U, X_next, U_next=None, *, weights=None,
     if int(window.count()) == 0:
         raise DataError("fit_edmd: every snapshot pair has a non-finite entry or zero weight")
     options = EDMDOptions(rcond=rcond, ridge=float(ridge), solver=solver,
-                          prior="fixed" if prior is not None else "zero")
+                          prior="fixed" if prior is not None else "zero",
+                          structure=as_structure(structure, dictionary.input_dim, dictionary.state_dim,
+                                                 "fit_edmd: structure"))
     prior_readout = None if prior is None else prior.readout
     prior_koopman = None if prior is None or U_next is None else prior.K
     model = _fit_jit(dictionary, window, options, prior_readout, U_next is not None, prior_koopman)
@@ -308,13 +351,13 @@ class EDMDParams(NamedTuple):
 
 
 def edmd_estimator(dictionary: Dictionary, *, rcond=None, ridge: float = 0.0, prior=None,
-                   solver: str = "auto") -> Estimator:
+                   solver: str = "auto", structure=None) -> Estimator:
     """ACD-EDMD as an :class:`Estimator` (the online loop and the MPC use this).
 
     Args:
       dictionary: the dictionary; its arrays travel in the parameters, so one compiled
         ``fit`` serves every dictionary of the same spec.
-      rcond, ridge, solver: see :class:`EDMDOptions`.
+      rcond, ridge, solver, structure: see :class:`EDMDOptions`.
       prior: ``None`` (ridge toward zero), ``"previous"`` (toward the previous window's
         readout — keeps ``N_T = 3`` well posed on noisy data) or an :class:`EDMDModel`
         (toward a fixed model, e.g. fitted offline; its dictionary must match).
@@ -328,7 +371,9 @@ def edmd_estimator(dictionary: Dictionary, *, rcond=None, ridge: float = 0.0, pr
         mode = "previous"
     else:
         mode = "zero" if prior is None else "fixed"
-    options = EDMDOptions(rcond=rcond, ridge=float(ridge), prior=mode, solver=solver)
+    options = EDMDOptions(rcond=rcond, ridge=float(ridge), prior=mode, solver=solver,
+                          structure=as_structure(structure, dictionary.input_dim, dictionary.state_dim,
+                                                 "edmd_estimator: structure"))
     n, N = dictionary.state_dim, dictionary.dim
     fixed = None if mode != "fixed" else jnp.asarray(prior.readout)
 

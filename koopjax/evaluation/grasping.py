@@ -109,20 +109,14 @@ class OfflineFit(NamedTuple):
     prior: object  # GaussianPrior of the same pairs
 
 
-def fit_offline_model(config, plate: str, dictionary, *, threads: int = 1) -> OfflineFit:
-    """ACD-EDMD fitted once on unloaded constant-PWM sets of ``plate`` (the offline baseline).
+def offline_pairs(config, plate: str, *, threads: int = 1) -> tuple:
+    """Snapshot pairs ``(X, U, X_next, U_next)`` of the unloaded constant-PWM sets of ``plate``.
 
     Runs ``config.offline.n_sets`` sets (half pressurising, half depressurising, as in paper
-    §V-A), filters them with the moving average of ``config.offline.filter_window`` and fits
-    on every pair. Not jittable: runs the simulator.
-
-    Returns:
-      :class:`OfflineFit`: the ``EDMDModel`` and its ``GaussianPrior`` (the same pairs' Gram
-      and residual variance, for the gated and Kalman adaptive estimators).
+    §V-A), keeps those of the modes in ``config.offline.modes`` and filters them with the
+    moving average of ``config.offline.filter_window``. Not jittable: runs the simulator.
     """
     from koopjax.data.filters import filter_dataset
-    from koopjax.estimators.adaptive import fit_prior
-    from koopjax.estimators.edmd import fit_edmd
     from koopjax.plants.batch import run_trials
     from koopjax.plants.protocols import build_specs
 
@@ -131,8 +125,10 @@ def fit_offline_model(config, plate: str, dictionary, *, threads: int = 1) -> Of
                                         plate=plate, n_sets=int(o.n_sets), duration_s=float(o.duration_s),
                                         duty_design="grid", preinflate_duty=0.35))
     params = sim_params(config)
+    modes = _offline_modes(config)
     results = run_trials(build_specs(pc, params), threads=threads, params=params)
-    ds = Dataset([res.trial for res in results], STATE_NAMES, INPUT_NAMES, params.sample_time_s, {}, {})
+    trials = [res.trial for res in results if res.trial.metadata["mode"] in modes]
+    ds = Dataset(trials, STATE_NAMES, INPUT_NAMES, params.sample_time_s, {}, {})
     if int(o.filter_window) > 1:
         ds = filter_dataset(ds, int(o.filter_window))
     X, U, Xn, Un = [], [], [], []
@@ -140,9 +136,70 @@ def fit_offline_model(config, plate: str, dictionary, *, threads: int = 1) -> Of
         x, u = tr.pairs()
         X.append(x[:-1]), U.append(u), Xn.append(x[1:])
         Un.append(np.concatenate([u[1:], u[-1:]], axis=0))
-    X, U, Xn, Un = (np.concatenate(a) for a in (X, U, Xn, Un))
-    model = fit_edmd(dictionary, X, U, Xn, Un, rcond=config.edmd.rcond, ridge=config.edmd.ridge)
+    return tuple(np.concatenate(a) for a in (X, U, Xn, Un))
+
+
+def fit_offline_model(config, plate: str, dictionary, *, threads: int = 1, structure=None,
+                      pairs: tuple | None = None) -> OfflineFit:
+    """ACD-EDMD fitted once on unloaded constant-PWM sets of ``plate`` (the offline baseline).
+
+    Args:
+      config: a grasp config (blocks ``offline`` and ``edmd``).
+      plate: plate name.
+      dictionary: the model's dictionary.
+      threads: simulator threads.
+      structure: input structure of the fit (:func:`~koopjax.control.factory.model_structure`),
+        or None.
+      pairs: :func:`offline_pairs` of the plate, when already simulated.
+
+    Returns:
+      :class:`OfflineFit`: the ``EDMDModel`` and its ``GaussianPrior`` (the same pairs' Gram
+      and residual variance, for the gated and Kalman adaptive estimators, which do not
+      take a structure).
+    """
+    from koopjax.estimators.adaptive import fit_prior
+    from koopjax.estimators.edmd import fit_edmd
+
+    X, U, Xn, Un = offline_pairs(config, plate, threads=threads) if pairs is None else pairs
+    model = fit_edmd(dictionary, X, U, Xn, Un, rcond=config.edmd.rcond, ridge=config.edmd.ridge, structure=structure)
     return OfflineFit(model, fit_prior(dictionary, X, U, Xn, rcond=config.edmd.rcond, ridge=config.edmd.ridge))
+
+
+def offline_fits(config, methods, dictionary, *, threads: int = 1, pairs_cache: dict | None = None) -> dict:
+    """``{method: {plate: OfflineFit}}`` for the methods of ``PRIOR_METHODS`` among ``methods``.
+
+    Each plate's sets are simulated once; a method gets the fit of its own input structure
+    (:func:`~koopjax.control.factory.model_structure`), computed once per distinct structure.
+    ``pairs_cache`` (a dict the caller keeps) reuses simulated sets across calls: keyed by
+    the seed, plate and ``offline`` block.
+    """
+    from koopjax.control.factory import model_structure
+
+    wanted = [m for m in methods if m in PRIOR_METHODS]
+    out = {m: {} for m in wanted}
+    cache = {} if pairs_cache is None else pairs_cache
+    for plate in (config.plates if wanted else ()):
+        key = (int(config.seed), plate, repr(sorted(config.offline.to_dict().items())))
+        if key not in cache:
+            cache[key] = offline_pairs(config, plate, threads=threads)
+        pairs = cache[key]
+        by_structure = {}
+        for m in wanted:
+            st = model_structure(config, m)
+            if st not in by_structure:
+                by_structure[st] = fit_offline_model(config, plate, dictionary, structure=st, pairs=pairs)
+            out[m][plate] = by_structure[st]
+    return out
+
+
+def _offline_modes(config) -> tuple:
+    modes = config.offline.get("modes", ("pressurise", "depressurise"))
+    modes = tuple(w.strip() for item in (modes if isinstance(modes, (list, tuple)) else [modes])
+                  for w in str(item).split(",") if w.strip())
+    bad = [m for m in modes if m not in ("pressurise", "depressurise")]
+    if not modes or bad:
+        raise ConfigError(f"grasp config: offline.modes must name 'pressurise' and/or 'depressurise'; got {modes!r}")
+    return modes
 
 
 class MethodRunner(NamedTuple):
@@ -450,13 +507,10 @@ def run_grasp_experiment(config, out_dir, *, progress_fn: Callable[[str, int, in
     threads = max(1, int(config.threads))
     setup_sim = GripperSim(params)
     references = {plate: build_reference(setup_sim, plate, config) for plate in config.plates}
-    offline = {}
-    if any(m in PRIOR_METHODS for m in methods):
-        dictionary = gripper_model_dictionary(config)
-        offline = {plate: fit_offline_model(config, plate, dictionary, threads=threads) for plate in config.plates}
+    offline = offline_fits(config, methods, gripper_model_dictionary(config), threads=threads)
     setup_sim.close()
     ref_len = int(config.steps) + 1
-    runners = {m: build_method(config, m, ref_len, offline) for m in methods}
+    runners = {m: build_method(config, m, ref_len, offline.get(m)) for m in methods}
 
     logs = run_grasp_trials(config, runners, references, progress_fn=progress_fn)
 

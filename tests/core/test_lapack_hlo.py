@@ -163,6 +163,20 @@ def test_edmd_fit_with_prior_koopman_has_one_factorisation(rng):
     assert unordered_lapack_pairs(text) == []
 
 
+@pytest.mark.parametrize("capacity", [6, 40])
+def test_structured_edmd_fit_has_one_factorisation(rng, capacity):
+    """An input-structured fit solves its target groups with one batched factorisation."""
+    from koopjax.dictionaries.structure import as_structure
+
+    d = kj.polynomial_dictionary(3, 2, input_dim=2).with_bounds((-3, 3), (0.2, 0.35))
+    structure = as_structure([[True, False, True], [False, True, False]], 2, 3)
+    fn = jax.vmap(lambda w: fit_window(d, w, EDMDOptions(ridge=1e-3, structure=structure), None,
+                                       with_koopman=True))
+    text = compiled_text(fn, _windows(rng, capacity=capacity))
+    assert lapack_count(text) >= 1
+    assert unordered_lapack_pairs(text) == []
+
+
 def test_edmd_estimator_and_edmdc_fits_have_one_factorisation(rng):
     windows = _windows(rng)
     d = kj.polynomial_dictionary(3, 2, input_dim=2).with_bounds((-3, 3), (0.2, 0.35))
