@@ -62,15 +62,17 @@ def get_config() -> ml_collections.ConfigDict:
     # Values chosen by experiments/grasp_study.py on training seeds 1-3, never on seed 0.
     a = ml_collections.ConfigDict()
     a.estimator = "prior"              # K = argmin |Psi K - Y|^2 + ridge |K - K_offline|^2; "recursive": K_previous
-    a.ridge = 30.0                     # prior/recursive: per mean-squared residual (as edmd.ridge);
+    a.ridge = 10.0                     # prior/recursive: per mean-squared residual (as edmd.ridge);
                                        # gated/kalman: per summed squared feature (estimators/adaptive.py)
+    a.prior_weight = 0.0               # bayesian: share beta of the offline Gram kept as prior precision
     a.threshold = 0.01                 # gated: excitation below which a direction keeps the offline model
     a.process_noise = 0.1              # kalman: random-walk variance per step
     a.forgetting = 1.0                 # kalman: forgetting factor
-    a.structured = False               # fits (the prior's included) respect input_fingers: a board's
+    a.monotone = False                 # discard a refit in which a board's duty lowers a finger it drives
+    a.structured = True                # fits (the prior's included) respect input_fingers: a board's
                                        # duty may move only the fingers it drives
     a.mpc = ml_collections.ConfigDict(dict(   # any key of `mpc`; these override it for this method
-        n_t=5, initial_steps=5, horizon=3, iterations=40, rate_weight=0.1, trust_radius=0.2, rate_limit=0.0))
+        n_t=5, initial_steps=5, horizon=3, iterations=40, rate_weight=0.1, trust_radius=0.0, rate_limit=0.0))
     c.adaptive = a
 
     # Models.

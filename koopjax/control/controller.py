@@ -18,7 +18,10 @@ Bad input never produces a bad input to the plant (every output is finite and in
   skips the refit and raises ``info.held_input`` (the pair it belongs to is stored masked by
   the buffer, so it never enters a fit);
 * a refit whose parameters come out non-finite is discarded (``info.refit_skipped``), the
-  previous model is kept;
+  previous model is kept; so is a finite refit that fails the optional ``admissible`` check
+  (for example an input gain of the wrong sign, :mod:`koopjax.control.admissible`), which also
+  raises ``info.rejected_model``; if the model kept fails that check at the new observation
+  too, the last input is held (``info.inadmissible_model``);
 * a reference window with a non-finite entry raises ``info.infeasible_reference`` and holds
   the last input;
 * a model whose predictions or cost are non-finite raises ``info.nonfinite_model`` and holds
@@ -34,7 +37,7 @@ pressurises further. Before any input was applied the hold value is ``safe_input
 
 from __future__ import annotations
 
-from typing import Any, NamedTuple
+from typing import Any, Callable, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -80,7 +83,10 @@ class StepInfo(NamedTuple):
       initial_phase: ``()`` bool, the input is one of the M random initial inputs.
       held_input: ``()`` bool, the observation was non-finite and the last input was held.
       refit_skipped: ``()`` bool, the model was not refitted at this step (occluded sample,
-        empty window, refit disabled, or a non-finite fit that was discarded).
+        empty window, refit disabled, or a non-finite or rejected fit that was discarded).
+      rejected_model: ``()`` bool, a finite refit failed the ``admissible`` check and was discarded.
+      inadmissible_model: ``()`` bool, the model kept fails the ``admissible`` check at this
+        observation too, so the last input was held.
       nonfinite_model: ``()`` bool, the MPC's predictions or cost were non-finite.
       infeasible_reference: ``()`` bool, the reference window had non-finite entries.
       cost: ``()`` MPC cost of the plan (NaN during the initial phase).
@@ -93,6 +99,8 @@ class StepInfo(NamedTuple):
     initial_phase: Array
     held_input: Array
     refit_skipped: Array
+    rejected_model: Array
+    inadmissible_model: Array
     nonfinite_model: Array
     infeasible_reference: Array
     cost: Array
@@ -134,6 +142,7 @@ def online_mpc_controller(
     refit: bool = True,
     initial_params: Any = None,
     safe_input: Array | float | None = None,
+    admissible: Callable | None = None,
     dtype=jnp.float32,
 ) -> Controller:
     """Builds the Alg. 1 controller: online refit of ``estimator`` + shooting ``mpc``.
@@ -153,6 +162,9 @@ def online_mpc_controller(
         empty window); required when ``refit`` is False.
       safe_input: ``(m,)`` or scalar duty held when nothing has been applied yet (default:
         the lower box bound, least pressure).
+      admissible: ``admissible(params, x (n,), u (m,)) -> () bool``, checked on every finite
+        refit at the newest observation and the last input; a refit it rejects is discarded
+        (the last admitted model is kept). None admits every finite refit.
       dtype: float dtype of the buffer and the model.
 
     Returns:
@@ -204,11 +216,20 @@ def online_mpc_controller(
             fitted = estimator.fit(state.params, window)
             # A fit that came out non-finite (a degenerate window) is discarded rather than kept:
             # estimators that start from their previous parameters would never recover from it.
-            do_refit = do_refit & _all_finite(fitted)
+            finite = _all_finite(fitted)
+            rejected = jnp.zeros((), bool)
+            if admissible is not None:
+                rejected = do_refit & finite & ~admissible(fitted, x_safe, state.u_last)
+            do_refit = do_refit & finite & ~rejected
             params = jax.tree_util.tree_map(lambda new, old: jnp.where(do_refit, new, old),
                                             fitted, state.params)
         else:
-            params = state.params
+            params, rejected = state.params, jnp.zeros((), bool)
+        # The model kept after a rejection was admitted at an earlier state; re-checked here, a
+        # model that is not admissible at this state does not plan (the last input is held).
+        admitted = jnp.ones((), bool)
+        if admissible is not None:
+            admitted = do_refit | admissible(params, x_safe, state.u_last)
 
         # 3a. initial phase: a uniform random input in the box.
         key, sub = jax.random.split(state.key)
@@ -222,7 +243,7 @@ def online_mpc_controller(
         model_ok = sol.finite
 
         initial = state.t < M
-        use_mpc = ~initial & observed & reference_ok & model_ok
+        use_mpc = ~initial & observed & reference_ok & model_ok & admitted
         u = jnp.where(initial & observed, u_random, state.u_last)
         u = jnp.where(use_mpc, sol.U[0].astype(dtype), u)
         # Last line of defence: whatever happened above, emit a finite in-box input.
@@ -236,7 +257,8 @@ def online_mpc_controller(
 
         mpc_step = ~initial & observed
         info = StepInfo(
-            t=state.t, initial_phase=initial, held_input=~observed, refit_skipped=~do_refit,
+            t=state.t, initial_phase=initial, held_input=~observed, refit_skipped=~do_refit, rejected_model=rejected,
+            inadmissible_model=mpc_step & ~admitted,
             nonfinite_model=mpc_step & reference_ok & ~model_ok,
             infeasible_reference=mpc_step & ~reference_ok,
             cost=jnp.where(use_mpc, sol.cost, jnp.nan).astype(dtype),

@@ -39,7 +39,7 @@ PRIOR_METHODS = ("offline_acd_edmd", "adaptive_acd_edmd")  # need a model fitted
 # step's model, started from the offline one (what the windows taught it is kept); "gated" and
 # "kalman": koopjax.estimators.adaptive's information-gated update and Kalman tracker, started
 # from the offline fit and its Gram.
-ADAPTIVE_ESTIMATORS = ("prior", "recursive", "gated", "kalman")
+ADAPTIVE_ESTIMATORS = ("prior", "recursive", "bayesian", "gated", "kalman")
 STATE_DIM, INPUT_DIM = 9, 2  # three tips (x, y, z) and two boards: what the gripper dictionary lifts
 
 
@@ -120,6 +120,24 @@ def model_structure(config, method: str):
     block = config.get("adaptive", None) if method == "adaptive_acd_edmd" else config.get("edmd", None)
     if block is None or not bool(block.get("structured", False)):
         return None
+    return finger_structure(_input_fingers(config), n_fingers=STATE_DIM // 3, where="config: input_fingers")
+
+
+def admissibility_check(config, method: str, predict):
+    """The refit check of ``method``, or None: with ``adaptive.monotone`` (``adaptive_acd_edmd`` only),
+    a refit in which a board's duty would lower the tip ``z`` of a finger it drives is
+    discarded (see :mod:`koopjax.control.admissible`; boards and fingers from ``input_fingers``).
+    """
+    from koopjax.control.admissible import finger_gain_signs, input_gain_check
+
+    if method != "adaptive_acd_edmd" or not bool(config.adaptive.get("monotone", False)):
+        return None
+    return input_gain_check(predict, finger_gain_signs(_input_fingers(config)), INPUT_DIM,
+                            steps=int(mpc_block(config, method).horizon))
+
+
+def _input_fingers(config) -> list:
+    """``config.input_fingers`` (``"1,3;2"``) as ``[[1, 3], [2]]``; ConfigError if malformed."""
     text = str(config.get("input_fingers", "1,3;2"))
     try:
         boards = [[int(f) for f in part.split(",") if f.strip()] for part in text.split(";")]
@@ -129,7 +147,7 @@ def model_structure(config, method: str):
     if len(boards) != INPUT_DIM:
         raise ConfigError(f"config: input_fingers names {len(boards)} board(s); the gripper has {INPUT_DIM} "
                           f"(e.g. '1,3;2'); got {text!r}")
-    return finger_structure(boards, n_fingers=STATE_DIM // 3, where="config: input_fingers")
+    return boards
 
 
 def _fraction_or_none(block, key: str, where: str):
@@ -186,7 +204,8 @@ def adaptive_estimator_for(config, prior):
     kind, ridge = adaptive_settings(config)
     a = config.adaptive
     try:
-        return adaptive_estimator(gripper_model_dictionary(config), prior, kind, ridge=ridge,
+        kind, beta = ("prior", float(a.get("prior_weight", 0.0))) if kind == "bayesian" else (kind, 0.0)
+        return adaptive_estimator(gripper_model_dictionary(config), prior, kind, ridge=ridge, prior_weight=beta,
                                   threshold=float(a.get("threshold", 0.0)),
                                   process_noise=float(a.get("process_noise", 0.0)),
                                   forgetting=float(a.get("forgetting", 1.0)))
@@ -243,7 +262,7 @@ def estimator_for(config, method: str, prior_model=None, offline_prior=None):
         if prior_model is None:
             raise ConfigError("adaptive_acd_edmd needs a prior model (fitted offline, as offline_acd_edmd's)")
         estimator, ridge = adaptive_settings(config)
-        if estimator in ("gated", "kalman"):
+        if estimator in ("bayesian", "gated", "kalman"):
             if model_structure(config, method) is not None:
                 raise ConfigError(f"config: adaptive.structured is for the prior and recursive estimators; "
                                   f"{estimator!r} does not take an input structure")
@@ -300,7 +319,8 @@ def controller_from_config(config, method: str, reference, *, initial_params=Non
                        rate_weight=m.rate_weight, iterations=int(m.iterations), learning_rate=m.learning_rate,
                        trust_radius=_fraction_or_none(m, "trust_radius", where),
                        rate_limit=_fraction_or_none(m, "rate_limit", where))
-    kw = dict(state_dim=STATE_DIM, n_t=int(m.n_t), initial_steps=int(m.initial_steps), dtype=config_dtype(config))
+    kw = dict(state_dim=STATE_DIM, n_t=int(m.n_t), initial_steps=int(m.initial_steps), dtype=config_dtype(config),
+              admissible=admissibility_check(config, method, est.predict))
     if method == "offline_acd_edmd":
         return online_mpc_controller(est, mpc, reference, refit=False, initial_params=initial_params, **kw)
     return online_mpc_controller(est, mpc, reference, initial_params=initial_params, **kw)

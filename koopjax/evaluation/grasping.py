@@ -292,7 +292,8 @@ def run_grasp_trial(sim, runner: MethodRunner, config, plate: str, object_id: in
     X = np.empty((T + 1, 9))
     truth = np.empty((T + 1, 9))
     U = np.full((T + 1, 2), np.nan)
-    flag_names = ("initial_phase", "held_input", "refit_skipped", "nonfinite_model", "infeasible_reference")
+    flag_names = ("initial_phase", "held_input", "refit_skipped", "rejected_model", "inadmissible_model",
+                  "nonfinite_model", "infeasible_reference")
     flags = {k: np.zeros(T, bool) for k in flag_names}
     step_ms = np.zeros(T)
     cost = np.full(T, np.nan)

@@ -138,6 +138,7 @@ def test_adaptive_refit_is_the_ridge_toward_its_anchor(x64, estimator):
     c.dtype = "float64"
     c.adaptive.ridge = 0.7
     c.adaptive.estimator = estimator
+    c.adaptive.structured = False  # the oracle below is the unconstrained solve (structured: tests/core/test_structure.py)
     c.adaptive.mpc.iterations = 3
     prior = jax.tree_util.tree_map(lambda a: jnp.asarray(a, jnp.float64) if jnp.issubdtype(a.dtype, jnp.floating)
                                    else a, _offline_params())
@@ -166,15 +167,20 @@ def test_adaptive_refit_is_the_ridge_toward_its_anchor(x64, estimator):
     assert step._cache_size() == 1
 
 
-@pytest.mark.parametrize("kind", ["gated", "kalman"])
+@pytest.mark.parametrize("kind", ["bayesian", "gated", "kalman"])
 def test_gated_and_kalman_adaptive_controllers_start_from_the_offline_fit(kind):
-    from koopjax.control.factory import adaptive_initial_params, controller_from_config, gripper_model_dictionary
+    from koopjax.control.factory import (adaptive_initial_params, controller_from_config, estimator_for,
+                                         gripper_model_dictionary)
     from koopjax.estimators.adaptive import fit_prior
     from koopjax.estimators.edmd import fit_edmd
 
     c = _grasp_config()
     c.adaptive.estimator = kind
     c.adaptive.ridge = 1.0
+    c.adaptive.prior_weight = 0.1
+    with pytest.raises(ConfigError, match="adaptive.structured is for the prior and recursive"):
+        estimator_for(c, "adaptive_acd_edmd", prior_model=object(), offline_prior=object())
+    c.adaptive.structured = False
     d = gripper_model_dictionary(c)
     rng = np.random.default_rng(2)
     X = np.tile([0.0, 60.0, -100.0], 3) + rng.normal(scale=5.0, size=(200, 9))
@@ -195,4 +201,33 @@ def test_gated_and_kalman_adaptive_controllers_start_from_the_offline_fit(kind):
     assert not bool(info.refit_skipped) and not bool(info.nonfinite_model)
     # The online updates moved the model away from its offline start.
     assert np.max(np.abs(np.asarray(s.params.model.readout) - np.asarray(model.readout))) > 1e-6
+    assert step._cache_size() == 1
+
+
+def test_structured_adaptive_controller_keeps_each_board_on_its_fingers():
+    """With adaptive.structured, every refit leaves board 2's features out of fingers 1 and 3 (and vice versa)."""
+    from koopjax.control.factory import adaptive_initial_params, controller_from_config, gripper_model_dictionary
+    from koopjax.dictionaries.structure import finger_structure, structure_groups
+    from koopjax.estimators.edmd import fit_edmd
+
+    c = _grasp_config()
+    assert c.adaptive.structured  # the grasp config's choice
+    d = gripper_model_dictionary(c)
+    rng = np.random.default_rng(4)
+    X = np.tile([0.0, 60.0, -100.0], 3) + rng.normal(scale=5.0, size=(200, 9))
+    U = rng.uniform(0.2, 0.35, size=(200, 2))
+    Xn = X + rng.normal(scale=0.5, size=X.shape)
+    structure = finger_structure(((1, 3), (2,)))
+    model = fit_edmd(d, X, U, Xn, ridge=1e-6, structure=structure)
+    ctrl = controller_from_config(c, "adaptive_acd_edmd", np.full((20, 9), -90.0),
+                                  initial_params=adaptive_initial_params(c, model))
+    step = jax.jit(ctrl.step)
+    s = ctrl.init(jax.random.PRNGKey(0))
+    for k in range(10):
+        s, u, info = step(s, jnp.asarray(X[k], jnp.float32))
+    masks, groups = structure_groups(d.spec, structure)
+    W = np.asarray(s.params.model.readout)
+    assert np.max(np.abs(W - np.asarray(model.readout))) > 1e-6  # it did adapt
+    for mask, cols in zip(masks, groups):
+        assert np.all(W[np.ix_(mask == 0, cols)] == 0)
     assert step._cache_size() == 1
