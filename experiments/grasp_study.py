@@ -27,7 +27,6 @@ import pathlib
 import sys
 import time
 
-import numpy as np
 
 from koopjax.config import apply_overrides, load_config
 from koopjax.control.factory import PRIOR_METHODS, gripper_model_dictionary

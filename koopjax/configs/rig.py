@@ -34,6 +34,11 @@ def get_config():
     c.controller = ml_collections.ConfigDict()
     c.controller.name = "hold"    # hold | mpc (mpc: wired by koopjax.control)
     c.controller.duty = (0.27, 0.27)
+    c.controller.method = "online_acd_edmd"  # mpc: online_acd_edmd | online_sindy | offline_acd_edmd | adaptive_acd_edmd
+    # mpc with method offline_acd_edmd / adaptive_acd_edmd: a logged dataset of unloaded
+    # constant-duty sets recorded on this rig (e.g. by runs of the hold controller) to fit
+    # the offline model on. Set with --config.controller.prior_data=DIR.
+    c.controller.prior_data = ""
 
     c.hardware = ml_collections.ConfigDict()
     c.hardware.ports = ("/dev/ttyUSB0", "/dev/ttyUSB1")  # any serial_for_url URL

@@ -61,7 +61,7 @@ def merged_config(controller_config=None):
         return base
     for key in controller_config.keys():
         value = controller_config[key]
-        if key in ("name", "duty", "method"):  # the run loop's own keys; method is read apart
+        if key in ("name", "duty", "method", "prior_data"):  # the run loop's own keys, read apart
             continue
         if key not in base:
             raise ConfigError(f"controller config: unknown key {key!r} (known: {', '.join(sorted(base.keys()))})")
@@ -327,7 +327,7 @@ def controller_from_config(config, method: str, reference, *, initial_params=Non
 
 
 def make_controller(controller_config=None, *, state_dim: int = STATE_DIM, input_dim: int = INPUT_DIM,
-                    reference=None, plate: str = "symmetric") -> Controller:
+                    reference=None, plate: str = "symmetric", prior_data=None) -> Controller:
     """The run loop's factory: the configured online MPC controller of paper Alg. 1.
 
     Args:
@@ -339,12 +339,19 @@ def make_controller(controller_config=None, *, state_dim: int = STATE_DIM, input
         or ``free_space_schedule`` / ``blend`` computed on the simulator for ``plate`` (its
         geometry, not a real rig's: give waypoints measured on the rig instead).
       plate: plate of the simulator-derived reference.
+      prior_data: for ``offline_acd_edmd`` and ``adaptive_acd_edmd``: a logged dataset
+        directory (or a directory of them, one per ``koopjax run``, merged), or a
+        :class:`~koopjax.data.dataset.Dataset`, of unloaded sets recorded on the plant, e.g.
+        constant duties held by ``koopjax run`` with ``controller.name='hold'``;
+        default ``controller_config.prior_data``. The offline model is fitted on it with
+        ``offline.filter_window``, ``edmd`` and the method's input structure.
 
     Returns:
       A :class:`Controller` (not jitted).
 
     Raises:
-      ConfigError: wrong dimensions, unknown keys or method.
+      ConfigError: wrong dimensions, unknown keys or method, or a prior method without data.
+      DatasetFormatError: an unreadable dataset.
     """
     if state_dim != STATE_DIM or input_dim != INPUT_DIM:
         raise ConfigError(f"make_controller: the gripper controller takes {STATE_DIM} states and {INPUT_DIM} "
@@ -354,7 +361,11 @@ def make_controller(controller_config=None, *, state_dim: int = STATE_DIM, input
     if controller_config is not None and "method" in controller_config:
         method = str(controller_config["method"])
     if method in PRIOR_METHODS:
-        raise ConfigError(f"make_controller: {method} needs a fitted model; use controller_from_config")
+        if prior_data is None and controller_config is not None:
+            prior_data = controller_config.get("prior_data", None) or None
+        if prior_data is None:
+            raise ConfigError(f"make_controller: {method} needs a model fitted offline: set controller.prior_data "
+                              f"to a logged dataset of unloaded sets (or call controller_from_config with a fit)")
     if reference is None:
         r = config.reference
         steps = int(config.steps) + 1
@@ -373,4 +384,17 @@ def make_controller(controller_config=None, *, state_dim: int = STATE_DIM, input
                 reference = build_reference(sim, plate, config)
             finally:
                 sim.close()
-    return controller_from_config(config, method, np.asarray(reference))
+    if method not in PRIOR_METHODS:
+        return controller_from_config(config, method, np.asarray(reference))
+    from koopjax.control import offline
+    from koopjax.data.dataset import Dataset
+
+    ds = prior_data if isinstance(prior_data, Dataset) else offline.read_unloaded_sets(prior_data)
+    if len(ds.state_names) != STATE_DIM or len(ds.input_names) != INPUT_DIM:
+        raise ConfigError(f"make_controller: prior_data has {len(ds.state_names)} states and {len(ds.input_names)} "
+                          f"inputs; the gripper controller takes {STATE_DIM} and {INPUT_DIM}")
+    pairs = offline.dataset_pairs(ds, int(config.offline.filter_window))
+    fit = offline.fit_offline_model(config, pairs, gripper_model_dictionary(config),
+                                    structure=model_structure(config, method))
+    return controller_from_config(config, method, np.asarray(reference),
+                                  initial_params=offline.initial_params(config, method, fit), offline_prior=fit.prior)

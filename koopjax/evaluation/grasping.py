@@ -39,8 +39,10 @@ import jax.numpy as jnp
 import ml_collections
 import numpy as np
 
+from koopjax.control import offline
 from koopjax.control.factory import PRIOR_METHODS, config_dtype, controller_from_config, gripper_model_dictionary
 from koopjax.control.grasp_reference import build_reference, schedule  # noqa: F401  (re-exported)
+from koopjax.control.offline import OfflineFit, dataset_pairs  # noqa: F401  (OfflineFit re-exported)
 from koopjax.data.dataset import Dataset, Trial, default_units, write_dataset
 from koopjax.errors import ConfigError
 from koopjax.plants.interface import INPUT_NAMES, STATE_NAMES, GraspOutcome
@@ -102,13 +104,6 @@ def sim_params(config):
     return sim_params_from_config(config)
 
 
-class OfflineFit(NamedTuple):
-    """A plate's model fitted once on unloaded sets, with the evidence behind it."""
-
-    model: object  # EDMDModel (with K)
-    prior: object  # GaussianPrior of the same pairs
-
-
 def offline_pairs(config, plate: str, *, threads: int = 1) -> tuple:
     """Snapshot pairs ``(X, U, X_next, U_next)`` of the unloaded constant-PWM sets of ``plate``.
 
@@ -116,7 +111,6 @@ def offline_pairs(config, plate: str, *, threads: int = 1) -> tuple:
     §V-A), keeps those of the modes in ``config.offline.modes`` and filters them with the
     moving average of ``config.offline.filter_window``. Not jittable: runs the simulator.
     """
-    from koopjax.data.filters import filter_dataset
     from koopjax.plants.batch import run_trials
     from koopjax.plants.protocols import build_specs
 
@@ -128,15 +122,7 @@ def offline_pairs(config, plate: str, *, threads: int = 1) -> tuple:
     modes = _offline_modes(config)
     results = run_trials(build_specs(pc, params), threads=threads, params=params)
     trials = [res.trial for res in results if res.trial.metadata["mode"] in modes]
-    ds = Dataset(trials, STATE_NAMES, INPUT_NAMES, params.sample_time_s, {}, {})
-    if int(o.filter_window) > 1:
-        ds = filter_dataset(ds, int(o.filter_window))
-    X, U, Xn, Un = [], [], [], []
-    for tr in ds.trials:
-        x, u = tr.pairs()
-        X.append(x[:-1]), U.append(u), Xn.append(x[1:])
-        Un.append(np.concatenate([u[1:], u[-1:]], axis=0))
-    return tuple(np.concatenate(a) for a in (X, U, Xn, Un))
+    return dataset_pairs(Dataset(trials, STATE_NAMES, INPUT_NAMES, params.sample_time_s, {}, {}), int(o.filter_window))
 
 
 def fit_offline_model(config, plate: str, dictionary, *, threads: int = 1, structure=None,
@@ -157,12 +143,8 @@ def fit_offline_model(config, plate: str, dictionary, *, threads: int = 1, struc
       and residual variance, for the gated and Kalman adaptive estimators, which do not
       take a structure).
     """
-    from koopjax.estimators.adaptive import fit_prior
-    from koopjax.estimators.edmd import fit_edmd
-
-    X, U, Xn, Un = offline_pairs(config, plate, threads=threads) if pairs is None else pairs
-    model = fit_edmd(dictionary, X, U, Xn, Un, rcond=config.edmd.rcond, ridge=config.edmd.ridge, structure=structure)
-    return OfflineFit(model, fit_prior(dictionary, X, U, Xn, rcond=config.edmd.rcond, ridge=config.edmd.ridge))
+    pairs = offline_pairs(config, plate, threads=threads) if pairs is None else pairs
+    return offline.fit_offline_model(config, pairs, dictionary, structure=structure)
 
 
 def offline_fits(config, methods, dictionary, *, threads: int = 1, pairs_cache: dict | None = None) -> dict:
@@ -218,19 +200,7 @@ def offline_plate_params(config, name: str, offline_fits: dict | None) -> dict:
     :func:`~koopjax.control.factory.adaptive_initial_params` (its anchor and start). Cast to
     the config's dtype.
     """
-    from koopjax.control.factory import adaptive_initial_params
-    from koopjax.estimators.edmd import EDMDParams
-
-    dtype = _dtype(config)
-    cast = lambda a: jnp.asarray(a, dtype) if jnp.issubdtype(jnp.asarray(a).dtype, jnp.floating) else a  # noqa: E731
-    out = {}
-    for plate, fit in (offline_fits or {}).items():
-        if name == "adaptive_acd_edmd":
-            out[plate] = adaptive_initial_params(config, fit.model, fit.prior)
-        else:
-            model = fit.model._replace(K=None)
-            out[plate] = jax.tree_util.tree_map(cast, EDMDParams(model, model.readout))
-    return out
+    return {plate: offline.initial_params(config, name, fit) for plate, fit in (offline_fits or {}).items()}
 
 
 def build_method(config, name: str, reference_len: int, offline_models: dict | None = None) -> MethodRunner:

@@ -121,7 +121,48 @@ def test_unknown_adaptive_mpc_key_and_missing_prior_are_config_errors():
         controller_from_config(_grasp_config(), "adaptive_acd_edmd", np.zeros((10, 9)))
     c = _rig_controller_config()
     c.method = "adaptive_acd_edmd"
-    with pytest.raises(ConfigError, match="fitted model"):
+    with pytest.raises(ConfigError, match="needs a model fitted offline: set controller.prior_data"):
+        make_controller(c)
+
+
+@pytest.mark.parametrize("method", ["adaptive_acd_edmd", "offline_acd_edmd"])
+def test_make_controller_fits_the_offline_model_on_logged_unloaded_sets(tmp_path, method):
+    """The rig's path: unloaded sets logged in the dataset format -> the prior methods' controller."""
+    from koopjax.control import offline
+    from koopjax.control.factory import gripper_model_dictionary, merged_config, model_structure
+    from koopjax.data.dataset import Dataset, Trial, read_dataset, write_dataset
+    from koopjax.plants.interface import INPUT_NAMES, STATE_NAMES
+
+    rng = np.random.default_rng(5)
+    trials = []
+    for k, duty in enumerate([(0.22, 0.30), (0.30, 0.22), (0.34, 0.34)]):
+        T = 20
+        z = -100.0 + 60.0 * (np.asarray(duty) - 0.2)[[0, 1, 0]] * (1 - np.exp(-np.arange(T + 1) / 4.0))[:, None]
+        X = np.tile([0.0, 60.0, -100.0], (T + 1, 3)).astype(float)
+        X[:, 2::3] = z + rng.normal(scale=0.1, size=z.shape)
+        U = np.vstack([np.tile(duty, (T, 1)), np.full((1, 2), np.nan)])
+        trials.append(Trial(f"set_{k}", 0.5 * np.arange(T + 1), X, U, {}))
+    path = write_dataset(tmp_path / "unloaded", Dataset(trials, STATE_NAMES, INPUT_NAMES, 0.5, {}, {}))
+    c = _rig_controller_config()
+    c.method = method
+    c.prior_data = str(path)
+    ctrl = make_controller(c)
+    step = jax.jit(ctrl.step)
+    s = ctrl.init(jax.random.PRNGKey(0))
+    for k in range(6):
+        s, u, info = step(s, jnp.asarray(trials[0].X[k], jnp.float32))
+        assert np.all(np.asarray(u) >= 0.20) and np.all(np.asarray(u) <= 0.35)
+    # Its model is the offline fit of those sets (the adaptive one has refitted from it since).
+    config = merged_config(c)
+    fit = offline.fit_offline_model(config, offline.dataset_pairs(read_dataset(path), int(config.offline.filter_window)),
+                                    gripper_model_dictionary(config), structure=model_structure(config, method))
+    start = offline.initial_params(config, method, fit)
+    if method == "offline_acd_edmd":
+        np.testing.assert_allclose(np.asarray(s.params.model.readout), np.asarray(start.model.readout), rtol=1e-5)
+    else:
+        np.testing.assert_allclose(np.asarray(s.params.prior), np.asarray(start.prior), rtol=1e-5)
+    c.prior_data = str(tmp_path / "missing")
+    with pytest.raises(Exception, match="missing"):
         make_controller(c)
 
 
@@ -231,3 +272,21 @@ def test_structured_adaptive_controller_keeps_each_board_on_its_fingers():
     for mask, cols in zip(masks, groups):
         assert np.all(W[np.ix_(mask == 0, cols)] == 0)
     assert step._cache_size() == 1
+
+
+def test_prior_data_may_be_a_directory_of_runs(tmp_path):
+    """Each `koopjax run` writes its own dataset; a directory of them is merged."""
+    from koopjax.control.offline import read_unloaded_sets
+    from koopjax.data.dataset import Dataset, Trial, write_dataset
+    from koopjax.errors import DataError
+    from koopjax.plants.interface import INPUT_NAMES, STATE_NAMES
+
+    X = np.tile([0.0, 60.0, -100.0], (5, 3)).astype(float)
+    U = np.vstack([np.full((4, 2), 0.25), np.full((1, 2), np.nan)])
+    for k in range(2):
+        write_dataset(tmp_path / "runs" / f"run_{k}", Dataset([Trial("trial_00", 0.5 * np.arange(5), X, U, {})],
+                                                              STATE_NAMES, INPUT_NAMES, 0.5, {}, {}))
+    ds = read_unloaded_sets(tmp_path / "runs")
+    assert [t.name for t in ds.trials] == ["run_0/trial_00", "run_1/trial_00"]
+    with pytest.raises(DataError, match="no logged dataset"):
+        read_unloaded_sets(tmp_path / "nothing")

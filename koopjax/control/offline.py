@@ -1,0 +1,114 @@
+"""The model fitted once offline that ``offline_acd_edmd`` uses and ``adaptive_acd_edmd`` is anchored to.
+
+From logged unloaded sets (the simulator's, or a rig's recorded with ``koopjax run``): the
+pairs of every trial, the moving-average filter of paper §V-A, then ACD-EDMD with the
+method's input structure, and the :class:`~koopjax.estimators.adaptive.GaussianPrior` of the
+same pairs for the gated, Kalman and Bayesian adaptive estimators.
+
+Not jittable (host-side set-up before a run); the fits inside are the jitted core's.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from koopjax.errors import ConfigError, DataError
+
+
+class OfflineFit(NamedTuple):
+    """A model fitted once on unloaded sets, with the evidence behind it."""
+
+    model: object  # EDMDModel (with K)
+    prior: object  # GaussianPrior of the same pairs
+
+
+def dataset_pairs(dataset, filter_window: int = 1) -> tuple:
+    """``(X, U, X_next, U_next)`` of every trial of ``dataset``, filtered first when ``filter_window > 1``.
+
+    ``U_next`` repeats a trial's last input at its end (the square ``K`` needs one).
+
+    Raises:
+      DataError: no trial with at least one pair.
+    """
+    from koopjax.data.filters import filter_dataset
+
+    if int(filter_window) > 1:
+        dataset = filter_dataset(dataset, int(filter_window))
+    X, U, Xn, Un = [], [], [], []
+    for tr in dataset.trials:
+        x, u = tr.pairs()
+        if len(u) == 0:
+            continue
+        X.append(x[:-1]), U.append(u), Xn.append(x[1:])
+        Un.append(np.concatenate([u[1:], u[-1:]], axis=0))
+    if not X:
+        raise DataError("offline fit: the dataset has no trial with two samples or more")
+    return tuple(np.concatenate(a) for a in (X, U, Xn, Un))
+
+
+def read_unloaded_sets(path):
+    """The logged dataset at ``path``, or every dataset in its sub-directories merged (one per ``koopjax run``).
+
+    Raises:
+      DataError: no dataset there, or datasets with different columns or sample times.
+    """
+    import pathlib
+
+    from koopjax.data.dataset import Dataset, read_dataset
+
+    root = pathlib.Path(path)
+    if (root / "dataset.json").exists():
+        return read_dataset(root)
+    parts = sorted(d for d in root.glob("*") if (d / "dataset.json").exists()) if root.is_dir() else []
+    if not parts:
+        raise DataError(f"offline fit: no logged dataset at {root} (no dataset.json there or in its sub-directories)")
+    sets = [read_dataset(d) for d in parts]
+    first = sets[0]
+    for d, ds in zip(parts, sets):
+        if (ds.state_names, ds.input_names) != (first.state_names, first.input_names) or \
+                not np.isclose(ds.sample_time, first.sample_time):
+            raise DataError(f"offline fit: {d} has other columns or another sample time than {parts[0]}")
+    trials = [tr._replace(name=f"{d.name}/{tr.name}") for d, ds in zip(parts, sets) for tr in ds.trials]
+    return Dataset(trials, first.state_names, first.input_names, first.sample_time, first.units, first.metadata)
+
+
+def fit_offline_model(config, pairs: tuple, dictionary, *, structure=None) -> OfflineFit:
+    """ACD-EDMD on ``pairs`` with ``config.edmd``'s tolerance and ridge, and its ``GaussianPrior``.
+
+    Args:
+      config: a config with the ``edmd`` block of ``configs/grasp.py``.
+      pairs: ``(X, U, X_next, U_next)`` (:func:`dataset_pairs`).
+      dictionary: the model's dictionary.
+      structure: the input structure of the fit (:func:`~koopjax.control.factory.model_structure`),
+        or None. The prior's Gram and noise are those of the same pairs (unstructured).
+    """
+    from koopjax.estimators.adaptive import fit_prior
+    from koopjax.estimators.edmd import fit_edmd
+
+    X, U, Xn, Un = pairs
+    e = config.edmd
+    model = fit_edmd(dictionary, X, U, Xn, Un, rcond=e.rcond, ridge=e.ridge, structure=structure)
+    return OfflineFit(model, fit_prior(dictionary, X, U, Xn, rcond=e.rcond, ridge=e.ridge))
+
+
+def initial_params(config, method: str, fit: OfflineFit):
+    """``method``'s starting parameters from ``fit``, in the config's dtype.
+
+    ``offline_acd_edmd``: the fixed ``EDMDParams`` of the offline model; ``adaptive_acd_edmd``:
+    :func:`~koopjax.control.factory.adaptive_initial_params` (its anchor and start).
+    """
+    from koopjax.control.factory import PRIOR_METHODS, adaptive_initial_params, config_dtype
+    from koopjax.estimators.edmd import EDMDParams
+
+    if method not in PRIOR_METHODS:
+        raise ConfigError(f"{method} does not start from an offline model (those that do: {', '.join(PRIOR_METHODS)})")
+    if method == "adaptive_acd_edmd":
+        return adaptive_initial_params(config, fit.model, fit.prior)
+    dtype = config_dtype(config)
+    model = fit.model._replace(K=None)
+    cast = lambda a: jnp.asarray(a, dtype) if jnp.issubdtype(jnp.asarray(a).dtype, jnp.floating) else a  # noqa: E731
+    return jax.tree_util.tree_map(cast, EDMDParams(model, model.readout))
