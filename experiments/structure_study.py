@@ -48,7 +48,7 @@ def seed_data(seed: int, plate: str = "symmetric"):
 
 
 def predictions(config, pairs, trials, ridges):
-    """``{(variant, λ): (K, B, T+1, 9) predictions}`` and the ``(B, T+1, 9)`` truth."""
+    """``{(variant, λ): (B, K, T+1, 9) predictions}`` and the ``(B, T+1, 9)`` truth."""
     import koopjax as kj
     from koopjax.control import offline
     from koopjax.control.factory import gripper_model_dictionary
@@ -78,9 +78,9 @@ def scores(preds, X):
     persist = X[:, :-1]
     ok = np.isfinite(truth).all(-1) & np.isfinite(persist).all(-1)
     for P in preds.values():
-        ok &= np.isfinite(P[:, :, 1:]).all(-1).all(0)  # (B, T): finite for every N_T
+        ok &= np.isfinite(P[:, :, 1:]).all(-1).all(1)  # P (B, K, T+1, n): finite for every N_T
     base = np.array([np.mean((persist - truth)[ok] ** 2)] * len(N_T))
-    out = {k: np.array([np.mean((P[i, :, 1:] - truth)[ok] ** 2) for i in range(len(N_T))]) / base
+    out = {k: np.array([np.mean((P[:, i, 1:] - truth)[ok] ** 2) for i in range(len(N_T))]) / base
            for k, P in preds.items()}
     return out, base
 
@@ -89,7 +89,7 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--train", default="1,2,3")
     ap.add_argument("--report", default="0")
-    ap.add_argument("--ridges", default="0.1,0.5,2,10")
+    ap.add_argument("--ridges", default="0.001,0.01,0.1,1,10")
     args = ap.parse_args(argv)
     train = [int(s) for s in args.train.split(",")]
     report = [int(s) for s in args.report.split(",")]
