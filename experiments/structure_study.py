@@ -30,14 +30,15 @@ import numpy as np
 N_T = (3, 5, 10)
 
 
-def seed_data(seed: int, plate: str = "symmetric"):
+def seed_data(seed: int, plate: str = "symmetric", overrides=()):
     """``(grasp config, offline pairs, list of (X, U) online trials)`` of one seed."""
-    from koopjax.config import load_config
+    from koopjax.config import apply_overrides, load_config
     from koopjax.evaluation.grasping import offline_pairs
     from koopjax.plants.batch import run_trials
     from koopjax.plants.protocols import build_specs, sim_params_from_config
 
     c = load_config("grasp")
+    apply_overrides(c, [f"--config.{kv}" for kv in overrides], source="structure_study --set")
     c.seed = seed
     pairs = offline_pairs(c, plate, threads=int(c.threads))
     oc = load_config("online_trials")
@@ -90,6 +91,7 @@ def main(argv=None):
     ap.add_argument("--train", default="1,2,3")
     ap.add_argument("--report", default="0")
     ap.add_argument("--ridges", default="0.001,0.01,0.1,1,10")
+    ap.add_argument("--set", action="append", default=[], help="KEY=V override of the grasp config; repeatable")
     args = ap.parse_args(argv)
     train = [int(s) for s in args.train.split(",")]
     report = [int(s) for s in args.report.split(",")]
@@ -99,7 +101,7 @@ def main(argv=None):
     t0 = time.perf_counter()
     per_seed = []
     for seed in train:
-        c, pairs, trials = seed_data(seed)
+        c, pairs, trials = seed_data(seed, overrides=args.set)
         preds, X = predictions(c, pairs, trials, ridges)
         per_seed.append(scores(preds, X)[0])
     mean = {k: np.mean([s[k] for s in per_seed], axis=0) for k in per_seed[0]}
@@ -114,7 +116,7 @@ def main(argv=None):
         print(f"  {v:32s} " + "  ".join(f"N_T={n}: {mean[(v, chosen[(v, i)])][i]:.3f} (λ={chosen[(v, i)]:g})"
                                          for i, n in enumerate(N_T)))
     for seed in report:
-        c, pairs, trials = seed_data(seed)
+        c, pairs, trials = seed_data(seed, overrides=args.set)
         preds, X = predictions(c, pairs, trials, ridges)
         s, base = scores(preds, X)
         print(f"report seed {seed} (persistence MSE {base[0]:.3f} mm²): MSE / persistence with the λ chosen above")
