@@ -96,6 +96,11 @@ def get_config() -> ml_collections.ConfigDict:
     o.duration_s = 16.0
     o.filter_window = 5
     o.modes = ("pressurise", "depressurise")   # which of the sets the model is fitted on (paper: both)
+    # The offline fit's ridge and tolerance: the pinv with the default rule (rcond None: keep Gram
+    # eigenvalues above 10 N eps of the largest), chosen by grasp_study.py on seeds 1-3 and 7-12
+    # over ridge 1e-6 / rcond 1e-6, which keeps directions inside float32 rounding.
+    o.ridge = 0.0
+    o.rcond = ml_collections.FieldReference(None, field_type=float)
     c.offline = o
 
     c.sim = _sim.sim_block()

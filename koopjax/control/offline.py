@@ -77,7 +77,10 @@ def read_unloaded_sets(path):
 
 
 def fit_offline_model(config, pairs: tuple, dictionary, *, structure=None) -> OfflineFit:
-    """ACD-EDMD on ``pairs`` with ``config.edmd``'s tolerance and ridge, and its ``GaussianPrior``.
+    """ACD-EDMD on ``pairs`` with the offline fit's tolerance and ridge, and its ``GaussianPrior``.
+
+    ``config.offline.rcond`` / ``config.offline.ridge`` when the config has them (None for
+    ``rcond``: the default tolerance rule), else ``config.edmd``'s.
 
     Args:
       config: a config with the ``edmd`` block of ``configs/grasp.py``.
@@ -90,9 +93,11 @@ def fit_offline_model(config, pairs: tuple, dictionary, *, structure=None) -> Of
     from koopjax.estimators.edmd import fit_edmd
 
     X, U, Xn, Un = pairs
-    e = config.edmd
-    model = fit_edmd(dictionary, X, U, Xn, Un, rcond=e.rcond, ridge=e.ridge, structure=structure)
-    return OfflineFit(model, fit_prior(dictionary, X, U, Xn, rcond=e.rcond, ridge=e.ridge))
+    o = config.get("offline", {})
+    rcond = o["rcond"] if "rcond" in o else config.edmd.rcond
+    ridge = float(o["ridge"] if "ridge" in o else config.edmd.ridge)
+    model = fit_edmd(dictionary, X, U, Xn, Un, rcond=rcond, ridge=ridge, structure=structure)
+    return OfflineFit(model, fit_prior(dictionary, X, U, Xn, rcond=rcond, ridge=ridge))
 
 
 def initial_params(config, method: str, fit: OfflineFit):

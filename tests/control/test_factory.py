@@ -290,3 +290,25 @@ def test_prior_data_may_be_a_directory_of_runs(tmp_path):
     assert [t.name for t in ds.trials] == ["run_0/trial_00", "run_1/trial_00"]
     with pytest.raises(DataError, match="no logged dataset"):
         read_unloaded_sets(tmp_path / "nothing")
+
+
+def test_offline_fit_takes_its_own_tolerance_and_ridge():
+    """`offline.ridge` / `offline.rcond` reach the offline fit (default rule: rcond None, ridge 0)."""
+    from koopjax.control import offline
+    from koopjax.control.factory import gripper_model_dictionary
+    from koopjax.estimators.edmd import fit_edmd
+
+    c = _grasp_config()
+    assert c.offline.ridge == 0.0 and c.offline.rcond is None
+    d = gripper_model_dictionary(c)
+    rng = np.random.default_rng(6)
+    X = np.tile([0.0, 60.0, -100.0], 3) + rng.normal(scale=5.0, size=(120, 9))
+    U = rng.uniform(0.2, 0.35, size=(120, 2))
+    Xn = X + rng.normal(scale=0.5, size=X.shape)
+    pairs = (X, U, Xn, np.vstack([U[1:], U[-1:]]))
+    for ridge, rcond in ((0.0, None), (1e-3, 1e-6)):
+        c.offline.ridge, c.offline.rcond = ridge, rcond
+        fit = offline.fit_offline_model(c, pairs, d)
+        ref = fit_edmd(d, *pairs, rcond=rcond, ridge=ridge)
+        np.testing.assert_allclose(np.asarray(fit.model.readout), np.asarray(ref.readout), rtol=1e-6, atol=1e-7)
+        np.testing.assert_allclose(np.asarray(fit.prior.readout), np.asarray(ref.readout), rtol=1e-4, atol=1e-6)
