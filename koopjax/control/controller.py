@@ -115,6 +115,12 @@ def _all_finite(tree) -> Array:
     return jnp.all(jnp.stack(leaves)) if leaves else jnp.asarray(True)
 
 
+def cast_floating(tree, dtype):
+    """``tree`` with every floating-point leaf cast to ``dtype`` (integer leaves, e.g. ranks, kept)."""
+    return jax.tree_util.tree_map(
+        lambda a: jnp.asarray(a, dtype) if jnp.issubdtype(jnp.asarray(a).dtype, jnp.floating) else a, tree)
+
+
 def reference_window(reference: Array, t: Array, horizon: int) -> Array:
     """Targets ``r_{t+1} .. r_{t+H}`` for the states the MPC predicts from ``x_t``.
 
@@ -191,9 +197,7 @@ def online_mpc_controller(
     safe = jnp.clip(safe, u_lo, u_hi)
     if initial_params is None:
         initial_params = estimator.init(buffer_window(buffer_init(capacity, n, m, dtype), n_t))
-    initial_params = jax.tree_util.tree_map(
-        lambda a: jnp.asarray(a, dtype) if jnp.issubdtype(jnp.asarray(a).dtype, jnp.floating) else a,
-        initial_params)
+    initial_params = cast_floating(initial_params, dtype)
 
     def init(key: Array) -> OnlineMPCState:
         return OnlineMPCState(

@@ -27,7 +27,7 @@ from __future__ import annotations
 import jax.numpy as jnp
 import numpy as np
 
-from koopjax.control.controller import online_mpc_controller
+from koopjax.control.controller import cast_floating, online_mpc_controller
 from koopjax.control.interface import Controller
 from koopjax.control.mpc import shooting_mpc
 from koopjax.control.references import tracking_weights, waypoint_reference
@@ -225,8 +225,6 @@ def adaptive_initial_params(config, model, prior=None):
     Returns:
       ``EDMDParams`` (``prior``, ``recursive``) or ``AdaptiveParams`` (``gated``, ``kalman``).
     """
-    import jax
-
     from koopjax.estimators.edmd import EDMDParams
     from koopjax.online.buffer import buffer_init, buffer_window
 
@@ -241,8 +239,7 @@ def adaptive_initial_params(config, model, prior=None):
         n_t = int(mpc_block(config, "adaptive_acd_edmd").n_t)
         params = adaptive_estimator_for(config, prior).init(buffer_window(buffer_init(n_t, STATE_DIM, INPUT_DIM,
                                                                                       dtype), n_t))
-    return jax.tree_util.tree_map(
-        lambda a: jnp.asarray(a, dtype) if jnp.issubdtype(jnp.asarray(a).dtype, jnp.floating) else a, params)
+    return cast_floating(params, dtype)
 
 
 def estimator_for(config, method: str, prior_model=None, offline_prior=None):

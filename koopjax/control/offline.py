@@ -12,8 +12,6 @@ from __future__ import annotations
 
 from typing import NamedTuple
 
-import jax
-import jax.numpy as jnp
 import numpy as np
 
 from koopjax.errors import ConfigError, DataError
@@ -106,6 +104,7 @@ def initial_params(config, method: str, fit: OfflineFit):
     ``offline_acd_edmd``: the fixed ``EDMDParams`` of the offline model; ``adaptive_acd_edmd``:
     :func:`~koopjax.control.factory.adaptive_initial_params` (its anchor and start).
     """
+    from koopjax.control.controller import cast_floating
     from koopjax.control.factory import PRIOR_METHODS, adaptive_initial_params, config_dtype
     from koopjax.estimators.edmd import EDMDParams
 
@@ -113,7 +112,5 @@ def initial_params(config, method: str, fit: OfflineFit):
         raise ConfigError(f"{method} does not start from an offline model (those that do: {', '.join(PRIOR_METHODS)})")
     if method == "adaptive_acd_edmd":
         return adaptive_initial_params(config, fit.model, fit.prior)
-    dtype = config_dtype(config)
     model = fit.model._replace(K=None)
-    cast = lambda a: jnp.asarray(a, dtype) if jnp.issubdtype(jnp.asarray(a).dtype, jnp.floating) else a  # noqa: E731
-    return jax.tree_util.tree_map(cast, EDMDParams(model, model.readout))
+    return cast_floating(EDMDParams(model, model.readout), config_dtype(config))

@@ -82,11 +82,15 @@ class GraspTrialLog(NamedTuple):
 # ----------------------------------------------------------------------------- set-up
 
 
+def _words(value) -> list:
+    """A tuple-valued config key as a list of names (a dotted override ``a,b`` arrives as one string)."""
+    return [w.strip() for item in (value if isinstance(value, (list, tuple)) else [value])
+            for w in str(item).split(",") if w.strip()]
+
+
 def method_names(config) -> list:
     """``config.methods`` as a list (a dotted override ``a,b`` arrives as one string)."""
-    names = []
-    for item in (config.methods if isinstance(config.methods, (list, tuple)) else [config.methods]):
-        names += [w.strip() for w in str(item).split(",") if w.strip()]
+    names = _words(config.methods)
     for method in names:
         if method not in METHODS:
             raise ConfigError(f"grasp config: unknown method {method!r}; choose from {', '.join(METHODS)}")
@@ -175,9 +179,7 @@ def offline_fits(config, methods, dictionary, *, threads: int = 1, pairs_cache: 
 
 
 def _offline_modes(config) -> tuple:
-    modes = config.offline.get("modes", ("pressurise", "depressurise"))
-    modes = tuple(w.strip() for item in (modes if isinstance(modes, (list, tuple)) else [modes])
-                  for w in str(item).split(",") if w.strip())
+    modes = tuple(_words(config.offline.get("modes", ("pressurise", "depressurise"))))
     bad = [m for m in modes if m not in ("pressurise", "depressurise")]
     if not modes or bad:
         raise ConfigError(f"grasp config: offline.modes must name 'pressurise' and/or 'depressurise'; got {modes!r}")
