@@ -4,15 +4,16 @@ For N_T = 3, 5, 10 and the paper's 29-term gripper dictionary, over a batch of t
 (one window refit + one-step prediction per step, every step of every trajectory), side by
 side in one run:
 
-* ``exact``: the sliding-window kernel route with ridge 0 — element-wise Jacobi pseudo-inverse
-  of every window's dual Gram (:mod:`koopjax.estimators.small_eigh`), no LAPACK;
+* ``exact``: the sliding-window kernel route with ridge 0 — element-wise pseudo-inverse of
+  every window's dual Gram by pivoted Cholesky + one-sided Jacobi
+  (:mod:`koopjax.estimators.small_eigh`), no LAPACK;
 * ``kernel``: the same route with ridge > 0 (element-wise Cholesky);
 * ``lapack``: today's exact route, ``method="vmap"`` with ``solver="dual"`` (one batched
   LAPACK ``eigh`` per window);
 * ``numpy``: a NumPy float64 loop, ``pinv(G, rcond) @ A`` per window.
 
-It also prints the Jacobi sweep count and the largest relative off-diagonal residual on the
-benchmark's own windows, and the largest difference between the exact route and the LAPACK
+It also prints the sweeps the one-sided Jacobi stopping rule ran on the benchmark's own
+windows and the largest column cosine of the last sweep (in units of eps), and the largest difference between the exact route and the LAPACK
 route. Usage::
 
     python experiments/bench_exact_route.py [--steps 200] [--trials 64] [--repeats 3]
@@ -34,7 +35,7 @@ import numpy as np
 import koopjax as kj
 from koopjax.estimators.linalg import default_rcond
 from koopjax.estimators.numpy_reference import gripper_lift, online_predictions_numpy
-from koopjax.estimators.small_eigh import default_sweeps, jacobi_eigh
+from koopjax.estimators.small_eigh import one_sided_jacobi_minor, pivoted_cholesky_minor
 from koopjax.online.kernel import kernel_online_predictions
 from koopjax.online.loop import _online_jit
 from koopjax.online.windows import pair_arrays, sliding_window
@@ -78,14 +79,15 @@ def main():
           "float32 JAX, float64 NumPy")
     print(f"dictionary: {d.dim} terms; {args.trials} trajectories x {args.steps} steps = {fits} window fits per call")
     print()
-    header = (f"{'N_T':>4} | {'sweeps':>6} | {'max off':>8} | {'exact fits/s':>13} | {'kernel fits/s':>13} | "
+    header = (f"{'N_T':>4} | {'sweeps':>6} | {'cos/eps':>8} | {'exact fits/s':>13} | {'kernel fits/s':>13} | "
               f"{'lapack fits/s':>13} | {'numpy fits/s':>12} | {'exact/lapack':>12} | {'exact/numpy':>11} | "
-              f"{'|exact-lapack| mm':>17}")
+              f"{'|exact-lapack| mm':>17} | {'RMS vs f64 mm: exact / lapack':>29}")
     print(header)
     print("-" * len(header))
     for n_t in (3, 5, 10):
-        sweeps = default_sweeps(n_t, jnp.float32)
-        off = float(np.max(jacobi_eigh(jnp.asarray(window_grams(d, X64, U64, n_t), jnp.float32)).off))
+        grams = jnp.asarray(np.moveaxis(window_grams(d, X64, U64, n_t), 0, -1), jnp.float32)
+        _, sweeps, cos = jax.jit(lambda S: one_sided_jacobi_minor(pivoted_cholesky_minor(S)))(grams)
+        sweeps, off = int(sweeps), float(cos) / float(np.finfo(np.float32).eps)
         exact = jax.jit(jax.vmap(lambda x, u: kernel_online_predictions(d, x, u, n_t, capacity=n_t, ridge=0.0)))
         exact_rate = fits / best_time(lambda: exact(Xb, Ub).block_until_ready(), args.repeats)
         kernel = jax.jit(jax.vmap(lambda x, u: kernel_online_predictions(d, x, u, n_t, capacity=n_t, ridge=RIDGE)))
@@ -95,21 +97,23 @@ def main():
         p0 = est.init(sliding_window(pair_arrays(Xb[0], Ub[0], n_t), 0, n_t, n_t))
         lapack = jax.jit(jax.vmap(lambda x, u: _online_jit(est.fit, est.predict, x, u, nts, p0, n_t, "vmap")[0]))
         lapack_rate = fits / best_time(lambda: lapack(Xb, Ub).block_until_ready(), args.repeats)
-        diff = float(np.nanmax(np.abs(np.asarray(exact(Xb, Ub)) - np.asarray(lapack(Xb, Ub)))))
+        P_exact, P_lapack = np.asarray(exact(Xb, Ub)), np.asarray(lapack(Xb, Ub))
+        diff = float(np.nanmax(np.abs(P_exact - P_lapack)))
         t0 = time.perf_counter()
-        for b in range(args.numpy_trials):
-            online_predictions_numpy(gripper_lift, X64[b], U64[b], n_t, rcond=default_rcond(np.float64, d.dim),
-                                     shift=shift, scale=scale)
+        ref = [online_predictions_numpy(gripper_lift, X64[b], U64[b], n_t, rcond=default_rcond(np.float64, d.dim),
+                                        shift=shift, scale=scale) for b in range(args.numpy_trials)]
         numpy_rate = args.numpy_trials * (args.steps - n_t) / (time.perf_counter() - t0)
-        print(f"{n_t:>4} | {sweeps:>6} | {off:>8.1e} | {exact_rate:>13,.0f} | {kernel_rate:>13,.0f} | "
+        rms = lambda P: float(np.sqrt(np.nanmean((P[:args.numpy_trials] - np.stack(ref)) ** 2)))
+        print(f"{n_t:>4} | {sweeps:>6} | {off:>8.1f} | {exact_rate:>13,.0f} | {kernel_rate:>13,.0f} | "
               f"{lapack_rate:>13,.0f} | {numpy_rate:>12,.0f} | {exact_rate / lapack_rate:>11.1f}x | "
-              f"{exact_rate / numpy_rate:>10.0f}x | {diff:>17.2e}", flush=True)
+              f"{exact_rate / numpy_rate:>10.0f}x | {diff:>17.2e} | {rms(P_exact):>14.2e} / {rms(P_lapack):.2e}", flush=True)
     print()
-    print("exact: koopjax.online.kernel, ridge 0 (Jacobi pseudo-inverse, rcond = 10 N eps); kernel: the same "
+    print("exact: koopjax.online.kernel, ridge 0 (factored pseudo-inverse, rcond = 10 N eps); kernel: the same "
           f"route with ridge {RIDGE:g} (Cholesky); lapack: method='vmap', solver='dual' (eigh per window, same "
           "rcond); numpy: pinv(G, rcond) @ A per window, float64, on "
-          f"{args.numpy_trials} trajectories. sweeps / max off: Jacobi sweeps and the largest relative "
-          "off-diagonal residual on the benchmark's windows (float32).")
+          f"{args.numpy_trials} trajectories. sweeps / cos: one-sided Jacobi sweeps run by the stopping rule "
+          "and the largest column cosine of the last sweep on the benchmark's windows (float32); RMS vs f64: "
+          "float32 predictions against the NumPy float64 loop on its trajectories.")
 
 
 if __name__ == "__main__":

@@ -25,6 +25,20 @@ which every element-wise operation runs over contiguous memory.
 
 Pseudo-inverse tolerance (``numpy.linalg.pinv`` semantics on the matrix given): eigenvalues
 ``≤ rcond · λ_max`` are discarded, and so are non-positive ones (the matrices are PSD Grams).
+
+The pseudo-inverse solve of a PSD matrix up to ``FACTORED_MAX`` takes a cheaper, factored
+route (:func:`pinv_psd_solve_minor`): a diagonally pivoted Cholesky factor ``S = L Lᵀ``
+(:func:`pivoted_cholesky_minor`), then one-sided Jacobi rotations of the columns of ``L``
+until they are mutually orthogonal (:func:`one_sided_jacobi_minor`), ``L V = G`` with
+``S = G Gᵀ``, so ``λ_i = ‖g_i‖²`` and ``S† R = Σ_kept g_i (g_iᵀ R) / λ_i²`` — no
+eigenvector matrix is accumulated. The pivoting orders the columns so that the rotations
+converge in fewer sweeps than the two-sided method (Drmač & Veselić, SIAM J. Matrix Anal.
+Appl. 29, 2008: Jacobi on a pivoted triangular factor), and each rotation touches two columns
+of ``L`` instead of two rows and two columns of ``S`` plus ``V``.
+
+Written for XLA CPU: every sum over a *leading* (non-contiguous) axis is spelled as one product
+per row added up (:func:`dot_rows`); ``jnp.sum`` over that axis compiled to code 20-30x slower
+on jaxlib 0.10.2 for ``(10, 5, 12,800)`` float32 arrays (``experiments/bench_exact_route.py``).
 """
 
 from __future__ import annotations
@@ -36,6 +50,12 @@ import jax.numpy as jnp
 import numpy as np
 
 from koopjax.errors import ShapeError
+
+# Largest size whose pseudo-inverse solve takes the factored route. Its sweep is unrolled
+# (static column slices), so its compile time grows with C: measured 1.6 / 5.9 / 8.5 / 23.6 s at
+# C = 5 / 10 / 12 / 16 on a 2-core machine; the two-sided method's is independent of C. 10 covers
+# the paper's N_T = 3, 5, 10.
+FACTORED_MAX = 10
 
 
 class EighResult(NamedTuple):
@@ -166,6 +186,164 @@ def jacobi_eigh(A, *, sweeps: int | None = None) -> EighResult:
                       jnp.moveaxis(r.eigenvectors, (0, 1), (-2, -1)), r.off)
 
 
+def factored_tolerance(size: int, dtype) -> float:
+    """Column-cosine tolerance ``4 C eps`` at which the one-sided rotations stop.
+
+    A dot product of two length-``C`` columns carries a relative rounding error of about
+    ``C eps``, so a smaller tolerance could stall on columns that are orthogonal to working
+    precision.
+    """
+    return 4.0 * max(size, 2) * float(jnp.finfo(dtype).eps)
+
+
+def max_factored_sweeps(size: int) -> int:
+    """Cap ``2 C + 10`` on the sweeps of the factored route's stopping rule.
+
+    Measured (float64; ``experiments/bench_exact_route.py`` and the tests): Grams with
+    spread-out spectra converged in 3-5 sweeps at ``C = 3 .. 8``, ridge-shifted low-rank Grams
+    (a cluster of equal eigenvalues) in up to 9 at ``C = 8``; the cap is never the binding rule
+    on any of them.
+    """
+    return 2 * size + 10
+
+
+def dot_rows(a, b):
+    """``Σ_i a[i] * b[i]`` over the leading axis, one product per row (see the module note)."""
+    return sum(a[i] * b[i] for i in range(a.shape[0]))
+
+
+def max_rows(a):
+    """``max_i a[i]`` over the leading axis, row by row (see the module note)."""
+    out = a[0]
+    for i in range(1, a.shape[0]):
+        out = jnp.maximum(out, a[i])
+    return out
+
+
+def pivoted_cholesky_minor(S):
+    """Diagonally pivoted Cholesky factor of PSD ``S (C, C, B)``, batch trailing.
+
+    Step ``j`` takes the largest remaining diagonal entry ``d_p`` of the Schur complement as
+    pivot and stores ``l = R[:, p] / √d_p`` as column ``j`` of ``L`` (so ``L`` is lower
+    triangular up to a row permutation, ``S = L Lᵀ``). A pivot ``d_p <= C · eps · max diag(S)``
+    (rounding level, LAPACK ``?pstrf``'s default tolerance) ends the factorisation for that
+    matrix: the remaining columns are zero. Rows of ``S`` that are exactly zero stay exactly
+    zero in ``L``.
+
+    Args:
+      S: ``(C, C, B)`` symmetric positive semi-definite matrices.
+
+    Returns:
+      ``L (C, C, B)``.
+    """
+    C = S.shape[0]
+    d0 = jnp.stack([S[i, i] for i in range(C)])
+    tol = C * jnp.finfo(S.dtype).eps * jnp.max(d0, axis=0)
+    rows = jnp.arange(C)[:, None]
+
+    def _step(j, carry):
+        R, d, L = carry
+        dp, p = d[0], jnp.zeros(d.shape[1:], jnp.int32)
+        for i in range(1, C):    # first index of the largest remaining pivot
+            better = d[i] > dp
+            dp, p = jnp.where(better, d[i], dp), jnp.where(better, i, p)
+        col = jnp.take_along_axis(R, jnp.broadcast_to(p[None, None], (C, 1) + p.shape), axis=1)[:, 0]
+        ok = dp > tol
+        l = col * jnp.where(ok, jax.lax.rsqrt(jnp.where(ok, dp, 1)), 0)[None]
+        R = R - l[:, None] * l[None]
+        d = jnp.where(rows == p[None], -jnp.inf, d - l * l)     # a pivot is never taken twice
+        return R, d, jax.lax.dynamic_update_index_in_dim(L, l, j, 1)
+
+    return jax.lax.fori_loop(0, C, _step, (S, d0, jnp.zeros_like(S)))[2]
+
+
+def _round_robin_pairs(size: int) -> list:
+    """Per round of a sweep, the column pairs ``(p, q)`` the round-robin order rotates.
+
+    The same tournament as :func:`_round_robin`, but the columns stay in place and the pairs
+    move (after ``size - 1`` rounds every pair has met once and the order is back at the start).
+    """
+    sigma = _round_robin(size)
+    position = np.arange(size)
+    rounds = []
+    for _ in range(size - 1):
+        rounds.append([(int(position[2 * i]), int(position[2 * i + 1])) for i in range(size // 2)])
+        position = position[sigma]
+    return rounds
+
+
+def one_sided_jacobi_minor(G, *, sweeps: int | None = None, tol: float | None = None):
+    """Rotates the columns of ``G (R, C, B)`` until they are mutually orthogonal (batch trailing).
+
+    Parallel-ordered one-sided (Hestenes) Jacobi: in every round the disjoint column pairs of
+    the round-robin order (:func:`_round_robin_pairs`) are each rotated by ``J`` from
+    :func:`_rotation` on ``(‖g_p‖², ‖g_q‖², g_p·g_q)``, which makes the pair orthogonal.
+    ``G Gᵀ`` is unchanged (``J`` is orthogonal). An odd ``C`` gets a zero column. The columns
+    stay in place (static slices, no permutation), one sweep is the body of a loop.
+
+    Stopping: with ``sweeps=None``, sweeps run until one in which every rotated pair had
+    ``|cos(g_p, g_q)| <= tol`` before its rotation (over the whole batch; that sweep changed
+    ``G`` by rounding level), at most :func:`max_factored_sweeps`. The compiled program is the
+    same for any data; the run time follows the hardest matrix in the batch. A static
+    ``sweeps`` runs exactly that many.
+
+    Args:
+      G: ``(R, C, B)``.
+      sweeps: static number of sweeps, or ``None`` for the stopping rule.
+      tol: cosine tolerance of the stopping rule (``None``: :func:`factored_tolerance`).
+
+    Returns:
+      ``(G V, sweeps_run, cos)``: ``G V (R, C', B)`` (``C'`` = ``C`` rounded up to even) with
+      nearly orthogonal columns, the number of sweeps run ``()`` and the largest column cosine
+      met in the last sweep ``()`` (over the batch).
+    """
+    C = G.shape[1]
+    size = C + C % 2
+    if size != C:
+        G = jnp.pad(G, ((0, 0), (0, 1), (0, 0)))
+    rounds = _round_robin_pairs(size)
+    tol = factored_tolerance(C, G.dtype) if tol is None else tol
+
+    def _sweep(carry):
+        k, G, _ = carry
+        cos = jnp.zeros(G.shape[2:], G.dtype)
+        for pairs in rounds:
+            cols = [G[:, j] for j in range(size)]
+            for p, q in pairs:
+                left, right = cols[p], cols[q]
+                pp, qq, pq = dot_rows(left, left), dot_rows(right, right), dot_rows(left, right)
+                nn = pp * qq
+                cos = jnp.maximum(cos, jnp.abs(pq) * jax.lax.rsqrt(jnp.where(nn > 0, nn, 1)) * (nn > 0))
+                c, s = _rotation(pp, qq, pq)
+                c, s = c[None], s[None]
+                cols[p], cols[q] = c * left - s * right, s * left + c * right
+            G = jnp.stack(cols, 1)
+        return k + 1, G, jnp.max(cos)
+
+    start = (jnp.int32(0), G, jnp.asarray(jnp.inf, G.dtype))
+    if sweeps is not None:
+        k, G, cos = jax.lax.fori_loop(0, int(sweeps), lambda _, carry: _sweep(carry), start)
+    else:
+        limit = max_factored_sweeps(C)
+        k, G, cos = jax.lax.while_loop(lambda carry: (carry[0] < limit) & (carry[2] > tol), _sweep, start)
+    return G, k, cos
+
+
+def _factored_solve(S, R, rcond, sweeps):
+    """``S† R`` and the rank by the factored route; ``S (C, C, B)``, ``R (C, k, B)``."""
+    C = S.shape[0]
+    G = one_sided_jacobi_minor(pivoted_cholesky_minor(S), sweeps=sweeps)[0]                           # (C, C', B)
+    # Barriers after λ and after Gᵀ R: without them XLA CPU fused each stage into every consumer
+    # (recomputing it once per row) and the last steps took 10x the time of the rotations.
+    G, lam = jax.lax.optimization_barrier((G, dot_rows(G, G)))                # lam (C', B)
+    keep = (lam > rcond * max_rows(lam)[None]) & (lam > 0)
+    inv2 = jnp.where(keep, 1 / jnp.where(keep, lam, 1) ** 2, 0)
+    coef = sum(G[i][:, None] * R[i][None] for i in range(C)) * inv2[:, None]  # (C', k, B) = Gᵀ R / λ²
+    G, coef = jax.lax.optimization_barrier((G, coef))   # else fused (recomputed) into every row of X
+    X = jnp.stack([dot_rows(G[i][:, None], coef) for i in range(C)])          # (C, k, B)
+    return X, sum(keep[i].astype(jnp.int32) for i in range(keep.shape[0]))
+
+
 def _inverse_eigenvalues(lam, rcond):
     """``1/λ`` on kept eigenvalues (``λ > rcond · max λ`` and ``λ > 0``), 0 elsewhere; axis 0."""
     keep = (lam > rcond * jnp.max(lam, axis=0, keepdims=True)) & (lam > 0)
@@ -175,16 +353,31 @@ def _inverse_eigenvalues(lam, rcond):
 def pinv_psd_solve_minor(S, R, rcond, *, sweeps: int | None = None):
     """``X = S† R`` for PSD ``S (C, C, ...)`` and ``R (C, k, ...)``, batch trailing.
 
+    ``C <= FACTORED_MAX`` takes the factored route (pivoted Cholesky, then one-sided Jacobi;
+    see the module note), larger ``C`` the two-sided :func:`jacobi_eigh_minor`; both discard
+    eigenvalues ``≤ rcond · λ_max``. On the factored route, directions whose Cholesky pivot
+    is at rounding level (``≤ C · eps · max diag S``) are dropped before the rotations, so an
+    ``rcond`` below ``C · eps`` acts as that.
+
     Args:
       S: ``(C, C, *batch)`` symmetric positive semi-definite matrices.
       R: ``(C, *rest)`` right-hand sides whose trailing axes broadcast against ``batch``
         (``(C, *batch)`` for one vector, ``(C, k, *batch)`` for ``k``).
       rcond: relative tolerance; eigenvalues ``≤ rcond · λ_max(S)`` are discarded.
-      sweeps: static Jacobi sweeps (``None``: :func:`default_sweeps`).
+      sweeps: static Jacobi sweeps (``None``: the factored route's stopping rule, see
+        :func:`one_sided_jacobi_minor`, or :func:`default_sweeps` above ``FACTORED_MAX``).
 
     Returns:
       ``(X, rank)``: ``X`` shaped like ``R`` and ``rank (*batch)`` the kept eigenvalue count.
     """
+    C, batch = S.shape[0], S.shape[2:]
+    if C <= FACTORED_MAX:
+        extra = R.ndim - S.ndim + 1          # 0 for one vector per matrix, 1 for (C, k, ...)
+        Rb = jnp.broadcast_to(R, (C,) + R.shape[1:1 + extra] + batch)
+        k = int(np.prod(Rb.shape[1:1 + extra], dtype=int))
+        Rf = Rb.reshape((C, k, -1)) if extra else Rb.reshape((C, 1, -1))
+        X, rank = _factored_solve(S.reshape(C, C, -1), Rf, rcond, sweeps)
+        return X.reshape(Rb.shape), rank.reshape(batch)
     lam, V, _ = jacobi_eigh_minor(S, sweeps=sweeps)
     inv, rank = _inverse_eigenvalues(lam, rcond)
     extra = R.ndim - S.ndim + 1          # 0 for one vector per matrix, 1 for (C, k, ...)
@@ -200,11 +393,14 @@ def pinv_psd(S, rcond, *, sweeps: int | None = None):
     Args:
       S: ``(..., C, C)`` symmetric positive semi-definite matrices.
       rcond: relative tolerance; eigenvalues ``≤ rcond · λ_max(S)`` are discarded.
-      sweeps: static Jacobi sweeps (``None``: :func:`default_sweeps`).
+      sweeps: static Jacobi sweeps (``None``: by route, see :func:`pinv_psd_solve_minor`).
 
     Returns:
       ``(S†, rank)`` with shapes ``(..., C, C)`` and ``(...)``.
     """
-    lam, V, _ = jacobi_eigh(S, sweeps=sweeps)
-    inv, rank = _inverse_eigenvalues(jnp.moveaxis(lam, -1, 0), rcond)
-    return (V * jnp.moveaxis(inv, 0, -1)[..., None, :]) @ jnp.swapaxes(V, -1, -2), rank
+    S = jnp.asarray(S)
+    C, batch = S.shape[-1], S.shape[:-2]
+    Sm = jnp.moveaxis(S, (-2, -1), (0, 1))
+    eye = jnp.broadcast_to(jnp.eye(C, dtype=S.dtype).reshape((C, C) + (1,) * len(batch)), (C, C) + batch)
+    X, rank = pinv_psd_solve_minor(Sm, eye, rcond, sweeps=sweeps)
+    return jnp.moveaxis(X, (0, 1), (-2, -1)), rank

@@ -39,7 +39,7 @@ import jax.numpy as jnp
 from koopjax.dictionaries.base import Dictionary
 from koopjax.errors import ConfigError
 from koopjax.estimators.linalg import default_rcond
-from koopjax.estimators.small_eigh import pinv_psd_solve_minor
+from koopjax.estimators.small_eigh import dot_rows, pinv_psd_solve_minor
 
 KERNEL_SOLVERS = ("auto", "cholesky", "jacobi")
 # Largest capacity whose Cholesky is unrolled entry by entry. Unrolled runs 2-2.5x faster than
@@ -73,7 +73,14 @@ class _Windows(NamedTuple):
 
 
 def _windows(Psi, Y, v, n_t, C: int) -> _Windows:
-    """Gathers every window's system from the band; slot ``a`` at step ``t`` is pair ``t - C + a``."""
+    """Every window's system from the band; slot ``a`` at step ``t`` is pair ``t - C + a``.
+
+    ``C <= UNROLL_MAX`` builds it from static slices (one shifted copy per lag and slot, the
+    band as one product per feature), larger ``C`` by gathers, so the compiled size stays
+    bounded; both give the same numbers.
+    """
+    if C <= UNROLL_MAX:
+        return _windows_sliced(Psi, Y, v, n_t, C)
     T, N = Psi.shape
     steps = jnp.arange(T)
     slots = jnp.arange(C)
@@ -89,6 +96,22 @@ def _windows(Psi, Y, v, n_t, C: int) -> _Windows:
     Y_pad = jnp.concatenate([jnp.zeros((C,) + Y.shape[1:], Y.dtype), Y])
     return _Windows(S=gram * w[:, None] * w[None], k=w * band[C - slots], w=w,
                     Y=Y_pad[slots[:, None] + steps[None]], m_w=jnp.sum(w, axis=0))
+
+
+def _windows_sliced(Psi, Y, v, n_t, C: int) -> _Windows:
+    """:func:`_windows` by static slices, for small ``C`` (a few times faster on XLA CPU)."""
+    T, N = Psi.shape
+    PsiT = Psi.T                                                                  # (N, T)
+    past = jnp.concatenate([jnp.zeros((N, C), Psi.dtype), PsiT * v[None]], axis=1)  # (N, T + C)
+    # band[k][t] = Ψ_t · Ψ_{t-k} over valid pairs, one product per feature (see small_eigh's note).
+    band = [dot_rows(PsiT, past[:, C - k:C - k + T]) for k in range(C + 1)]
+    band_pad = [jnp.concatenate([jnp.zeros((C,), Psi.dtype), b]) for b in band]
+    v_pad = jnp.concatenate([jnp.zeros((C,), v.dtype), v])
+    Y_pad = jnp.concatenate([jnp.zeros((C,) + Y.shape[1:], Y.dtype), Y])
+    w = [v_pad[a:a + T] * jnp.asarray(a >= C - n_t, v.dtype) for a in range(C)]
+    S = [[band_pad[abs(a - b)][max(a, b):max(a, b) + T] * w[a] * w[b] for b in range(C)] for a in range(C)]
+    return _Windows(S=jnp.stack([jnp.stack(row) for row in S]), k=jnp.stack([w[a] * band[C - a] for a in range(C)]),
+                    w=jnp.stack(w), Y=jnp.stack([Y_pad[a:a + T] for a in range(C)]), m_w=sum(w))
 
 
 def _cholesky_solve(S, r):

@@ -16,8 +16,9 @@ import koopjax as kj
 from koopjax.errors import ConfigError, ShapeError
 from koopjax.estimators.linalg import default_rcond
 from koopjax.estimators.numpy_reference import gripper_lift
-from koopjax.estimators.small_eigh import (default_sweeps, jacobi_eigh, jacobi_eigh_minor, pinv_psd,
-                                           pinv_psd_solve_minor)
+from koopjax.estimators.small_eigh import (FACTORED_MAX, default_sweeps, factored_tolerance, jacobi_eigh,
+                                           jacobi_eigh_minor, max_factored_sweeps, one_sided_jacobi_minor,
+                                           pinv_psd, pinv_psd_solve_minor, pivoted_cholesky_minor)
 from koopjax.online import kernel as kernel_module
 from koopjax.online.kernel import kernel_online_fit, kernel_online_predictions
 from koopjax.online.loop import _kernel_call, _online_jit
@@ -137,6 +138,67 @@ def test_pinv_psd_matches_numpy_pinv_and_vmaps(x64, rng, rcond):
     np.testing.assert_allclose(np.moveaxis(np.asarray(X), -1, 0), ref @ R, rtol=1e-8,
                                atol=1e-8 * np.abs(ref @ R).max())
     np.testing.assert_array_equal(rank_minor, ref_rank)
+
+
+def _clustered_grams(rng, batch, size, ridge):
+    """Low-rank Grams plus ``ridge`` times the identity: a cluster of equal eigenvalues (the slow case)."""
+    rank = rng.integers(1, size + 1, batch)
+    F = [rng.standard_normal((FEATURES, r)) @ rng.standard_normal((r, size)) for r in rank]
+    return np.stack([f.T @ f + ridge * np.trace(f.T @ f) / size * np.eye(size) for f in F])
+
+
+@pytest.mark.parametrize("size", [3, 5, 10, 16])
+def test_pivoted_cholesky_factors_and_keeps_zero_rows(x64, rng, size):
+    S = _spread_grams(rng, 20, size)
+    S[:, 1, :] = S[:, :, 1] = 0.0                     # a padding slot
+    L = np.moveaxis(np.asarray(pivoted_cholesky_minor(jnp.moveaxis(jnp.asarray(S), 0, -1))), -1, 0)
+    scale = np.abs(S).max((1, 2), keepdims=True)
+    np.testing.assert_allclose(L @ np.swapaxes(L, 1, 2) / scale, S / scale, rtol=0, atol=size * 1e-15)
+    np.testing.assert_array_equal(L[:, 1], 0.0)
+    # The first column is the largest diagonal entry's row of S over its square root.
+    p = np.argmax(np.diagonal(S, axis1=1, axis2=2), -1)
+    np.testing.assert_allclose(L[:, :, 0], S[np.arange(20), :, p] / np.sqrt(S[np.arange(20), p, p])[:, None],
+                               rtol=1e-14)
+
+
+@pytest.mark.parametrize("dtype", [np.float64, np.float32])
+@pytest.mark.parametrize("size", [3, 8, FACTORED_MAX])
+def test_one_sided_stopping_rule_orthogonalises_clustered_spectra(x64, rng, dtype, size):
+    """The rule stops at the tolerance on ridge-shifted low-rank Grams; a fixed short run does not."""
+    S = np.concatenate([_clustered_grams(rng, 40, size, 1e-2), _spread_grams(rng, 40, size)])
+    L = pivoted_cholesky_minor(jnp.moveaxis(jnp.asarray(S, dtype), 0, -1))
+    G, sweeps, cos = one_sided_jacobi_minor(L)
+    assert int(sweeps) < max_factored_sweeps(size) and float(cos) <= factored_tolerance(size, dtype)
+    G = np.moveaxis(np.asarray(G, np.float64), -1, 0)
+    norms = np.linalg.norm(G, axis=1)
+    gram = np.swapaxes(G, 1, 2) @ G / np.maximum(norms[:, :, None] * norms[:, None, :], 1e-300)
+    off = np.abs(gram - np.eye(gram.shape[-1]) * (norms[:, :, None] > 0))
+    assert off.max() < 2 * factored_tolerance(size, dtype), off.max()    # measured independently
+    scale = np.abs(S).max((1, 2), keepdims=True)
+    np.testing.assert_allclose(G @ np.swapaxes(G, 1, 2) / scale, S / scale, rtol=0,
+                               atol=50 * size * np.finfo(dtype).eps)
+    _, _, cos_short = one_sided_jacobi_minor(L, sweeps=1)
+    assert float(cos_short) > 100 * factored_tolerance(size, dtype)    # the measure can fail
+
+
+@pytest.mark.parametrize("size", [5, 10])
+def test_factored_solve_matches_numpy_pinv_on_hard_spectra(x64, rng, size):
+    """Clustered, rank-deficient and padded Grams: ``S† R`` and the rank as ``numpy.linalg.pinv``."""
+    S = np.concatenate([_clustered_grams(rng, 30, size, 1e-4), _clustered_grams(rng, 30, size, 0.0),
+                        _spread_grams(rng, 30, size)])
+    S[::3, 0, :] = S[::3, :, 0] = 0.0                  # padding slots
+    R = rng.standard_normal(S.shape[:2] + (2,))
+    rcond = 1e-10
+    ref = np.linalg.pinv(S, rcond=rcond, hermitian=True) @ R
+    eig = np.linalg.eigvalsh(S)
+    ref_rank = np.sum(eig > rcond * eig.max(-1, keepdims=True), -1)
+    X, rank = pinv_psd_solve_minor(jnp.moveaxis(jnp.asarray(S), 0, -1), jnp.moveaxis(jnp.asarray(R), 0, -1), rcond)
+    X = np.moveaxis(np.asarray(X), -1, 0)
+    np.testing.assert_array_equal(rank, ref_rank)
+    np.testing.assert_array_equal(X[::3, 0], 0.0)
+    kappa = np.array([e.max() / e[e > rcond * e.max()].min() for e in eig])
+    err = np.abs(X - ref).max((1, 2)) / np.abs(ref).max((1, 2))
+    assert np.all(err < np.maximum(1e-9, 1e3 * np.finfo(np.float64).eps * kappa)), err.max()
 
 
 def test_jacobi_rejects_non_square():
