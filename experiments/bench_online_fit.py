@@ -11,7 +11,7 @@ Prints, for N_T = 3, 5, 10 and the paper's 29-term gripper dictionary:
 and first, the per-call cost of the public API (issue 14 §2): a whole
 ``koopjax.online_predictions`` call on one trajectory of 60 and of 200 steps, exact route
 (ridge = 0: ``method="scan"``, ``"vmap"`` and the default ``"auto"``, which is the kernel route's
-Jacobi pseudo-inverse here), host-side checks included, against the NumPy
+LAPACK-free pseudo-inverse here), host-side checks included, against the NumPy
 float64 per-window ``pinv`` loop on the same trajectory, side by side; and one batched call on
 ``B`` equal-length trials ``(B, T + 1, n)`` per trial.
 
@@ -85,7 +85,7 @@ def per_call_table(d, n_t: int, repeats: int, batch: int):
               flush=True)
     print("(per-step ratios equal the per-call ratios: both sides evaluate the same T steps. scan: lax.scan with "
           "LAPACK eigh per window; vmap: all windows at once, LAPACK eigh per window; auto: the default, the "
-          "kernel route with its Jacobi pseudo-inverse (no LAPACK); batch/trial: one auto call on "
+          "kernel route with its LAPACK-free pseudo-inverse; batch/trial: one auto call on "
           f"{batch} trials, per trial)")
     print()
 

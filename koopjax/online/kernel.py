@@ -16,7 +16,9 @@ Two solvers:
   for ``C <= UNROLL_MAX`` (fastest) and as a ``fori_loop`` over columns above, so the
   compiled program stays small for any capacity;
 * ``"jacobi"`` (any ``λ >= 0``; ``λ = 0`` is the paper's ``G†``): the pseudo-inverse by the
-  element-wise Jacobi eigen-solver of :mod:`koopjax.estimators.small_eigh`. Eigenvalues of
+  element-wise solvers of :mod:`koopjax.estimators.small_eigh` (a pivoted Cholesky factor
+  made orthogonal by one-sided Jacobi rotations up to ``C = 10``, a two-sided Jacobi
+  eigen-solver above). Eigenvalues of
   ``S`` at most ``rcond · λ_max(S)`` are discarded (``numpy.linalg.pinv`` semantics on the
   Gram; the non-zero eigenvalues of ``S`` are ``M_w`` times those of ``G``, so this is
   ``pinv(G, rcond)``), with ``rcond`` defaulting to ``default_rcond(dtype, N)``, ``N`` the

@@ -243,7 +243,7 @@ def online_predictions(model, X, U, window: int | Sequence[int], *, capacity: in
         parallel; estimators that ignore the previous fit) or ``"kernel"`` (the
         sliding-window dual route of :mod:`koopjax.online.kernel`, fastest; needs a
         Dictionary and no ``"previous"`` prior; ``ridge > 0`` uses its Cholesky solver,
-        ``ridge = 0`` or ``solver="dual"`` its LAPACK-free Jacobi pseudo-inverse).
+        ``ridge = 0`` or ``solver="dual"`` its LAPACK-free pseudo-inverse).
 
     Returns:
       ``([B,] [K,] T + 1, n)``: ``(T + 1, n)`` for one trajectory and an int window, with a
