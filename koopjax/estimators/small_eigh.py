@@ -34,7 +34,10 @@ until they are mutually orthogonal (:func:`one_sided_jacobi_minor`), ``L V = G``
 eigenvector matrix is accumulated. The pivoting orders the columns so that the rotations
 converge in fewer sweeps than the two-sided method (Drmač & Veselić, SIAM J. Matrix Anal.
 Appl. 29, 2008: Jacobi on a pivoted triangular factor), and each rotation touches two columns
-of ``L`` instead of two rows and two columns of ``S`` plus ``V``.
+of ``L`` instead of two rows and two columns of ``S`` plus ``V``. Its sweeps stop by a rule, not
+a fixed count (:func:`one_sided_jacobi_minor`): ridge-shifted low-rank Grams (clusters of equal
+eigenvalues) needed up to twice the sweeps of spread spectra, so no fixed count is both fast
+and right on all data; the compiled program is still the same for any data.
 
 Written for XLA CPU: every sum over a *leading* (non-contiguous) axis is spelled as one product
 per row added up (:func:`dot_rows`); ``jnp.sum`` over that axis compiled to code 20-30x slower
@@ -51,11 +54,13 @@ import numpy as np
 
 from koopjax.errors import ShapeError
 
-# Largest size whose pseudo-inverse solve takes the factored route. Its sweep is unrolled
-# (static column slices), so its compile time grows with C: measured 1.6 / 5.9 / 8.5 / 23.6 s at
-# C = 5 / 10 / 12 / 16 on a 2-core machine; the two-sided method's is independent of C. 10 covers
-# the paper's N_T = 3, 5, 10.
-FACTORED_MAX = 10
+# Largest size whose pseudo-inverse solve takes the factored route (pivoted Cholesky + one-sided
+# Jacobi); larger sizes take the two-sided method, whose compiled size does not grow with C.
+FACTORED_MAX = 16
+# Largest size whose one-sided sweep is unrolled (static column slices, every round written out):
+# 1.8x faster than a round loop with a column permutation at C = 10, but its compile time grows
+# as C³ (measured 0.9 / 3.2 s at C = 5 / 10 against 0.3 s for the loop at any C, 2-core machine).
+SLICED_MAX = 6
 
 
 class EighResult(NamedTuple):
@@ -278,8 +283,11 @@ def one_sided_jacobi_minor(G, *, sweeps: int | None = None, tol: float | None = 
     Parallel-ordered one-sided (Hestenes) Jacobi: in every round the disjoint column pairs of
     the round-robin order (:func:`_round_robin_pairs`) are each rotated by ``J`` from
     :func:`_rotation` on ``(‖g_p‖², ‖g_q‖², g_p·g_q)``, which makes the pair orthogonal.
-    ``G Gᵀ`` is unchanged (``J`` is orthogonal). An odd ``C`` gets a zero column. The columns
-    stay in place (static slices, no permutation), one sweep is the body of a loop.
+    ``G Gᵀ`` is unchanged (``J`` is orthogonal). An odd ``C`` gets a zero column. Up to
+    ``SLICED_MAX`` the rounds of a sweep are written out on static column slices (fastest);
+    above, one round is the body of a loop that rotates the pairs ``(2i, 2i + 1)`` and then
+    permutes the columns to the next round's pairs (compiled size independent of ``C``), so
+    the columns come out in a permuted order (the rotated ``G`` is only used as a set of columns).
 
     Stopping: with ``sweeps=None``, sweeps run until one in which every rotated pair had
     ``|cos(g_p, g_q)| <= tol`` before its rotation (over the whole batch; that sweep changed
@@ -301,23 +309,49 @@ def one_sided_jacobi_minor(G, *, sweeps: int | None = None, tol: float | None = 
     size = C + C % 2
     if size != C:
         G = jnp.pad(G, ((0, 0), (0, 1), (0, 0)))
-    rounds = _round_robin_pairs(size)
     tol = factored_tolerance(C, G.dtype) if tol is None else tol
+    R = G.shape[0]
+
+    def _track(cos, pp, qq, pq):   # the largest |cos(g_p, g_q)| met so far in this sweep
+        nn = pp * qq
+        return jnp.maximum(cos, jnp.abs(pq) * jax.lax.rsqrt(jnp.where(nn > 0, nn, 1)) * (nn > 0))
+
+    if size <= SLICED_MAX:     # every round written out on static column slices
+        rounds = _round_robin_pairs(size)
+
+        def _rounds(G, cos):
+            for pairs in rounds:
+                cols = [G[:, j] for j in range(size)]
+                for p, q in pairs:
+                    left, right = cols[p], cols[q]
+                    pp, qq, pq = dot_rows(left, left), dot_rows(right, right), dot_rows(left, right)
+                    cos = _track(cos, pp, qq, pq)
+                    c, s = _rotation(pp, qq, pq)
+                    c, s = c[None], s[None]
+                    cols[p], cols[q] = c * left - s * right, s * left + c * right
+                G = jnp.stack(cols, 1)
+            return G, cos
+    else:                      # one round per loop step: pairs (2i, 2i + 1), then the permutation
+        sigma = _round_robin(size)
+
+        def _round(_, carry):
+            G, cos = carry
+            G4 = G.reshape(R, size // 2, 2, -1)
+            left, right = G4[:, :, 0], G4[:, :, 1]
+            pp, qq, pq = dot_rows(left, left), dot_rows(right, right), dot_rows(left, right)
+            cos = _track(cos, pp, qq, pq)
+            c, s = _rotation(pp, qq, pq)
+            c, s = c[None], s[None]
+            G = jnp.stack([c * left - s * right, s * left + c * right], 2).reshape(G.shape)
+            return G[:, sigma], cos
+
+        def _rounds(G, cos):
+            G, cos = jax.lax.fori_loop(0, size - 1, _round, (G, jnp.broadcast_to(cos, (size // 2,) + cos.shape)))
+            return G, max_rows(cos)
 
     def _sweep(carry):
         k, G, _ = carry
-        cos = jnp.zeros(G.shape[2:], G.dtype)
-        for pairs in rounds:
-            cols = [G[:, j] for j in range(size)]
-            for p, q in pairs:
-                left, right = cols[p], cols[q]
-                pp, qq, pq = dot_rows(left, left), dot_rows(right, right), dot_rows(left, right)
-                nn = pp * qq
-                cos = jnp.maximum(cos, jnp.abs(pq) * jax.lax.rsqrt(jnp.where(nn > 0, nn, 1)) * (nn > 0))
-                c, s = _rotation(pp, qq, pq)
-                c, s = c[None], s[None]
-                cols[p], cols[q] = c * left - s * right, s * left + c * right
-            G = jnp.stack(cols, 1)
+        G, cos = _rounds(G, jnp.zeros(G.shape[2:], G.dtype))
         return k + 1, G, jnp.max(cos)
 
     start = (jnp.int32(0), G, jnp.asarray(jnp.inf, G.dtype))

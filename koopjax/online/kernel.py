@@ -5,7 +5,8 @@ The window fit has the dual form (see :mod:`koopjax.estimators.linalg`)
 step ``t`` needs only inner products ``Ψ(x_t, u_t) · Ψ(x_j, u_j)`` with the window's samples.
 Consecutive windows share all but one sample, so all inner products a trajectory needs sit
 in a band ``G_k[t] = Ψ_t · Ψ_{t-k}``, ``k = 0 .. capacity``, computed once (``O(T · C · N)``
-instead of ``O(T · C² · N)``); every window's ``C × C`` dual Gram ``S`` is gathered from it.
+instead of ``O(T · C² · N)``); every window's ``C × C`` dual Gram ``S`` is read from it (static
+slices up to ``C = UNROLL_MAX``, a gather above).
 The prediction ``k_tᵀ S† R`` needs one solve with the single right-hand side ``k_t`` (``S``
 is symmetric), not ``n``. Every solve is element-wise over *all windows* (the time axis is
 the vector axis, arrays ``(C, C, T)``): no per-window LAPACK call, no tiny matrix products.
@@ -17,7 +18,7 @@ Two solvers:
   compiled program stays small for any capacity;
 * ``"jacobi"`` (any ``λ >= 0``; ``λ = 0`` is the paper's ``G†``): the pseudo-inverse by the
   element-wise solvers of :mod:`koopjax.estimators.small_eigh` (a pivoted Cholesky factor
-  made orthogonal by one-sided Jacobi rotations up to ``C = 10``, a two-sided Jacobi
+  made orthogonal by one-sided Jacobi rotations up to ``C = 16``, a two-sided Jacobi
   eigen-solver above). Eigenvalues of
   ``S`` at most ``rcond · λ_max(S)`` are discarded (``numpy.linalg.pinv`` semantics on the
   Gram; the non-zero eigenvalues of ``S`` are ``M_w`` times those of ``G``, so this is
