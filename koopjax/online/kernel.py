@@ -6,7 +6,7 @@ step ``t`` needs only inner products ``Ψ(x_t, u_t) · Ψ(x_j, u_j)`` with the w
 Consecutive windows share all but one sample, so all inner products a trajectory needs sit
 in a band ``G_k[t] = Ψ_t · Ψ_{t-k}``, ``k = 0 .. capacity``, computed once (``O(T · C · N)``
 instead of ``O(T · C² · N)``); every window's ``C × C`` dual Gram ``S`` is read from it (static
-slices up to ``C = UNROLL_MAX``, a gather above).
+slices for the exact route up to ``C = SLICED_WINDOWS_MAX``, a gather otherwise).
 The prediction ``k_tᵀ S† R`` needs one solve with the single right-hand side ``k_t`` (``S``
 is symmetric), not ``n``. Every solve is element-wise over *all windows* (the time axis is
 the vector axis, arrays ``(C, C, T)``): no per-window LAPACK call, no tiny matrix products.
@@ -42,7 +42,7 @@ import jax.numpy as jnp
 from koopjax.dictionaries.base import Dictionary
 from koopjax.errors import ConfigError
 from koopjax.estimators.linalg import default_rcond
-from koopjax.estimators.small_eigh import dot_rows, pinv_psd_solve_minor
+from koopjax.estimators.small_eigh import pinv_psd_solve_minor
 
 KERNEL_SOLVERS = ("auto", "cholesky", "jacobi")
 # Largest capacity whose Cholesky is unrolled entry by entry. Unrolled runs 2-2.5x faster than
@@ -50,6 +50,8 @@ KERNEL_SOLVERS = ("auto", "cholesky", "jacobi")
 # grows as C³ (about 3 s at C = 4, 7 s at 8, 12-21 s at 12..16 on a loaded 2-core machine),
 # while the loop compiles in 1-4 s at any C. 10 covers the paper's N_T = 3, 5, 10.
 UNROLL_MAX = 10
+# Largest capacity whose exact-route windows are assembled from static slices (see _windows).
+SLICED_WINDOWS_MAX = 6
 
 
 class KernelOnlineResult(NamedTuple):
@@ -75,14 +77,15 @@ class _Windows(NamedTuple):
     m_w: jax.Array    # (T,) total weight of every window
 
 
-def _windows(Psi, Y, v, n_t, C: int) -> _Windows:
+def _windows(Psi, Y, v, n_t, C: int, sliced: bool) -> _Windows:
     """Every window's system from the band; slot ``a`` at step ``t`` is pair ``t - C + a``.
 
-    ``C <= UNROLL_MAX`` builds it from static slices (one shifted copy per lag and slot, the
-    band as one product per feature), larger ``C`` by gathers, so the compiled size stays
-    bounded; both give the same numbers.
+    ``sliced`` builds it from static slices (one shifted copy per lag and slot; 1.3-1.8x faster
+    at run time, measured on the exact route at C = 3 / 5, but 0.5-1.4 s longer to compile at
+    C = 5 / 10), otherwise by gathers, whose compiled size does not grow with ``C``; both give
+    the same numbers.
     """
-    if C <= UNROLL_MAX:
+    if sliced:
         return _windows_sliced(Psi, Y, v, n_t, C)
     T, N = Psi.shape
     steps = jnp.arange(T)
@@ -104,10 +107,9 @@ def _windows(Psi, Y, v, n_t, C: int) -> _Windows:
 def _windows_sliced(Psi, Y, v, n_t, C: int) -> _Windows:
     """:func:`_windows` by static slices, for small ``C`` (a few times faster on XLA CPU)."""
     T, N = Psi.shape
-    PsiT = Psi.T                                                                  # (N, T)
-    past = jnp.concatenate([jnp.zeros((N, C), Psi.dtype), PsiT * v[None]], axis=1)  # (N, T + C)
-    # band[k][t] = Ψ_t · Ψ_{t-k} over valid pairs, one product per feature (see small_eigh's note).
-    band = [dot_rows(PsiT, past[:, C - k:C - k + T]) for k in range(C + 1)]
+    past = jnp.concatenate([jnp.zeros((C, N), Psi.dtype), Psi * v[:, None]])       # (T + C, N)
+    # band[k][t] = Ψ_t · Ψ_{t-k} over valid pairs (a sum over the contiguous feature axis).
+    band = [jnp.sum(Psi * past[C - k:C - k + T], axis=-1) for k in range(C + 1)]
     band_pad = [jnp.concatenate([jnp.zeros((C,), Psi.dtype), b]) for b in band]
     v_pad = jnp.concatenate([jnp.zeros((C,), v.dtype), v])
     Y_pad = jnp.concatenate([jnp.zeros((C,) + Y.shape[1:], Y.dtype), Y])
@@ -221,7 +223,9 @@ def kernel_online_fit(dictionary: Dictionary, X, U, n_t, *, capacity: int, ridge
     Y = dictionary.normalize_state(jnp.where(pair_ok[:, None], X[1:], 0.0))
     if prior_readout is not None:
         Y = Y - Psi @ prior_readout
-    win = _windows(Psi, Y, pair_ok.astype(X.dtype), n_t, C)
+    # Static slices only where the window assembly is a large share of the cost: the exact
+    # route's solve is cheap at small C, the unrolled Cholesky's compile already dominates.
+    win = _windows(Psi, Y, pair_ok.astype(X.dtype), n_t, C, sliced=solver == "jacobi" and C <= SLICED_WINDOWS_MAX)
     eye = jnp.eye(C, dtype=X.dtype)[:, :, None]
     ridge_diag = (win.m_w * ridge)[None] * win.w                 # (C, T), zero on padding slots
     if solver == "jacobi":
