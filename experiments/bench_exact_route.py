@@ -13,8 +13,9 @@ side in one run:
 * ``numpy``: a NumPy float64 loop, ``pinv(G, rcond) @ A`` per window.
 
 It also prints the sweeps the one-sided Jacobi stopping rule ran on the benchmark's own
-windows and the largest column cosine of the last sweep (in units of eps), and the largest difference between the exact route and the LAPACK
-route. Usage::
+windows and the largest column cosine of the last sweep (in units of eps), the largest
+difference between the exact route and the LAPACK route, and both routes' float32 RMS against
+the NumPy float64 loop. Usage::
 
     python experiments/bench_exact_route.py [--steps 200] [--trials 64] [--repeats 3]
 

@@ -204,10 +204,10 @@ def factored_tolerance(size: int, dtype) -> float:
 def max_factored_sweeps(size: int) -> int:
     """Cap ``2 C + 10`` on the sweeps of the factored route's stopping rule.
 
-    Measured (float64; ``experiments/bench_exact_route.py`` and the tests): Grams with
-    spread-out spectra converged in 3-5 sweeps at ``C = 3 .. 8``, ridge-shifted low-rank Grams
-    (a cluster of equal eigenvalues) in up to 9 at ``C = 8``; the cap is never the binding rule
-    on any of them.
+    Measured with the rule (float64, sweeps run including the last, checking one): Grams with
+    spread-out spectra stopped after 4-7 sweeps at ``C = 3 .. 16``, ridge-shifted low-rank Grams
+    (a cluster of equal eigenvalues) after up to 11 at ``C = 10`` and 12 at ``C = 16``; the
+    cap (30 at ``C = 10``) was never the binding rule on any of them.
     """
     return 2 * size + 10
 
@@ -243,7 +243,7 @@ def pivoted_cholesky_minor(S):
     """
     C = S.shape[0]
     d0 = jnp.stack([S[i, i] for i in range(C)])
-    tol = C * jnp.finfo(S.dtype).eps * jnp.max(d0, axis=0)
+    tol = C * jnp.finfo(S.dtype).eps * max_rows(d0)
     rows = jnp.arange(C)[:, None]
 
     def _step(j, carry):
@@ -370,18 +370,23 @@ def _factored_solve(S, R, rcond, sweeps):
     # Barriers after λ and after Gᵀ R: without them XLA CPU fused each stage into every consumer
     # (recomputing it once per row) and the last steps took 10x the time of the rotations.
     G, lam = jax.lax.optimization_barrier((G, dot_rows(G, G)))                # lam (C', B)
-    keep = (lam > rcond * max_rows(lam)[None]) & (lam > 0)
-    inv2 = jnp.where(keep, 1 / jnp.where(keep, lam, 1) ** 2, 0)
-    coef = sum(G[i][:, None] * R[i][None] for i in range(C)) * inv2[:, None]  # (C', k, B) = Gᵀ R / λ²
+    inv, rank = _inverse_eigenvalues(lam, rcond)
+    coef = sum(G[i][:, None] * R[i][None] for i in range(C)) * (inv * inv)[:, None]  # (C', k, B) = Gᵀ R / λ²
     G, coef = jax.lax.optimization_barrier((G, coef))   # else fused (recomputed) into every row of X
     X = jnp.stack([dot_rows(G[i][:, None], coef) for i in range(C)])          # (C, k, B)
-    return X, sum(keep[i].astype(jnp.int32) for i in range(keep.shape[0]))
+    return X, rank
 
 
 def _inverse_eigenvalues(lam, rcond):
-    """``1/λ`` on kept eigenvalues (``λ > rcond · max λ`` and ``λ > 0``), 0 elsewhere; axis 0."""
-    keep = (lam > rcond * jnp.max(lam, axis=0, keepdims=True)) & (lam > 0)
-    return jnp.where(keep, 1 / jnp.where(keep, lam, 1), 0), jnp.sum(keep, axis=0)
+    """``1/λ`` on kept eigenvalues (``λ > rcond · max λ`` and ``λ > 0``), 0 elsewhere, and their count; axis 0.
+
+    Up to ``FACTORED_MAX`` rows the reductions are written row by row (see the module note);
+    above, as ``jnp`` reductions, so the compiled size does not grow with the size.
+    """
+    small = len(lam) <= FACTORED_MAX
+    keep = (lam > rcond * (max_rows(lam)[None] if small else jnp.max(lam, axis=0, keepdims=True))) & (lam > 0)
+    count = sum(keep[i].astype(jnp.int32) for i in range(len(keep))) if small else jnp.sum(keep, axis=0)
+    return jnp.where(keep, 1 / jnp.where(keep, lam, 1), 0), count
 
 
 def pinv_psd_solve_minor(S, R, rcond, *, sweeps: int | None = None):
@@ -405,8 +410,8 @@ def pinv_psd_solve_minor(S, R, rcond, *, sweeps: int | None = None):
       ``(X, rank)``: ``X`` shaped like ``R`` and ``rank (*batch)`` the kept eigenvalue count.
     """
     C, batch = S.shape[0], S.shape[2:]
+    extra = R.ndim - S.ndim + 1          # 0 for one vector per matrix, 1 for (C, k, ...)
     if C <= FACTORED_MAX:
-        extra = R.ndim - S.ndim + 1          # 0 for one vector per matrix, 1 for (C, k, ...)
         Rb = jnp.broadcast_to(R, (C,) + R.shape[1:1 + extra] + batch)
         k = int(np.prod(Rb.shape[1:1 + extra], dtype=int))
         Rf = Rb.reshape((C, k, -1)) if extra else Rb.reshape((C, 1, -1))
@@ -414,7 +419,6 @@ def pinv_psd_solve_minor(S, R, rcond, *, sweeps: int | None = None):
         return X.reshape(Rb.shape), rank.reshape(batch)
     lam, V, _ = jacobi_eigh_minor(S, sweeps=sweeps)
     inv, rank = _inverse_eigenvalues(lam, rcond)
-    extra = R.ndim - S.ndim + 1          # 0 for one vector per matrix, 1 for (C, k, ...)
     Vx = V.reshape(V.shape[:2] + (1,) * extra + V.shape[2:])
     inv = inv.reshape(inv.shape[:1] + (1,) * extra + inv.shape[1:])
     coef = jnp.sum(Vx * R[:, None], axis=0) * inv     # (C, *rest) = Vᵀ R scaled by λ†
