@@ -51,6 +51,8 @@ def get_config() -> ml_collections.ConfigDict:
     m.iterations = 40
     m.learning_rate = 0.1
     m.effort_weight = 0.0              # no pull toward low duty: pressing is the point of a grasp
+    m.effort_duty = ml_collections.FieldReference(None, field_type=float)  # duty the effort term pulls
+                                       # toward; None = u_min
     m.rate_weight = 0.1
     m.terminal_weight = 1.0
     m.trust_radius = 0.0               # 0 = off; else max move from the shifted last plan, fraction of the box
@@ -72,7 +74,8 @@ def get_config() -> ml_collections.ConfigDict:
     a.structured = True                # fits (the prior's included) respect input_fingers: a board's
                                        # duty may move only the fingers it drives
     a.mpc = ml_collections.ConfigDict(dict(   # any key of `mpc`; these override it for this method
-        n_t=5, initial_steps=5, horizon=3, iterations=40, rate_weight=0.1, trust_radius=0.0, rate_limit=0.0))
+        n_t=5, initial_steps=5, horizon=3, iterations=40, rate_weight=0.1, effort_weight=0.0, effort_duty=None,
+        trust_radius=0.0, rate_limit=0.0))
     c.adaptive = a
 
     # Models.

@@ -158,6 +158,21 @@ def _fraction_or_none(block, key: str, where: str):
     return value if value > 0.0 else None
 
 
+def _effort_reference(block, where: str) -> float:
+    """``effort_duty`` of an MPC block as a fraction of the PWM box (0 = ``u_min``, the default).
+
+    Raises:
+      ConfigError: a duty outside ``[u_min, u_max]``.
+    """
+    duty = block.get("effort_duty", None)
+    if duty is None:
+        return 0.0
+    lo, hi = float(block.u_min), float(block.u_max)
+    if not lo <= float(duty) <= hi:
+        raise ConfigError(f"config: {where}.effort_duty must be None (u_min) or a duty in [{lo}, {hi}]; got {duty}")
+    return (float(duty) - lo) / (hi - lo)
+
+
 def mpc_block(config, method: str):
     """The MPC settings of ``method``: ``config.mpc``, with ``config.adaptive.mpc`` over it for the adaptive method.
 
@@ -313,6 +328,7 @@ def controller_from_config(config, method: str, reference, *, initial_params=Non
     q = tracking_weights(STATE_DIM, r.tracked, 1.0 / float(r.weight_mm) ** 2)
     mpc = shooting_mpc(est.predict, horizon=int(m.horizon), input_dim=INPUT_DIM, u_min=m.u_min, u_max=m.u_max,
                        state_weights=q, terminal_weight=m.terminal_weight, effort_weight=m.effort_weight,
+                       effort_reference=_effort_reference(m, where),
                        rate_weight=m.rate_weight, iterations=int(m.iterations), learning_rate=m.learning_rate,
                        trust_radius=_fraction_or_none(m, "trust_radius", where),
                        rate_limit=_fraction_or_none(m, "rate_limit", where))

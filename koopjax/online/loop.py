@@ -81,9 +81,26 @@ def online_scan(fit, predict, X, U, n_t, params0, *, capacity: int, method: str 
 _KERNEL_SOLVER = {"auto": "auto", "cholesky": "cholesky", "dual": "jacobi"}
 
 
+# Largest capacity at which method="auto" takes the kernel route, per kernel solver. Its cost
+# grows with the capacity (every window's Gram is capacity x capacity, padding included), the
+# per-window LAPACK route's with the dictionary size. Measured on one 220-step trajectory,
+# N_T = 5, 29 terms (2-core machine, ms per call, kernel / vmap): pseudo-inverse 0.9 / 1.3 at
+# capacity 10, 3.6 / 2.3 at 16, 34 / 8 at 32, and 128 s / 19 ms at 200 (the two-sided Jacobi
+# above FACTORED_MAX); ridge (Cholesky) 1.1 / 1.7 at 16, 6.8 / 13 at 32, 1.06 s / 18 ms at 200.
+AUTO_KERNEL_MAX = {"jacobi": 12, "cholesky": 32}
+
+
 def _kernel_takes(solver, ridge) -> bool:
     """Whether the kernel route has ``solver`` at this ``ridge`` (its Cholesky needs ridge > 0)."""
     return solver in _KERNEL_SOLVER and not (solver == "cholesky" and ridge <= 0)
+
+
+def _auto_takes_kernel(solver, ridge, capacity: int) -> bool:
+    """Whether ``method="auto"`` takes the kernel route: it has the solver and the capacity is small."""
+    if not _kernel_takes(solver, ridge):
+        return False
+    kernel_solver = "jacobi" if solver == "dual" or ridge <= 0 else "cholesky"
+    return capacity <= AUTO_KERNEL_MAX[kernel_solver]
 
 
 def _as_estimator(model, rcond, ridge, prior, solver) -> Estimator:
@@ -237,8 +254,10 @@ def online_predictions(model, X, U, window: int | Sequence[int], *, capacity: in
         to reuse one compilation.
       rcond, ridge, prior, solver: EDMD options, see :func:`koopjax.estimators.edmd.edmd_estimator`.
       method: ``"auto"`` (default: for a Dictionary with inputs and without the
-        ``"previous"`` prior ``"kernel"``, unless ``solver`` names a route only ``"vmap"``
-        has (``"primal"``, ``"svd"``); ``"scan"`` otherwise; same answers),
+        ``"previous"`` prior ``"kernel"`` up to a capacity of :data:`AUTO_KERNEL_MAX` (12 for
+        the pseudo-inverse, 32 with ``ridge > 0``) and ``"vmap"`` above, or where ``solver``
+        names a route only ``"vmap"`` has (``"primal"``, ``"svd"``); ``"scan"`` otherwise;
+        same answers),
         ``"scan"`` (sequential, any estimator, any prior), ``"vmap"`` (all steps in
         parallel; estimators that ignore the previous fit) or ``"kernel"`` (the
         sliding-window dual route of :mod:`koopjax.online.kernel`, fastest; needs a
@@ -266,7 +285,8 @@ def online_predictions(model, X, U, window: int | Sequence[int], *, capacity: in
     if method == "auto":
         if isinstance(model, Dictionary) and not isinstance(prior, str):
             # the kernel route gives the same fits as "vmap" (tests), without a LAPACK call
-            method = "kernel" if model.input_dim == m and ridge >= 0 and _kernel_takes(solver, ridge) else "vmap"
+            method = ("kernel" if model.input_dim == m and ridge >= 0 and _auto_takes_kernel(solver, ridge, capacity)
+                      else "vmap")
         else:
             method = "scan"
     if method == "kernel":

@@ -21,6 +21,7 @@ from koopjax.estimators.small_eigh import (FACTORED_MAX, default_sweeps, factore
                                            pinv_psd, pinv_psd_solve_minor, pivoted_cholesky_minor)
 from koopjax.online import kernel as kernel_module
 from koopjax.online.kernel import kernel_online_fit, kernel_online_predictions
+from koopjax.online import loop as loop_module
 from koopjax.online.loop import _kernel_call, _online_jit
 from koopjax.online.windows import pair_arrays, sliding_window
 from koopjax.plants.synthetic import synthetic_gripper_trajectory
@@ -242,7 +243,7 @@ def test_online_predictions_exact_kernel_route(x64, rng):
 def test_answer_does_not_depend_on_capacity(x64, rng, ridge):
     X, U = _rank_deficient_trajectory(rng)
     fits = [kernel_online_fit(_dictionary(), jnp.asarray(X), jnp.asarray(U), 3, capacity=c, ridge=ridge)
-            for c in (3, 6, 30)]                              # N_T, 2 N_T, 10 N_T
+            for c in (3, 6, 20)]              # N_T, 2 N_T, and above FACTORED_MAX (two-sided Jacobi)
     kappa = _numpy_windows(X, U, 3, default_rcond(np.float64, FEATURES))[2] if ridge == 0 else np.ones(len(X))
     for other in fits[1:]:
         _assert_close(other.predictions, np.asarray(fits[0].predictions), kappa)
@@ -277,6 +278,26 @@ def test_exact_route_has_no_lapack_call(x64, rng):
     p0 = est.init(sliding_window(pair_arrays(X, U, 5), 0, 5, 5))
     dual = _online_jit.lower(est.fit, est.predict, X, U, n_ts, p0, 5, "vmap").compile().as_text()
     assert any("lapack" in target for target in _custom_calls(dual))   # the check sees LAPACK where it is
+
+
+def test_auto_route_takes_the_kernel_route_only_up_to_its_capacity_limit(x64, rng, monkeypatch):
+    """Above AUTO_KERNEL_MAX the per-window LAPACK route is faster (capacity-200 windows: 128 s vs 19 ms)."""
+    kernel_capacities = []
+    real = loop_module._kernel_call
+
+    def spy(*args, **kwargs):
+        kernel_capacities.append(kwargs["capacity"])
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(loop_module, "_kernel_call", spy)
+    X, U = _rank_deficient_trajectory(rng)
+    for ridge, solver in ((0.0, "jacobi"), (1e-4, "cholesky")):
+        top = loop_module.AUTO_KERNEL_MAX[solver]
+        for capacity in (top + 1, top):
+            P = kj.online_predictions(_dictionary(), X, U, 3, capacity=capacity, ridge=ridge)
+            ref = kj.online_predictions(_dictionary(), X, U, 3, capacity=3, ridge=ridge, method="vmap")
+            np.testing.assert_allclose(P, ref, rtol=1e-6, atol=1e-6 * np.nanmax(np.abs(ref)), equal_nan=True)
+    assert kernel_capacities == [loop_module.AUTO_KERNEL_MAX["jacobi"], loop_module.AUTO_KERNEL_MAX["cholesky"]]
 
 
 # --- the ridge (Cholesky) route and bounded compile ------------------------------------------
