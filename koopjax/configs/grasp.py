@@ -57,6 +57,8 @@ def get_config() -> ml_collections.ConfigDict:
     m.terminal_weight = 1.0
     m.trust_radius = 0.0               # 0 = off; else max move from the shifted last plan, fraction of the box
     m.rate_limit = 0.0                 # 0 = off; else max |u_t - u_{t-1}|, fraction of the box per sample
+    m.contact_lag_mm = 0.0             # 0 = off; else a tip trailing its reference by more than this is in
+    m.indentation_mm = 0.0             # contact, and its targets are capped this far past the contact point
     c.mpc = m
 
     # adaptive_acd_edmd: the online refit anchored to the offline model (fitted as
@@ -75,7 +77,7 @@ def get_config() -> ml_collections.ConfigDict:
                                        # duty may move only the fingers it drives
     a.mpc = ml_collections.ConfigDict(dict(   # any key of `mpc`; these override it for this method
         n_t=5, initial_steps=5, horizon=3, iterations=40, rate_weight=0.1, effort_weight=0.0, effort_duty=None,
-        trust_radius=0.0, rate_limit=0.0))
+        trust_radius=0.0, rate_limit=0.0, contact_lag_mm=0.0, indentation_mm=0.0))
     c.adaptive = a
 
     # Models.

@@ -63,6 +63,8 @@ class OnlineMPCState(NamedTuple):
       x_last: ``(n,)`` the last observation as received (NaN if it was occluded).
       reference: ``(T_ref, n)`` desired trajectory sampled at the period; row ``k`` is the
         target for the observation at step ``k``. Past its end the last row is held.
+      contact: ``(n,)`` where each coordinate was when contact was detected (NaN before;
+        see ``contact_lag`` in :func:`online_mpc_controller`, all NaN when that is off).
     """
 
     t: Array
@@ -73,6 +75,7 @@ class OnlineMPCState(NamedTuple):
     u_last: Array
     x_last: Array
     reference: Array
+    contact: Array
 
 
 class StepInfo(NamedTuple):
@@ -136,6 +139,25 @@ def reference_window(reference: Array, t: Array, horizon: int) -> Array:
     return reference[idx]
 
 
+def contact_limited_reference(r: Array, contact: Array, direction: Array, indentation: float) -> Array:
+    """Caps the targets of coordinates in contact at ``indentation`` past the contact point.
+
+    Args:
+      r: ``(horizon, n)`` targets.
+      contact: ``(n,)`` each coordinate at detected contact, NaN where none was detected.
+      direction: ``(n,)`` ``+1`` / ``-1``, the sign in which the reference advances (0: never capped).
+      indentation: the largest advance past ``contact``, state units (mm for tips).
+
+    Returns:
+      ``(horizon, n)``: ``r`` where no contact was detected, else ``contact + direction ·
+      min(direction · (r - contact), indentation)``.
+    """
+    latched = jnp.isfinite(contact) & (direction != 0)
+    c = jnp.where(latched, contact, 0.0)
+    capped = c + direction * jnp.minimum(direction * (r - c), indentation)
+    return jnp.where(latched, capped, r)
+
+
 def online_mpc_controller(
     estimator: Estimator,
     mpc: ShootingMPC,
@@ -149,6 +171,8 @@ def online_mpc_controller(
     initial_params: Any = None,
     safe_input: Array | float | None = None,
     admissible: Callable | None = None,
+    contact_lag: float | None = None,
+    indentation: float | None = None,
     dtype=jnp.float32,
 ) -> Controller:
     """Builds the Alg. 1 controller: online refit of ``estimator`` + shooting ``mpc``.
@@ -171,6 +195,15 @@ def online_mpc_controller(
       admissible: ``admissible(params, x (n,), u (m,)) -> () bool``, checked on every finite
         refit at the newest observation and the last input; a refit it rejects is discarded
         (the last admitted model is kept). None admits every finite refit.
+      contact_lag: with ``indentation``, a contact-limited reference (both ``None``: off, the
+        paper's controller). After the initial phase, a coordinate whose observation trails
+        its reference row by more than ``contact_lag`` (state units, in the direction the
+        reference advances from its first to its last row) is in contact from then on: its
+        position is latched in ``state.contact`` and its MPC targets are capped at
+        ``indentation`` past that point (:func:`contact_limited_reference`). A tip pressed
+        against a rigid object never reaches the cap, so the MPC keeps pressing; a tip
+        sinking into a soft one stops at the cap instead of squeezing it out of the grasp.
+      indentation: the cap, state units (mm for tips).
       dtype: float dtype of the buffer and the model.
 
     Returns:
@@ -191,6 +224,13 @@ def online_mpc_controller(
     reference = jnp.asarray(reference, dtype)
     if reference.ndim != 2 or reference.shape[1] != n:
         raise ValueError(f"online_mpc_controller: reference must have shape (T, {n}); got {reference.shape}")
+    if (contact_lag is None) != (indentation is None):
+        raise ValueError("online_mpc_controller: contact_lag and indentation go together (both None: off); "
+                         f"got contact_lag={contact_lag}, indentation={indentation}")
+    limited = contact_lag is not None
+    if limited and not (float(contact_lag) > 0 and float(indentation) >= 0):
+        raise ValueError(f"online_mpc_controller: need contact_lag > 0 and indentation >= 0; "
+                         f"got {contact_lag} and {indentation}")
     u_lo = mpc.u_min.astype(dtype)
     u_hi = mpc.u_max.astype(dtype)
     safe = u_lo if safe_input is None else jnp.broadcast_to(jnp.asarray(safe_input, dtype), (m,))
@@ -203,7 +243,8 @@ def online_mpc_controller(
         return OnlineMPCState(
             t=jnp.zeros((), jnp.int32), key=key, buffer=buffer_init(capacity, n, m, dtype),
             params=initial_params, plan=jnp.broadcast_to(safe, (horizon, m)),
-            u_last=safe, x_last=jnp.full((n,), jnp.nan, dtype), reference=reference)
+            u_last=safe, x_last=jnp.full((n,), jnp.nan, dtype), reference=reference,
+            contact=jnp.full((n,), jnp.nan, dtype))
 
     def step(state: OnlineMPCState, x_obs: Array):
         x_obs = jnp.asarray(x_obs, dtype)
@@ -243,10 +284,17 @@ def online_mpc_controller(
         r = reference_window(state.reference, state.t, horizon)
         reference_ok = jnp.all(jnp.isfinite(r))
         r_safe = jnp.where(reference_ok, r, 0.0)
+        initial = state.t < M
+        contact = state.contact
+        if limited:
+            direction = jnp.sign(state.reference[-1] - state.reference[0])
+            r_now = state.reference[jnp.clip(state.t, 0, state.reference.shape[0] - 1)]
+            trails = observed & ~initial & (direction * (r_now - x_safe) > contact_lag)
+            contact = jnp.where(jnp.isnan(contact) & trails, x_safe, contact)
+            r_safe = contact_limited_reference(r_safe, contact, direction, indentation)
         sol = mpc.solve(params, x_safe, r_safe, state.u_last, shift_plan(state.plan))
         model_ok = sol.finite
 
-        initial = state.t < M
         use_mpc = ~initial & observed & reference_ok & model_ok & admitted
         u = jnp.where(initial & observed, u_random, state.u_last)
         u = jnp.where(use_mpc, sol.U[0].astype(dtype), u)
@@ -269,7 +317,7 @@ def online_mpc_controller(
             predicted=sol.X.astype(dtype), plan=sol.U.astype(dtype),
             window_count=window.count().astype(jnp.int32))
         new_state = OnlineMPCState(t=state.t + 1, key=key, buffer=buf, params=params, plan=plan,
-                                   u_last=u, x_last=x_obs, reference=state.reference)
+                                   u_last=u, x_last=x_obs, reference=state.reference, contact=contact)
         return new_state, u, info
 
     return Controller(init=init, step=step)

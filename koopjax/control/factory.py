@@ -332,8 +332,13 @@ def controller_from_config(config, method: str, reference, *, initial_params=Non
                        rate_weight=m.rate_weight, iterations=int(m.iterations), learning_rate=m.learning_rate,
                        trust_radius=_fraction_or_none(m, "trust_radius", where),
                        rate_limit=_fraction_or_none(m, "rate_limit", where))
+    lag, depth = float(m.get("contact_lag_mm", 0.0) or 0.0), float(m.get("indentation_mm", 0.0) or 0.0)
+    if lag < 0 or depth < 0 or (lag == 0) != (depth == 0):
+        raise ConfigError(f"config: {where}.contact_lag_mm and {where}.indentation_mm are both 0 (off) or both > 0; "
+                          f"got {lag} and {depth}")
     kw = dict(state_dim=STATE_DIM, n_t=int(m.n_t), initial_steps=int(m.initial_steps), dtype=config_dtype(config),
-              admissible=admissibility_check(config, method, est.predict))
+              admissible=admissibility_check(config, method, est.predict),
+              contact_lag=lag or None, indentation=depth or None)
     if method == "offline_acd_edmd":
         return online_mpc_controller(est, mpc, reference, refit=False, initial_params=initial_params, **kw)
     return online_mpc_controller(est, mpc, reference, initial_params=initial_params, **kw)

@@ -8,7 +8,8 @@ import numpy as np
 import pytest
 from hypothesis import given, settings, strategies as st
 
-from koopjax.control.controller import online_mpc_controller, reference_window, run_closed_loop
+from koopjax.control.controller import (contact_limited_reference, online_mpc_controller, reference_window,
+                                         run_closed_loop)
 from koopjax.control.mpc import shooting_mpc
 from koopjax.estimators.base import Estimator
 
@@ -233,3 +234,67 @@ def test_nonfinite_fit_is_discarded_and_previous_model_kept(x64, make_linear_est
         if int(info.window_count) % 2 == 0 and int(info.window_count) > 0:
             assert bool(info.refit_skipped)
             np.testing.assert_array_equal(np.asarray(s.params), np.asarray(before))
+
+
+# --- the contact-limited reference ------------------------------------------------------------
+
+def test_contact_limited_reference_matches_a_numpy_loop():
+    r = np.array([[1.0, -1.0, 5.0, 7.0], [3.0, -6.0, 9.0, 2.0]])
+    contact = np.array([0.5, -2.0, np.nan, 1.0])
+    direction = np.array([1.0, -1.0, 1.0, 0.0])
+    expected = r.copy()
+    for j in range(r.shape[1]):
+        if np.isfinite(contact[j]) and direction[j] != 0:
+            for i in range(r.shape[0]):
+                advance = direction[j] * (r[i, j] - contact[j])
+                expected[i, j] = contact[j] + direction[j] * min(advance, 2.0)
+    got = contact_limited_reference(jnp.asarray(r), jnp.asarray(contact), jnp.asarray(direction), 2.0)
+    np.testing.assert_allclose(np.asarray(got), expected)
+    np.testing.assert_allclose(expected[:, 0], [1.0, 2.5])      # a target behind the cap is left as it is
+
+
+def _ramp_controller(make_linear_estimator, x0, **kw):
+    est = make_linear_estimator(ridge=1e-8)
+    mpc = shooting_mpc(est.predict, horizon=H, input_dim=M, u_min=U_MIN, u_max=U_MAX, iterations=40,
+                       state_weights=np.array([1.0, 0.0, 0.0]))
+    reference = np.tile(x0, (41, 1))
+    reference[:, 0] += np.linspace(0.0, 100.0, 41)          # runs away from anything the box reaches
+    return reference, online_mpc_controller(est, mpc, reference, state_dim=N, n_t=8, dtype=jnp.float64, **kw)
+
+
+def _run(ctrl, x0, steps=40):
+    step = jax.jit(ctrl.step)
+    s, x, X, U = ctrl.init(jax.random.PRNGKey(0)), jnp.asarray(x0), [np.asarray(x0)], []
+    for _ in range(steps):
+        s, u, _ = step(s, x)
+        x = _plant(x, u)
+        X.append(np.asarray(x))
+        U.append(np.asarray(u))
+    return s, np.stack(X), np.stack(U)
+
+
+def test_contact_limited_reference_latches_and_stops_pressing(x64, make_linear_estimator):
+    x0 = _steady_state(np.array([U_MIN, U_MIN]))
+    reference, free = _ramp_controller(make_linear_estimator, x0)
+    s_free, X_free, U_free = _run(free, x0)
+    assert np.all(np.isnan(np.asarray(s_free.contact)))                   # off: nothing latched
+    np.testing.assert_allclose(U_free[-5:], U_MAX, atol=1e-6)             # chases the ramp to the box top
+    lag, depth = 1.0, 2.0
+    _, ctrl = _ramp_controller(make_linear_estimator, x0, contact_lag=lag, indentation=depth)
+    s, X, U = _run(ctrl, x0)
+    contact = np.asarray(s.contact)
+    assert np.isnan(contact[1:]).all()                                    # untracked: the reference is flat
+    # Oracle: the first observation after the random phase (8 steps) trailing its row by > lag.
+    k = next(k for k in range(8, 40) if reference[k, 0] - X[k, 0] > lag)
+    assert contact[0] == pytest.approx(X[k, 0])
+    assert abs(X[-1, 0] - (contact[0] + depth)) < 0.05                   # holds the cap, no further
+    assert np.all(U[-5:] < U_MAX - 0.01)
+
+
+def test_contact_limit_needs_both_settings(make_linear_estimator):
+    est = make_linear_estimator()
+    mpc = shooting_mpc(est.predict, horizon=H, input_dim=M)
+    with pytest.raises(ValueError, match="go together"):
+        online_mpc_controller(est, mpc, np.zeros((5, N)), state_dim=N, contact_lag=1.0)
+    with pytest.raises(ValueError, match="contact_lag > 0"):
+        online_mpc_controller(est, mpc, np.zeros((5, N)), state_dim=N, contact_lag=0.0, indentation=1.0)

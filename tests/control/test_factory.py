@@ -94,6 +94,9 @@ def test_paper_methods_keep_the_unconstrained_mpc_and_adaptive_gets_its_block():
     ("adaptive.mpc.trust_radius", 2.0, "adaptive.mpc.trust_radius"),
     ("adaptive.ridge", 0.0, "adaptive.ridge"),
     ("adaptive.estimator", "magic", "adaptive.estimator"),
+    ("adaptive.mpc.contact_lag_mm", 2.0, "adaptive.mpc.contact_lag_mm"),     # without indentation_mm
+    ("mpc.indentation_mm", -1.0, "mpc.contact_lag_mm"),
+    ("adaptive.mpc.effort_duty", 0.5, "adaptive.mpc.effort_duty"),            # outside the PWM box
 ])
 def test_bad_controller_options_are_config_errors_naming_the_key(key, value, match):
     from koopjax.control.factory import controller_from_config
