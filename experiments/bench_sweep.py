@@ -6,7 +6,9 @@ pairs and predict the next state. Measured side by side in the same run:
 * ``koopjax`` — :func:`koopjax.evaluation.sweep.run_sweep` over designs × N_T × trials, the
   product path (one jitted, vmapped call per design group, host bookkeeping included), for
   the sliding-window **kernel** route (ridge > 0, every step at once) and the exact
-  **pinv** route (ridge = 0, minimum-norm pseudo-inverse per window, the paper's eq. 2);
+  **pinv** route (ridge = 0, minimum-norm pseudo-inverse per window, the paper's eq. 2; up to
+  a capacity of ``AUTO_KERNEL_MAX["jacobi"]`` the kernel route's LAPACK-free pseudo-inverse,
+  above it one LAPACK ``eigh`` per window);
 * ``pykoop`` — a per-window Python loop over ``pykoop.Edmd`` (fit on the lifted window,
   predict one step), the paper's 29-term dictionary lifted with NumPy;
 * ``numpy`` — :func:`koopjax.estimators.numpy_reference.online_predictions_numpy`, a float64
@@ -105,8 +107,8 @@ def main():
     print()
     routes = {
         "kernel (ridge>0)": [Design("acd_edmd", "gripper", ridge=r) for r in np.geomspace(1e-4, 1e-1, args.designs)],
-        # rcond is static (one compilation each), so the pinv group repeats one design D times:
-        # the same work as D designs of one shape that differ in their arrays (bounds, centres).
+        # One design repeated D times: the same work as D designs of one shape that differ in
+        # their arrays (bounds, centres, rcond).
         "pinv (ridge=0)": [Design("acd_edmd", "gripper")] * args.designs,
     }
     results = {}

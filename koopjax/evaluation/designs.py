@@ -278,7 +278,8 @@ class BuiltDesign(NamedTuple):
 
     Attributes:
       design: the :class:`Design`.
-      route: ``"kernel"`` (ACD-EDMD, ridge > 0, no sequential prior: every step at once),
+      route: ``"kernel"`` (ACD-EDMD without a sequential prior: every step at once; ridge > 0,
+        or ridge 0 up to the kernel capacity limit),
         ``"vmap"`` (windows fitted in parallel) or ``"scan"`` (sequential; carries the fit).
       key: hashable static group key; equal keys share one compiled, vmapped call.
       static: the static objects of the group (estimator or dictionary spec).
@@ -293,7 +294,8 @@ class BuiltDesign(NamedTuple):
 
 
 def build_design(design: Design, state_dim: int, input_dim: int, *, state_bounds, input_bounds,
-                 dtype=jnp.float32, kernel: bool = True, prior_window=None) -> BuiltDesign:
+                 dtype=jnp.float32, kernel: bool = True, prior_window=None,
+                 kernel_capacity: int | None = None) -> BuiltDesign:
     """Builds an estimator for ``design`` on data with ``state_dim`` states and ``input_dim`` inputs.
 
     Args:
@@ -304,6 +306,10 @@ def build_design(design: Design, state_dim: int, input_dim: int, *, state_bounds
       kernel: allow the kernel route (one-step predictions only; no rollout).
       prior_window: every training pair as a :class:`~koopjax.estimators.base.Window`; the
         adaptive methods fit their prior on it (in the design's normalisation).
+      kernel_capacity: the window capacity the sweep will use. With it, ACD-EDMD at
+        ``ridge = 0`` (``solver="auto"``) takes the kernel route's LAPACK-free pseudo-inverse
+        when the capacity is at most ``AUTO_KERNEL_MAX["jacobi"]`` (the rule of
+        ``online_predictions``); without it, the per-window route.
 
     Returns:
       :class:`BuiltDesign`.
@@ -313,7 +319,9 @@ def build_design(design: Design, state_dim: int, input_dim: int, *, state_bounds
     """
     from koopjax.estimators.edmd import edmd_estimator
     from koopjax.estimators.edmdc import edmdc_estimator
+    from koopjax.estimators.linalg import default_rcond
     from koopjax.models import lstm_estimator, persistence_estimator, sindy_estimator
+    from koopjax.online.loop import AUTO_KERNEL_MAX
 
     validate_design(design)
     cast = lambda tree: jax.tree_util.tree_map(lambda a: jnp.asarray(a, dtype), tree)
@@ -323,10 +331,14 @@ def build_design(design: Design, state_dim: int, input_dim: int, *, state_bounds
         d = build_dictionary(design, state_dim, input_dim)
         d = d.with_bounds(state_bounds, input_bounds if design.method == "acd_edmd" else None)
         d = cast(d)
-        if (design.method == "acd_edmd" and kernel and design.ridge > 0 and design.prior == "none"
-                and design.solver == "auto"):
-            arrays = (d, jnp.asarray(design.ridge, dtype))
-            return BuiltDesign(design, "kernel", ("kernel", d.spec), d.spec, arrays)
+        if design.method == "acd_edmd" and kernel and design.prior == "none" and design.solver == "auto":
+            exact = (design.ridge == 0 and kernel_capacity is not None
+                     and kernel_capacity <= AUTO_KERNEL_MAX["jacobi"])
+            if design.ridge > 0 or exact:
+                solver = "jacobi" if exact else "cholesky"
+                rcond = default_rcond(dtype, d.dim) if design.rcond is None else design.rcond
+                arrays = (d, jnp.asarray(design.ridge, dtype), jnp.asarray(rcond, dtype))
+                return BuiltDesign(design, "kernel", ("kernel", d.spec, solver), d.spec, arrays)
         if design.method == "acd_edmd":
             est = edmd_estimator(d, rcond=design.rcond, ridge=design.ridge,
                                  prior="previous" if design.prior == "previous" else None,

@@ -340,12 +340,14 @@ def _estimator_group(stacked, X, U, lengths, n_ts, score_from, item_d, item_k, i
     return _map_items(_item, item_d, item_k, item_b, lanes, inner)
 
 
-@partial(jax.jit, static_argnames=("capacity", "lanes", "inner"))
-def _kernel_group(stacked, X, U, lengths, n_ts, score_from, item_d, item_k, item_b, *, capacity, lanes=1, inner=16):
+@partial(jax.jit, static_argnames=("capacity", "solver", "lanes", "inner"))
+def _kernel_group(stacked, X, U, lengths, n_ts, score_from, item_d, item_k, item_b, *, capacity, solver,
+                  lanes=1, inner=16):
     def _item(d, k, b):
-        dictionary, ridge = _take(stacked, d)
+        dictionary, ridge, rcond = _take(stacked, d)
         nt = n_ts[k]
-        P = kernel_online_predictions(dictionary, X[b], U[b], nt, capacity=capacity, ridge=ridge)
+        P = kernel_online_predictions(dictionary, X[b], U[b], nt, capacity=capacity, ridge=ridge, rcond=rcond,
+                                      solver=solver)
         out = _metrics(P, None, X[b], U[b], lengths[b], jnp.maximum(nt, score_from), 1)
         out["P"] = P
         return out
@@ -420,7 +422,8 @@ def run_sweep(designs: Sequence[Design], data: TrialBatch, *, mode: str = "onlin
       devices: devices to shard the item axis over (default ``jax.devices()``).
       chunk_size: items per compiled call (default: a whole group at once); equal-size chunks
         share one compilation.
-      kernel: use the kernel route for ACD-EDMD designs with ridge > 0 (online, ``H = 1``).
+      kernel: use the kernel route for ACD-EDMD designs (online, ``H = 1``): with ridge > 0 its
+        Cholesky, at ridge 0 its LAPACK-free pseudo-inverse up to ``AUTO_KERNEL_MAX["jacobi"]``.
       capacity: online window capacity (default ``max(n_t)``); results do not depend on it.
       inner_batch: items vectorised together inside one device's share (a ``lax.map`` over
         chunks of this size); results do not depend on it, speed does.
@@ -468,13 +471,14 @@ def run_sweep(designs: Sequence[Design], data: TrialBatch, *, mode: str = "onlin
     prior_window = None
     if prior_batch is not None and any(d.method in ADAPTIVE_METHODS for d in designs):
         prior_window = _train_window(prior_batch, dtype)[0]
-    built = [build_design(d, n, m, state_bounds=state_bounds, input_bounds=input_bounds, dtype=dtype,
-                          kernel=use_kernel, prior_window=prior_window) for d in designs]
     D, K, B, L = len(designs), len(n_t), data.X.shape[0], data.X.shape[1]
     if mode == "online":
         capacity = max(n_t) if capacity is None else int(capacity)
         if capacity < max(n_t):
             raise DataError(f"run_sweep: capacity {capacity} is smaller than the largest N_T {max(n_t)}")
+    built = [build_design(d, n, m, state_bounds=state_bounds, input_bounds=input_bounds, dtype=dtype,
+                          kernel=use_kernel, prior_window=prior_window,
+                          kernel_capacity=capacity if use_kernel else None) for d in designs]
     mesh = S.batch_mesh(devices)
     lanes = int(mesh.devices.size)
     inner = max(1, min(int(inner_batch), -(-D * K * B // lanes)))  # never pad far past the items
@@ -528,7 +532,7 @@ def _run_groups(groups, built, designs, data, mode, dtype, capacity, window, lan
         t0 = time.perf_counter()
         if first.route == "kernel":
             stacked = _stack([built[i].arrays for i in members])
-            run = partial(_kernel_group, capacity=capacity, lanes=lanes, inner=inner)
+            run = partial(_kernel_group, capacity=capacity, solver=first.key[2], lanes=lanes, inner=inner)
         else:
             est = first.static
             init_window = (sliding_window(pair_arrays(jnp.asarray(data.X[0], dtype), jnp.asarray(data.U[0], dtype),

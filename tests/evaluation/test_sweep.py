@@ -181,3 +181,22 @@ def test_common_rows_score_every_n_t_on_the_same_steps(unoccluded):
     np.testing.assert_allclose(res.sse[0, 0], res.sse[0, 1], rtol=1e-6)
     default = run_sweep([Design("persistence")], batch, n_t=(2, 5))
     assert (default.count[0, 0] > default.count[0, 1]).all()
+
+
+def test_exact_designs_take_the_lapack_free_kernel_route_with_the_per_window_answers(batch):
+    """ACD-EDMD at ridge 0: the kernel route's pseudo-inverse up to AUTO_KERNEL_MAX, same fits as LAPACK."""
+    from koopjax.online.loop import AUTO_KERNEL_MAX
+
+    exact = [Design("acd_edmd", "gripper"), Design("acd_edmd", "gripper", rcond=1e-3)]
+    bounds = dict(state_bounds=workspace_bounds(batch), input_bounds=(0.2, 0.35))
+    routes = [build_design(d, 9, 2, kernel_capacity=6, **bounds).route for d in exact]
+    assert routes == ["kernel", "kernel"]
+    too_big = build_design(exact[0], 9, 2, kernel_capacity=AUTO_KERNEL_MAX["jacobi"] + 1, **bounds)
+    assert too_big.route == "vmap"
+    kernel = run_sweep(exact, batch, n_t=(3, 6), **bounds)
+    lapack = run_sweep(exact, batch, n_t=(3, 6), kernel=False, **bounds)
+    np.testing.assert_array_equal(kernel.count, lapack.count)
+    np.testing.assert_array_equal(np.isnan(kernel.predictions), np.isnan(lapack.predictions))
+    scale = np.nanmax(np.abs(lapack.predictions))
+    np.testing.assert_allclose(kernel.predictions, lapack.predictions, rtol=0, atol=1e-3 * scale, equal_nan=True)
+    assert np.nanmax(np.abs(kernel.predictions[1] - kernel.predictions[0])) > 1e-3 * scale   # rcond reaches it
