@@ -174,11 +174,8 @@ def run(args) -> int:
     import shutil
     import time
 
-    import numpy as np
-
     from koopjax.evaluation import report as R
     from koopjax.evaluation import timing
-    from koopjax.evaluation.metrics import best_row
 
     skip = {s.strip() for s in args.skip.split(",") if s.strip()}
     bad = skip - set(STEPS)
@@ -207,7 +204,6 @@ def run(args) -> int:
     seconds["simulate"] = time.perf_counter() - t0
 
     # 2–3. error bars (online rows of Table I come from its N_T = 5) and offline Table I ---
-    sections = {}
     lstm_override = [f"--config.lstm.num_steps={lstm_steps}"]
     eb = None
     if "errorbars" not in skip or "table1" not in skip:
@@ -313,7 +309,7 @@ def run(args) -> int:
         worst = {r.method: r.overall for r in online_rows}
         if "persistence" in worst:
             beat = [m for m, v in worst.items() if m != "persistence" and v < worst["persistence"]]
-            md.append(f"Online, N_T = 5, mean over coordinates: " + ", ".join(f"{m} {v:.3g} mm²" for m, v in worst.items())
+            md.append("Online, N_T = 5, mean over coordinates: " + ", ".join(f"{m} {v:.3g} mm²" for m, v in worst.items())
                       + f". Methods beating the persistence floor: {', '.join(beat) if beat else 'none'}.")
             md.append("")
     if eb is not None and "errorbars" not in skip:
