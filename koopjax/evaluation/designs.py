@@ -308,8 +308,8 @@ def build_design(design: Design, state_dim: int, input_dim: int, *, state_bounds
         adaptive methods fit their prior on it (in the design's normalisation).
       kernel_capacity: the window capacity the sweep will use. With it, ACD-EDMD at
         ``ridge = 0`` (``solver="auto"``) takes the kernel route's LAPACK-free pseudo-inverse
-        when the capacity is at most ``AUTO_KERNEL_MAX["jacobi"]`` (the rule of
-        ``online_predictions``); without it, the per-window route.
+        where ``online_predictions`` would (:func:`koopjax.online.loop.auto_takes_kernel`:
+        capacity at most ``AUTO_KERNEL_MAX["jacobi"]``); without it, the per-window route.
 
     Returns:
       :class:`BuiltDesign`.
@@ -321,7 +321,7 @@ def build_design(design: Design, state_dim: int, input_dim: int, *, state_bounds
     from koopjax.estimators.edmdc import edmdc_estimator
     from koopjax.estimators.linalg import default_rcond
     from koopjax.models import lstm_estimator, persistence_estimator, sindy_estimator
-    from koopjax.online.loop import AUTO_KERNEL_MAX
+    from koopjax.online.loop import auto_takes_kernel
 
     validate_design(design)
     cast = lambda tree: jax.tree_util.tree_map(lambda a: jnp.asarray(a, dtype), tree)
@@ -333,7 +333,7 @@ def build_design(design: Design, state_dim: int, input_dim: int, *, state_bounds
         d = cast(d)
         if design.method == "acd_edmd" and kernel and design.prior == "none" and design.solver == "auto":
             exact = (design.ridge == 0 and kernel_capacity is not None
-                     and kernel_capacity <= AUTO_KERNEL_MAX["jacobi"])
+                     and auto_takes_kernel("auto", 0.0, kernel_capacity))
             if design.ridge > 0 or exact:
                 solver = "jacobi" if exact else "cholesky"
                 rcond = default_rcond(dtype, d.dim) if design.rcond is None else design.rcond

@@ -95,8 +95,11 @@ def _kernel_takes(solver, ridge) -> bool:
     return solver in _KERNEL_SOLVER and not (solver == "cholesky" and ridge <= 0)
 
 
-def _auto_takes_kernel(solver, ridge, capacity: int) -> bool:
-    """Whether ``method="auto"`` takes the kernel route: it has the solver and the capacity is small."""
+def auto_takes_kernel(solver, ridge, capacity: int) -> bool:
+    """Whether ``method="auto"`` takes the kernel route: it has the solver and the capacity is small.
+
+    The one rule for the automatic choice; the sweep's design builder applies it too.
+    """
     if not _kernel_takes(solver, ridge):
         return False
     kernel_solver = "jacobi" if solver == "dual" or ridge <= 0 else "cholesky"
@@ -285,7 +288,7 @@ def online_predictions(model, X, U, window: int | Sequence[int], *, capacity: in
     if method == "auto":
         if isinstance(model, Dictionary) and not isinstance(prior, str):
             # the kernel route gives the same fits as "vmap" (tests), without a LAPACK call
-            method = ("kernel" if model.input_dim == m and ridge >= 0 and _auto_takes_kernel(solver, ridge, capacity)
+            method = ("kernel" if model.input_dim == m and ridge >= 0 and auto_takes_kernel(solver, ridge, capacity)
                       else "vmap")
         else:
             method = "scan"
