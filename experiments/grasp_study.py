@@ -29,7 +29,7 @@ import time
 
 
 from koopjax.config import apply_overrides, load_config
-from koopjax.control.factory import PRIOR_METHODS, gripper_model_dictionary
+from koopjax.control.factory import PRIOR_METHODS, gripper_model_dictionary, reference_block
 from koopjax.evaluation import grasping
 from koopjax.plants.sim import GripperSim
 
@@ -47,11 +47,11 @@ def parse_sweep(items):
     return [list(combo) for combo in itertools.product(*axes)] if axes else [[]]
 
 
-def seed_references(config):
-    """The desired trajectory of every plate for ``config.seed`` (computed once per seed)."""
+def seed_references(config, method):
+    """``{plate: desired trajectory}`` of ``method`` for ``config.seed`` (its own reference block)."""
     sim = GripperSim(grasping.sim_params(config))
     try:
-        return {p: grasping.build_reference(sim, p, config) for p in config.plates}
+        return grasping.build_references(sim, config, [method])[method]
     finally:
         sim.close()
 
@@ -89,7 +89,14 @@ def main(argv=None):
     for seed in seeds:
         cfg = base.copy_and_resolve_references()
         cfg.seed = seed
-        setups[seed] = (cfg, seed_references(cfg))
+        setups[seed] = cfg
+    reference_cache = {}  # (seed, reference block) -> {plate: desired trajectory}
+
+    def references_of(cfg, method):
+        key = (int(cfg.seed), json.dumps(reference_block(cfg, method).to_dict(), sort_keys=True, default=str))
+        if key not in reference_cache:
+            reference_cache[key] = seed_references(cfg, method)
+        return {method: reference_cache[key]}
     ref_len = int(base.steps) + 1
     pairs_cache = {}  # simulated offline sets, per seed, plate and offline block
 
@@ -98,15 +105,15 @@ def main(argv=None):
                                      pairs_cache=pairs_cache).get(method)
 
     def run(method, overrides):
-        cfg0 = setups[seeds[0]][0].copy_and_resolve_references()
+        cfg0 = setups[seeds[0]].copy_and_resolve_references()
         apply_overrides(cfg0, overrides, source="sweep")
         # Compiled once; later seeds swap the offline models (arrays) only.
         runner = grasping.build_method(cfg0, method, ref_len, fits_of(cfg0, method))
         total = {p: [0] * len(objects) for p in plates}
         for seed in seeds:
-            cfg_s, references = setups[seed]
-            cfg = cfg_s.copy_and_resolve_references()
+            cfg = setups[seed].copy_and_resolve_references()
             apply_overrides(cfg, overrides, source="sweep")
+            references = references_of(cfg, method)
             if method in PRIOR_METHODS:
                 runner = runner._replace(plate_params=grasping.offline_plate_params(cfg, method, fits_of(cfg, method)))
             logs = grasping.run_grasp_trials(cfg, {method: runner}, references)

@@ -73,11 +73,16 @@ def get_config() -> ml_collections.ConfigDict:
     a.process_noise = 0.1              # kalman: random-walk variance per step
     a.forgetting = 1.0                 # kalman: forgetting factor
     a.monotone = False                 # discard a refit in which a board's duty lowers a finger it drives
-    a.structured = True                # fits (the prior's included) respect input_fingers: a board's
-                                       # duty may move only the fingers it drives
+    a.structured = False               # True: fits (the prior's included) respect input_fingers, a board's
+                                       # duty may move only the fingers it drives (ahead at the shared
+                                       # reference with the old offline fit, behind at this one: README)
     a.mpc = ml_collections.ConfigDict(dict(   # any key of `mpc`; these override it for this method
         n_t=5, initial_steps=5, horizon=3, iterations=40, rate_weight=0.1, effort_weight=0.0, effort_duty=None,
         trust_radius=0.0, rate_limit=0.0, contact_lag_mm=0.0, indentation_mm=0.0))
+    # Any key of `reference`; these override it for this method only (the paper's rows, the open
+    # loop and the other baselines track `reference`). A shallower free-space path (final duty
+    # 0.29 instead of 0.32) presses soft objects less; 0.27 loses the weighted box (README).
+    a.reference = ml_collections.ConfigDict(dict(schedule_duties=(0.22, 0.22, 0.29)))
     c.adaptive = a
 
     # Models.

@@ -14,9 +14,12 @@ choose ``method`` (``online_acd_edmd``, ``online_sindy``, or, with given paramet
 ``adaptive_acd_edmd`` refits on every window like ``online_acd_edmd`` but anchored to a model
 fitted offline (``K = argmin ‖ΨK - Y‖² + λ‖K - K₀‖²``, ``λ = adaptive.ridge``; with
 ``adaptive.estimator = "recursive"``, ``K₀`` is the previous step's model, started from the
-offline one), and runs the MPC
+offline one), runs the MPC
 of ``mpc`` with the keys of ``adaptive.mpc`` laid over it (its trust region, rate limit,
-horizon...), so the paper's rows keep their controller.
+horizon...) and tracks ``reference`` with the keys of ``adaptive.reference`` laid over it (its
+schedule's duties), so the paper's rows keep their controller and their desired trajectory. A
+rig config that changes ``reference.schedule_duties`` for every method sets
+``adaptive.reference.schedule_duties`` too.
 
 Not jittable: builds closures and reads config files; jit the returned ``step`` yourself
 (once, before the actuators are enabled).
@@ -173,22 +176,44 @@ def _effort_reference(block, where: str) -> float:
     return (float(duty) - lo) / (hi - lo)
 
 
+def _adaptive_overlay(config, method: str, block: str):
+    """``config[block]``, with ``config.adaptive[block]`` laid over it for the adaptive method.
+
+    Raises:
+      ConfigError: a key of ``adaptive.<block>`` that ``<block>`` does not define.
+    """
+    base = config[block].copy_and_resolve_references()
+    if method != "adaptive_acd_edmd" or "adaptive" not in config:
+        return base
+    overrides = config.adaptive.get(block, None) or {}
+    for key in overrides.keys():
+        if key not in base:
+            raise ConfigError(f"config: unknown key adaptive.{block}.{key} (it overrides {block}; known: "
+                              f"{', '.join(sorted(base.keys()))})")
+        base[key] = overrides[key]
+    return base
+
+
 def mpc_block(config, method: str):
     """The MPC settings of ``method``: ``config.mpc``, with ``config.adaptive.mpc`` over it for the adaptive method.
 
     Raises:
       ConfigError: a key of ``adaptive.mpc`` that ``mpc`` does not define.
     """
-    m = config.mpc.copy_and_resolve_references()
-    if method != "adaptive_acd_edmd" or "adaptive" not in config:
-        return m
-    overrides = config.adaptive.get("mpc", None) or {}
-    for key in overrides.keys():
-        if key not in m:
-            raise ConfigError(f"config: unknown key adaptive.mpc.{key} (it overrides mpc; known: "
-                              f"{', '.join(sorted(m.keys()))})")
-        m[key] = overrides[key]
-    return m
+    return _adaptive_overlay(config, method, "mpc")
+
+
+def reference_block(config, method: str | None):
+    """The desired-trajectory settings of ``method``: ``config.reference``, with
+    ``config.adaptive.reference`` over it for the adaptive method (``None``: the shared block).
+
+    The paper's rows and the baselines keep ``config.reference``; the adaptive method may
+    track its own (chosen on training seeds, like ``adaptive.mpc``).
+
+    Raises:
+      ConfigError: a key of ``adaptive.reference`` that ``reference`` does not define.
+    """
+    return _adaptive_overlay(config, method or "", "reference")
 
 
 def adaptive_settings(config) -> tuple[str, float]:
@@ -323,7 +348,7 @@ def controller_from_config(config, method: str, reference, *, initial_params=Non
     if method in PRIOR_METHODS and initial_params is None:
         raise ConfigError(f"{method} needs initial_params (a model fitted offline)")
     where = "adaptive.mpc" if method == "adaptive_acd_edmd" else "mpc"
-    m, r = mpc_block(config, method), config.reference
+    m, r = mpc_block(config, method), reference_block(config, method)
     est = estimator_for(config, method, None if initial_params is None else initial_params.model, offline_prior)
     q = tracking_weights(STATE_DIM, r.tracked, 1.0 / float(r.weight_mm) ** 2)
     mpc = shooting_mpc(est.predict, horizon=int(m.horizon), input_dim=INPUT_DIM, u_min=m.u_min, u_max=m.u_max,
@@ -385,7 +410,7 @@ def make_controller(controller_config=None, *, state_dim: int = STATE_DIM, input
             raise ConfigError(f"make_controller: {method} needs a model fitted offline: set controller.prior_data "
                               f"to a logged dataset of unloaded sets (or call controller_from_config with a fit)")
     if reference is None:
-        r = config.reference
+        r = reference_block(config, method)
         steps = int(config.steps) + 1
         if r.kind == "waypoints":
             values = np.asarray(r.waypoints_mm, float)
@@ -399,7 +424,7 @@ def make_controller(controller_config=None, *, state_dim: int = STATE_DIM, input
 
             sim = GripperSim(sim_params_from_config(config))
             try:
-                reference = build_reference(sim, plate, config)
+                reference = build_reference(sim, plate, config, method)
             finally:
                 sim.close()
     if method not in PRIOR_METHODS:

@@ -18,14 +18,19 @@ from __future__ import annotations
 
 import numpy as np
 
+from koopjax.control.factory import reference_block
 from koopjax.control.references import blend_reference, duty_schedule
 from koopjax.errors import ConfigError
 from koopjax.plants.interface import INPUT_NAMES
 
 
-def schedule(config) -> np.ndarray:
-    """The desired PWM schedule ``(steps, 2)`` (duty fractions) of ``config.reference``."""
-    r = config.reference
+def schedule(config, method: str | None = None) -> np.ndarray:
+    """The desired PWM schedule ``(steps, 2)`` (duty fractions) of ``method``'s reference block.
+
+    ``method=None`` (the open-loop baseline, the paper's rows): ``config.reference``; the
+    adaptive method's may be overridden (:func:`koopjax.control.factory.reference_block`).
+    """
+    r = reference_block(config, method)
     duties = np.asarray(r.schedule_duties, float)
     if duties.ndim == 1:
         duties = np.repeat(duties[:, None], len(INPUT_NAMES), axis=1)
@@ -38,21 +43,24 @@ def schedule(config) -> np.ndarray:
     return np.asarray(duty_schedule(r.schedule_times_s, duties, config.sim.sample_time_s, int(config.steps)))
 
 
-def build_reference(sim, plate: str, config) -> np.ndarray:
-    """The desired tip trajectory ``(steps + 1, 9)`` for ``plate`` (mm, plate frame).
+def build_reference(sim, plate: str, config, method: str | None = None) -> np.ndarray:
+    """The desired tip trajectory ``(steps + 1, 9)`` of ``method`` for ``plate`` (mm, plate frame).
+
+    ``method`` selects the reference block (:func:`koopjax.control.factory.reference_block`;
+    ``None``: ``config.reference``, shared by the paper's rows and the baselines).
 
     ``free_space_schedule``: the noise-free tips while the schedule plays with no object.
     ``blend``: a smooth step from the rest pose, raising each tip's ``z`` by ``goal_dz_mm``.
 
     Not jittable: runs the simulator.
     """
-    r = config.reference
+    r = reference_block(config, method)
     sim.reset(object_id=None, plate=plate, seed=int(config.seed))
     rest = sim.true_tips_mm()
     steps = int(config.steps)
     if r.kind == "free_space_schedule":
         rows = [rest]
-        for duty in schedule(config):
+        for duty in schedule(config, method):
             sim.step(duty)
             rows.append(sim.true_tips_mm())
         sim.safe_stop()

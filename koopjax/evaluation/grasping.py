@@ -13,11 +13,13 @@ Methods (same desired trajectory, same trial seeds, so the comparison is paired)
   constant-PWM data of the same plate (no refit).
 * ``online_sindy``: the same MPC with discrete-time SINDy refit on every window.
 * ``adaptive_acd_edmd``: ACD-EDMD refit on every window, anchored to that offline model
-  (ridge ``adaptive.ridge`` toward it), with the MPC settings of ``adaptive.mpc``.
+  (ridge ``adaptive.ridge`` toward it), with the MPC settings of ``adaptive.mpc`` and the
+  desired trajectory of ``adaptive.reference`` (both laid over the shared blocks).
 
 The desired trajectory (the same for every object) comes from the configured PWM schedule
 played once on the plate without an object (:func:`build_reference`), or from a smooth step
-by configured tip rises (``reference.kind = "blend"``).
+by configured tip rises (``reference.kind = "blend"``). Every method but the adaptive one
+tracks ``config.reference``; :func:`build_references` gives each method its own.
 
 Not jittable: runs a physics engine, threads and file I/O; the controllers it drives are the
 jitted pure steps of :mod:`koopjax.control.controller`.
@@ -40,7 +42,8 @@ import ml_collections
 import numpy as np
 
 from koopjax.control import offline
-from koopjax.control.factory import PRIOR_METHODS, config_dtype, controller_from_config, gripper_model_dictionary
+from koopjax.control.factory import (PRIOR_METHODS, config_dtype, controller_from_config, gripper_model_dictionary,
+                                    reference_block)
 from koopjax.control.grasp_reference import build_reference, schedule  # noqa: F401  (re-exported)
 from koopjax.control.offline import OfflineFit, dataset_pairs  # noqa: F401  (OfflineFit re-exported)
 from koopjax.data.dataset import Dataset, Trial, default_units, write_dataset
@@ -408,6 +411,25 @@ def plot_tracking(log: GraspTrialLog, path) -> pathlib.Path:
     return save_figure(fig, path)
 
 
+def build_references(sim, config, methods) -> dict:
+    """``{method: {plate: (steps + 1, 9) desired trajectory}}``, each distinct reference block built once.
+
+    Args:
+      sim: a :class:`~koopjax.plants.sim.GripperSim` (reset and stepped without an object).
+      config: a grasp config.
+      methods: method names (see :data:`METHODS`).
+
+    Not jittable: runs the simulator.
+    """
+    built, out = {}, {}
+    for method in methods:
+        key = json.dumps(reference_block(config, method).to_dict(), sort_keys=True, default=str)
+        if key not in built:
+            built[key] = {plate: build_reference(sim, plate, config, method) for plate in config.plates}
+        out[method] = built[key]
+    return out
+
+
 def run_grasp_trials(config, runners: dict, references: dict, *,
                      progress_fn: Callable[[str, int, int], None] | None = None) -> list:
     """Every runner × ``config.plates`` × ``config.objects`` × ``config.trials``, on ``config.threads`` simulators.
@@ -415,7 +437,8 @@ def run_grasp_trials(config, runners: dict, references: dict, *,
     Args:
       config: a grasp config (its ``seed`` sets the trial seeds).
       runners: method name -> :class:`MethodRunner` (compiled once, e.g. by :func:`build_method`).
-      references: plate -> ``(steps + 1, 9)`` desired trajectory, mm.
+      references: method -> plate -> ``(steps + 1, 9)`` desired trajectory, mm
+        (:func:`build_references`).
       progress_fn: called as ``progress_fn(method, done, total)`` after each trial.
 
     Returns:
@@ -425,6 +448,10 @@ def run_grasp_trials(config, runners: dict, references: dict, *,
     """
     from koopjax.plants.sim import GripperSim
 
+    missing = [m for m in runners if m not in references or any(p not in references[m] for p in config.plates)]
+    if missing:
+        raise ConfigError(f"run_grasp_trials: no desired trajectory for method(s) {missing} on plates "
+                          f"{list(config.plates)}; build them with build_references(sim, config, methods)")
     params = sim_params(config)
     jobs = [(m, plate, int(obj), r) for m in runners for plate in config.plates
             for obj in config.objects for r in range(int(config.trials))]
@@ -437,7 +464,7 @@ def run_grasp_trials(config, runners: dict, references: dict, *,
         method, plate, obj, r = job
         if not hasattr(local, "sim"):
             local.sim = GripperSim(params)
-        log = run_grasp_trial(local.sim, runners[method], config, plate, obj, r, references[plate])
+        log = run_grasp_trial(local.sim, runners[method], config, plate, obj, r, references[method][plate])
         if progress_fn is not None:
             with lock:
                 done[method] += 1
@@ -479,7 +506,7 @@ def run_grasp_experiment(config, out_dir, *, progress_fn: Callable[[str, int, in
     params = sim_params(config)
     threads = max(1, int(config.threads))
     setup_sim = GripperSim(params)
-    references = {plate: build_reference(setup_sim, plate, config) for plate in config.plates}
+    references = build_references(setup_sim, config, methods)
     offline = offline_fits(config, methods, gripper_model_dictionary(config), threads=threads)
     setup_sim.close()
     ref_len = int(config.steps) + 1

@@ -88,6 +88,24 @@ def test_paper_methods_keep_the_unconstrained_mpc_and_adaptive_gets_its_block():
     assert m.trust_radius == 0.2 and m.horizon == 5 and m.n_t == c.mpc.n_t
 
 
+def test_adaptive_reference_block_overrides_only_the_adaptive_method():
+    from koopjax.control.factory import reference_block
+
+    c = _grasp_config()
+    c.reference.schedule_duties = (0.22, 0.22, 0.33)
+    c.adaptive.reference.schedule_duties = (0.22, 0.22, 0.29)
+    for method in ("online_acd_edmd", "offline_acd_edmd", "online_sindy", None):
+        r = reference_block(c, method)
+        assert tuple(r.schedule_duties) == (0.22, 0.22, 0.33) and r.kind == c.reference.kind
+    r = reference_block(c, "adaptive_acd_edmd")
+    assert tuple(r.schedule_duties) == (0.22, 0.22, 0.29)
+    assert tuple(r.schedule_times_s) == tuple(c.reference.schedule_times_s)   # untouched keys come through
+    assert tuple(c.reference.schedule_duties) == (0.22, 0.22, 0.33)          # the shared block is not modified
+    c.adaptive.reference.schedule_dutys = (0.3,)
+    with pytest.raises(ConfigError, match=r"adaptive\.reference\.schedule_dutys"):
+        reference_block(c, "adaptive_acd_edmd")
+
+
 @pytest.mark.parametrize("key, value, match", [
     ("mpc.trust_radius", -0.1, "mpc.trust_radius"),
     ("mpc.rate_limit", 1.5, "mpc.rate_limit"),
@@ -222,6 +240,7 @@ def test_gated_and_kalman_adaptive_controllers_start_from_the_offline_fit(kind):
     c.adaptive.estimator = kind
     c.adaptive.ridge = 1.0
     c.adaptive.prior_weight = 0.1
+    c.adaptive.structured = True
     with pytest.raises(ConfigError, match="adaptive.structured is for the prior and recursive"):
         estimator_for(c, "adaptive_acd_edmd", prior_model=object(), offline_prior=object())
     c.adaptive.structured = False
@@ -255,7 +274,7 @@ def test_structured_adaptive_controller_keeps_each_board_on_its_fingers():
     from koopjax.estimators.edmd import fit_edmd
 
     c = _grasp_config()
-    assert c.adaptive.structured  # the grasp config's choice
+    c.adaptive.structured = True  # the grasp config's default is unstructured (README, Table III)
     d = gripper_model_dictionary(c)
     rng = np.random.default_rng(4)
     X = np.tile([0.0, 60.0, -100.0], 3) + rng.normal(scale=5.0, size=(200, 9))

@@ -96,6 +96,27 @@ def test_open_loop_plays_the_schedule(small_config):
     np.testing.assert_allclose(log.trial.U[:-1], grasping.schedule(c), atol=1e-12)
 
 
+def test_each_method_tracks_its_own_reference_block(small_config):
+    from koopjax.plants.sim import GripperSim
+
+    c = small_config.copy_and_resolve_references()
+    c.adaptive.reference.schedule_duties = (0.22, 0.22, 0.26)
+    sim = GripperSim(grasping.sim_params(c))
+    refs = grasping.build_references(sim, c, ["online_acd_edmd", "offline_acd_edmd", "adaptive_acd_edmd"])
+    shared = grasping.build_reference(sim, "symmetric", c)
+    c_low = c.copy_and_resolve_references()
+    c_low.reference.schedule_duties = (0.22, 0.22, 0.26)
+    low = grasping.build_reference(sim, "symmetric", c_low)
+    sim.close()
+    assert refs["online_acd_edmd"] is refs["offline_acd_edmd"]     # one block, built once
+    np.testing.assert_array_equal(refs["online_acd_edmd"]["symmetric"], shared)
+    np.testing.assert_array_equal(refs["adaptive_acd_edmd"]["symmetric"], low)
+    # A lower final duty bends the free fingers less: the adaptive method's tips stop short.
+    assert np.all(low[-1, [2, 5, 8]] < shared[-1, [2, 5, 8]] - 0.2)
+    with pytest.raises(grasping.ConfigError, match=r"no desired trajectory for method\(s\) \['online_sindy'\]"):
+        grasping.run_grasp_trials(c, {"online_sindy": None}, refs)
+
+
 def _fake_log(method, plate, obj, success):
     from koopjax.data.dataset import Trial
 

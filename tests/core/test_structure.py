@@ -123,11 +123,10 @@ def test_config_structure_and_its_errors():
     from koopjax.control.factory import estimator_for, model_structure
 
     c = load_config("grasp")
-    assert model_structure(c, "adaptive_acd_edmd") == finger_structure(RIG)  # the grasp config's choice
+    assert model_structure(c, "adaptive_acd_edmd") is None  # the grasp config's choice: unstructured
     assert model_structure(c, "online_acd_edmd") is None
-    c.adaptive.structured = False
-    assert model_structure(c, "adaptive_acd_edmd") is None
     c.adaptive.structured = True
+    assert model_structure(c, "adaptive_acd_edmd") == finger_structure(RIG)
     assert model_structure(c, "offline_acd_edmd") is None  # the paper's fits stay unconstrained
     c.input_fingers = "1,3"
     with pytest.raises(ConfigError, match="names 1 board"):
