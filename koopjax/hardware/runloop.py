@@ -28,12 +28,15 @@ import pathlib
 import signal
 import threading
 import time
-from typing import Any, Callable, NamedTuple
+from typing import TYPE_CHECKING, Any, Callable, NamedTuple
 
 import numpy as np
 
 from koopjax.errors import SafetyError
 from koopjax.plants.interface import GraspOutcome
+
+if TYPE_CHECKING:   # the run loop takes any controller; the control layer is imported where one is built
+    from koopjax.control.interface import Controller
 
 
 class RunResult(NamedTuple):

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from koopjax.data.dataset import Dataset, Trial, default_units, write_dataset
+from koopjax.data.dataset import Dataset, Trial, default_units
 from koopjax.plants.interface import INPUT_NAMES, STATE_NAMES
 
 
