@@ -5,7 +5,8 @@ controller for ``steps`` periods (Alg. 1: ``M`` random valid inputs, then MPC wi
 refit at every step), then lift and hold for ``hold_s`` with the last input; the trial
 succeeds if the object stays in the grasp (:meth:`GripperSim.lift_test`).
 
-Methods (same desired trajectory, same trial seeds, so the comparison is paired):
+Methods (same trial seeds, so the comparison is paired; the same desired trajectory but for
+the adaptive method, see below):
 
 * ``online_acd_edmd``: the paper's controller, ACD-EDMD refit on the last ``N_T`` pairs.
 * ``open_loop``: the desired PWM schedule played without feedback.
