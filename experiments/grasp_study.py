@@ -29,7 +29,7 @@ import time
 
 
 from koopjax.config import apply_overrides, load_config
-from koopjax.control.factory import PRIOR_METHODS, gripper_model_dictionary, reference_block
+from koopjax.control.factory import PRIOR_METHODS, gripper_model_dictionary
 from koopjax.evaluation import grasping
 from koopjax.plants.sim import GripperSim
 
@@ -93,7 +93,7 @@ def main(argv=None):
     reference_cache = {}  # (seed, reference block) -> {plate: desired trajectory}
 
     def references_of(cfg, method):
-        key = (int(cfg.seed), json.dumps(reference_block(cfg, method).to_dict(), sort_keys=True, default=str))
+        key = (int(cfg.seed), grasping.reference_key(cfg, method))
         if key not in reference_cache:
             reference_cache[key] = seed_references(cfg, method)
         return {method: reference_cache[key]}

@@ -412,6 +412,11 @@ def plot_tracking(log: GraspTrialLog, path) -> pathlib.Path:
     return save_figure(fig, path)
 
 
+def reference_key(config, method: str | None) -> str:
+    """A string that is equal for two methods (or configs) exactly when their reference blocks are."""
+    return json.dumps(reference_block(config, method).to_dict(), sort_keys=True, default=str)
+
+
 def build_references(sim, config, methods) -> dict:
     """``{method: {plate: (steps + 1, 9) desired trajectory}}``, each distinct reference block built once.
 
@@ -424,7 +429,7 @@ def build_references(sim, config, methods) -> dict:
     """
     built, out = {}, {}
     for method in methods:
-        key = json.dumps(reference_block(config, method).to_dict(), sort_keys=True, default=str)
+        key = reference_key(config, method)
         if key not in built:
             built[key] = {plate: build_reference(sim, plate, config, method) for plate in config.plates}
         out[method] = built[key]
