@@ -39,6 +39,7 @@ def get_config() -> ml_collections.ConfigDict:
     r.waypoints_mm = ((0.0,) * 9,)     # waypoints only: (W, 9) tip positions, mm (measure on the rig)
     r.tracked = (2, 5, 8)              # z1, z2, z3
     r.weight_mm = 10.0                 # a tracking error of this many mm costs 1 per step
+    r.plates = ml_collections.ConfigDict()   # {plate: keys of this block that plate changes}; none here
     c.reference = r
 
     # Alg. 1 controller and MPC (paper: N_T = 5, H_p = 3; PWM box 20-35 %).
@@ -81,8 +82,13 @@ def get_config() -> ml_collections.ConfigDict:
         trust_radius=0.0, rate_limit=0.0, contact_lag_mm=0.0, indentation_mm=0.0))
     # Any key of `reference`; these override it for this method only (the paper's rows, the open
     # loop and the other baselines track `reference`). A shallower free-space path (final duty
-    # 0.29 instead of 0.32) presses soft objects less; 0.27 loses the weighted box (README).
-    a.reference = ml_collections.ConfigDict(dict(schedule_duties=(0.22, 0.22, 0.29)))
+    # 0.29 instead of 0.32) presses soft objects less; 0.27 loses the weighted box (README). On
+    # the asymmetric plate board 1 feeds the two side-by-side fingers that face finger 2 alone:
+    # its final duty 0.28 squeezes the plush orange out less (README).
+    a.reference = ml_collections.ConfigDict(dict(
+        schedule_duties=(0.22, 0.22, 0.29),
+        plates=ml_collections.ConfigDict(dict(asymmetric=ml_collections.ConfigDict(dict(
+            schedule_duties=((0.22, 0.22), (0.22, 0.22), (0.28, 0.29))))))))
     c.adaptive = a
 
     # Models.

@@ -43,6 +43,9 @@ PRIOR_METHODS = ("offline_acd_edmd", "adaptive_acd_edmd")  # need a model fitted
 # "kalman": koopjax.estimators.adaptive's information-gated update and Kalman tracker, started
 # from the offline fit and its Gram.
 ADAPTIVE_ESTIMATORS = ("prior", "recursive", "bayesian", "gated", "kalman")
+# Keys of a reference block that a ``plates`` entry may not change: the cost (one compiled
+# controller serves every plate) and the entries themselves.
+SHARED_REFERENCE_KEYS = ("plates", "tracked", "weight_mm")
 STATE_DIM, INPUT_DIM = 9, 2  # three tips (x, y, z) and two boards: what the gripper dictionary lifts
 
 
@@ -203,17 +206,41 @@ def mpc_block(config, method: str):
     return _adaptive_overlay(config, method, "mpc")
 
 
-def reference_block(config, method: str | None):
-    """The desired-trajectory settings of ``method``: ``config.reference``, with
-    ``config.adaptive.reference`` over it for the adaptive method (``None``: the shared block).
+def reference_block(config, method: str | None, plate: str | None = None):
+    """The desired-trajectory settings of ``method`` on ``plate``.
 
-    The paper's rows and the baselines keep ``config.reference``; the adaptive method may
-    track its own (chosen on training seeds, like ``adaptive.mpc``).
+    ``config.reference``, with ``config.adaptive.reference`` over it for the adaptive method
+    (``method=None``: the shared block), then the block's ``plates[plate]`` over that: the
+    keys of the trajectory one plate (one gripper) changes, e.g. its schedule's duties; the
+    cost's keys (``tracked``, ``weight_mm``) are the same on every plate, since one compiled
+    controller serves all of them. ``plate=None`` leaves ``plates`` unapplied.
+
+    The paper's rows and the baselines keep ``config.reference`` (whose ``plates`` is empty in
+    ``configs/grasp.py``); the adaptive method may track its own (chosen on training seeds,
+    like ``adaptive.mpc``).
 
     Raises:
-      ConfigError: a key of ``adaptive.reference`` that ``reference`` does not define.
+      ConfigError: a key of ``adaptive.reference`` that ``reference`` does not define, a
+        ``plates`` entry that is not a known plate, or a key in it that ``reference`` does
+        not define or that is not per plate (:data:`SHARED_REFERENCE_KEYS`).
     """
-    return _adaptive_overlay(config, method or "", "reference")
+    r = _adaptive_overlay(config, method or "", "reference")
+    plates = r.get("plates", None) or {}
+    where = "adaptive.reference" if method == "adaptive_acd_edmd" and "adaptive" in config else "reference"
+    from koopjax.plants.params import PLATES
+
+    for name in plates.keys():
+        if name not in PLATES:
+            raise ConfigError(f"config: {where}.plates.{name}: unknown plate (known: {', '.join(sorted(PLATES))})")
+        for key in plates[name].keys():
+            if key not in r or key in SHARED_REFERENCE_KEYS:
+                per_plate = sorted(k for k in r.keys() if k not in SHARED_REFERENCE_KEYS)
+                raise ConfigError(f"config: {where}.plates.{name}.{key}: not a per-plate key of reference "
+                                  f"(per plate: {', '.join(per_plate)})")
+    if plate is not None and plate in plates:
+        for key, value in plates[plate].items():
+            r[key] = value
+    return r
 
 
 def adaptive_settings(config) -> tuple[str, float]:
@@ -348,7 +375,7 @@ def controller_from_config(config, method: str, reference, *, initial_params=Non
     if method in PRIOR_METHODS and initial_params is None:
         raise ConfigError(f"{method} needs initial_params (a model fitted offline)")
     where = "adaptive.mpc" if method == "adaptive_acd_edmd" else "mpc"
-    m, r = mpc_block(config, method), reference_block(config, method)
+    m, r = mpc_block(config, method), reference_block(config, method)   # tracked, weight_mm: every plate's
     est = estimator_for(config, method, None if initial_params is None else initial_params.model, offline_prior)
     q = tracking_weights(STATE_DIM, r.tracked, 1.0 / float(r.weight_mm) ** 2)
     mpc = shooting_mpc(est.predict, horizon=int(m.horizon), input_dim=INPUT_DIM, u_min=m.u_min, u_max=m.u_max,
@@ -410,7 +437,7 @@ def make_controller(controller_config=None, *, state_dim: int = STATE_DIM, input
             raise ConfigError(f"make_controller: {method} needs a model fitted offline: set controller.prior_data "
                               f"to a logged dataset of unloaded sets (or call controller_from_config with a fit)")
     if reference is None:
-        r = reference_block(config, method)
+        r = reference_block(config, method, plate)
         steps = int(config.steps) + 1
         if r.kind == "waypoints":
             values = np.asarray(r.waypoints_mm, float)

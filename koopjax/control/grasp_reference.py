@@ -24,13 +24,14 @@ from koopjax.errors import ConfigError
 from koopjax.plants.interface import INPUT_NAMES
 
 
-def schedule(config, method: str | None = None) -> np.ndarray:
-    """The desired PWM schedule ``(steps, 2)`` (duty fractions) of ``method``'s reference block.
+def schedule(config, method: str | None = None, plate: str | None = None) -> np.ndarray:
+    """The desired PWM schedule ``(steps, 2)`` (duty fractions) of ``method``'s reference block on ``plate``.
 
     ``method=None`` (the open-loop baseline, the paper's rows): ``config.reference``; the
-    adaptive method's may be overridden (:func:`koopjax.control.factory.reference_block`).
+    adaptive method's may be overridden, and any block's ``plates`` entry for ``plate``
+    (:func:`koopjax.control.factory.reference_block`).
     """
-    r = reference_block(config, method)
+    r = reference_block(config, method, plate)
     duties = np.asarray(r.schedule_duties, float)
     if duties.ndim == 1:
         duties = np.repeat(duties[:, None], len(INPUT_NAMES), axis=1)
@@ -47,20 +48,21 @@ def build_reference(sim, plate: str, config, method: str | None = None) -> np.nd
     """The desired tip trajectory ``(steps + 1, 9)`` of ``method`` for ``plate`` (mm, plate frame).
 
     ``method`` selects the reference block (:func:`koopjax.control.factory.reference_block`;
-    ``None``: ``config.reference``, shared by the paper's rows and the baselines).
+    ``None``: ``config.reference``, shared by the paper's rows and the baselines), ``plate``
+    its ``plates`` entry.
 
     ``free_space_schedule``: the noise-free tips while the schedule plays with no object.
     ``blend``: a smooth step from the rest pose, raising each tip's ``z`` by ``goal_dz_mm``.
 
     Not jittable: runs the simulator.
     """
-    r = reference_block(config, method)
+    r = reference_block(config, method, plate)
     sim.reset(object_id=None, plate=plate, seed=int(config.seed))
     rest = sim.true_tips_mm()
     steps = int(config.steps)
     if r.kind == "free_space_schedule":
         rows = [rest]
-        for duty in schedule(config, method):
+        for duty in schedule(config, method, plate):
             sim.step(duty)
             rows.append(sim.true_tips_mm())
         sim.safe_stop()

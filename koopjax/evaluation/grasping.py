@@ -281,7 +281,7 @@ def run_grasp_trial(sim, runner: MethodRunner, config, plate: str, object_id: in
         if plate in runner.plate_params:
             state = state._replace(params=runner.plate_params[plate])
     else:
-        duties = schedule(config)
+        duties = schedule(config, plate=plate)
     u = None
     for k in range(T):
         if runner.step is not None:

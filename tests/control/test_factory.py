@@ -106,6 +106,40 @@ def test_adaptive_reference_block_overrides_only_the_adaptive_method():
         reference_block(c, "adaptive_acd_edmd")
 
 
+def test_reference_plates_entry_applies_on_its_plate_only():
+    import ml_collections
+
+    from koopjax.control.factory import reference_block
+
+    c = _grasp_config()
+    c.reference.schedule_duties = (0.22, 0.22, 0.32)
+    c.adaptive.reference.schedule_duties = (0.22, 0.22, 0.29)
+    c.adaptive.reference.plates = ml_collections.ConfigDict(
+        {"asymmetric": {"schedule_duties": ((0.22, 0.22), (0.22, 0.22), (0.28, 0.29))}})
+    a = "adaptive_acd_edmd"
+    assert tuple(reference_block(c, a, "symmetric").schedule_duties) == (0.22, 0.22, 0.29)
+    assert np.asarray(reference_block(c, a, "asymmetric").schedule_duties).tolist() == \
+        [[0.22, 0.22], [0.22, 0.22], [0.28, 0.29]]
+    assert tuple(reference_block(c, a).schedule_duties) == (0.22, 0.22, 0.29)      # no plate: entries unapplied
+    assert tuple(reference_block(c, None, "asymmetric").schedule_duties) == (0.22, 0.22, 0.32)  # shared block
+    # The shared block's own entry reaches every method but the adaptive one (whose block replaces it).
+    c.reference.plates = ml_collections.ConfigDict({"symmetric": {"schedule_times_s": (0.0, 1.0, 5.0)}})
+    assert tuple(reference_block(c, "online_acd_edmd", "symmetric").schedule_times_s) == (0.0, 1.0, 5.0)
+    assert tuple(reference_block(c, "online_acd_edmd", "asymmetric").schedule_times_s) == \
+        tuple(c.reference.schedule_times_s)
+    assert tuple(reference_block(c, a, "symmetric").schedule_times_s) == tuple(c.reference.schedule_times_s)
+    from koopjax.control.grasp_reference import schedule
+    np.testing.assert_allclose(schedule(c, a, "asymmetric")[-1], [0.28, 0.29])
+    np.testing.assert_allclose(schedule(c, a, "symmetric")[-1], [0.29, 0.29])
+    for entry, match in [({"round": {"schedule_duties": (0.3,)}}, r"adaptive\.reference\.plates\.round: unknown plate"),
+                         ({"asymmetric": {"schedule_dutys": (0.3,)}}, r"adaptive\.reference\.plates\.asymmetric\."
+                                                                       r"schedule_dutys: not a per-plate key"),
+                         ({"asymmetric": {"tracked": (2,)}}, r"plates\.asymmetric\.tracked: not a per-plate key")]:
+        c.adaptive.reference.plates = ml_collections.ConfigDict(entry)
+        with pytest.raises(ConfigError, match=match):
+            reference_block(c, a, "symmetric")
+
+
 @pytest.mark.parametrize("key, value, match", [
     ("mpc.trust_radius", -0.1, "mpc.trust_radius"),
     ("mpc.rate_limit", 1.5, "mpc.rate_limit"),

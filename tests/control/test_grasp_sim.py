@@ -117,6 +117,34 @@ def test_each_method_tracks_its_own_reference_block(small_config):
         grasping.run_grasp_trials(c, {"online_sindy": None}, refs)
 
 
+def test_a_plate_entry_changes_that_plate_s_trajectory_and_open_loop(small_config):
+    import ml_collections
+
+    from koopjax.plants.sim import GripperSim
+
+    c = small_config.copy_and_resolve_references()
+    c.plates, c.steps = ("symmetric", "asymmetric"), 14     # 7 s: past the schedule's last waypoint (6 s)
+    c.adaptive.reference.schedule_duties = (0.22, 0.22, 0.29)
+    c.adaptive.reference.plates = ml_collections.ConfigDict(
+        {"asymmetric": {"schedule_duties": ((0.22, 0.22), (0.22, 0.22), (0.26, 0.29))}})
+    c.reference.plates = ml_collections.ConfigDict({"asymmetric": {"schedule_duties": (0.22, 0.22, 0.26)}})
+    sim = GripperSim(grasping.sim_params(c))
+    refs = grasping.build_references(sim, c, ["adaptive_acd_edmd"])["adaptive_acd_edmd"]
+    flat = c.copy_and_resolve_references()
+    flat.adaptive.reference.plates = ml_collections.ConfigDict()
+    flat_refs = grasping.build_references(sim, flat, ["adaptive_acd_edmd"])["adaptive_acd_edmd"]
+    runner = grasping.build_method(c, "open_loop", c.steps + 1)
+    log = grasping.run_grasp_trial(sim, runner, c, "asymmetric", 1, 0, np.zeros((c.steps + 1, 9)))
+    sim.close()
+    np.testing.assert_array_equal(refs["symmetric"], flat_refs["symmetric"])   # the other plate is untouched
+    # Board 1 (fingers 1 and 3) pressed less on the asymmetric plate: their tips stop short, finger 2's not.
+    dz = refs["asymmetric"][-1, [2, 5, 8]] - flat_refs["asymmetric"][-1, [2, 5, 8]]
+    assert dz[0] < -0.2 and dz[2] < -0.2 and abs(dz[1]) < 0.05
+    # The open loop plays its own block's entry for the plate it runs on.
+    np.testing.assert_allclose(log.trial.U[:-1], grasping.schedule(c, plate="asymmetric"), atol=1e-12)
+    assert np.allclose(log.trial.U[-2], 0.26) and not np.allclose(grasping.schedule(c)[-1], 0.26)
+
+
 def _fake_log(method, plate, obj, success):
     from koopjax.data.dataset import Trial
 
