@@ -17,9 +17,10 @@ fitted offline (``K = argmin ‖ΨK - Y‖² + λ‖K - K₀‖²``, ``λ = adap
 offline one), runs the MPC
 of ``mpc`` with the keys of ``adaptive.mpc`` laid over it (its trust region, rate limit,
 horizon...) and tracks ``reference`` with the keys of ``adaptive.reference`` laid over it (its
-schedule's duties), so the paper's rows keep their controller and their desired trajectory. A
-rig config that changes ``reference.schedule_duties`` for every method sets
-``adaptive.reference.schedule_duties`` too.
+schedule's duties, and a ``plates`` entry per plate), so the paper's rows keep their
+controller and their desired trajectory. A rig config that changes
+``reference.schedule_duties`` for every method sets ``adaptive.reference.schedule_duties``
+too, and clears or sets ``adaptive.reference.plates`` for its plate.
 
 Not jittable: builds closures and reads config files; jit the returned ``step`` yourself
 (once, before the actuators are enabled).
