@@ -43,7 +43,10 @@ def build_controller(config, state_dim: int, input_dim: int):
         except ImportError as err:
             raise ConfigError("controller.name='mpc' needs koopjax.control.make_controller, not in this "
                               "build; use controller.name='hold'") from err
-        return make_controller(config.controller, state_dim=state_dim, input_dim=input_dim)
+        # The plate the run grasps with: a simulator-derived reference (and its ``plates`` entry)
+        # is that plate's, not the default's.
+        return make_controller(config.controller, state_dim=state_dim, input_dim=input_dim,
+                               plate=str(config.get("plate", "symmetric")))
     raise ConfigError(f"controller.name {name!r}: choose 'hold' or 'mpc'")
 
 

@@ -409,7 +409,8 @@ def make_controller(controller_config=None, *, state_dim: int = STATE_DIM, input
         ``waypoints`` (pure: ``reference.waypoint_times_s`` and ``reference.waypoints_mm``),
         or ``free_space_schedule`` / ``blend`` computed on the simulator for ``plate`` (its
         geometry, not a real rig's: give waypoints measured on the rig instead).
-      plate: plate of the simulator-derived reference.
+      plate: the plate the controller grasps with: the simulator-derived reference's, and the
+        reference block's ``plates`` entry applied (``koopjax run`` passes its ``plate``).
       prior_data: for ``offline_acd_edmd`` and ``adaptive_acd_edmd``: a logged dataset
         directory (or a directory of them, one per ``koopjax run``, merged), or a
         :class:`~koopjax.data.dataset.Dataset`, of unloaded sets recorded on the plant, e.g.

@@ -44,3 +44,15 @@ def test_run_on_hardware_without_devices_is_a_clear_error(tmp_path, capsys):
                  "--config.hardware.ports=('/nonexistent/kjpa1', '/nonexistent/kjpa2')", f"--config.out_dir={tmp_path}"])
     err = capsys.readouterr().err
     assert code == 1 and "cannot open serial port '/nonexistent/kjpa1'" in err
+
+
+def test_the_mpc_controller_is_built_for_the_run_s_plate(monkeypatch):
+    import koopjax.control
+    from koopjax.cli.run import build_controller
+    from koopjax.config import load_config
+
+    seen = {}
+    monkeypatch.setattr(koopjax.control, "make_controller", lambda *a, **kw: seen.update(kw) or "controller")
+    config = load_config("emulated")
+    config.controller.name, config.plate = "mpc", "asymmetric"
+    assert build_controller(config, 9, 2) == "controller" and seen["plate"] == "asymmetric"
