@@ -7,6 +7,11 @@ reference methods of ``--baselines`` (run once per seed, without the overrides).
 prints the successes per plate and object summed over the seeds, the total, and the worst
 cell difference against each baseline, and writes everything to ``--out`` as JSON.
 
+A sweep over ``adaptive.reference.schedule_duties`` changes every plate but those with an
+entry in ``adaptive.reference.plates`` (the asymmetric plate's, in ``configs/grasp.py``); add
+``--set 'adaptive.reference.plates={}'`` to sweep both plates alike, or ``--set
+'plates=("asymmetric",)'`` with the entry's own key to sweep that plate alone.
+
 The evaluation seed of the README's table is ``seed = 0``; this script refuses it, so a
 choice made here cannot have seen the evaluation trials.
 
