@@ -9,8 +9,10 @@ cell difference against each baseline, and writes everything to ``--out`` as JSO
 
 A sweep over ``adaptive.reference.schedule_duties`` changes every plate but those with an
 entry in ``adaptive.reference.plates`` (the asymmetric plate's, in ``configs/grasp.py``); add
-``--set 'adaptive.reference.plates={}'`` to sweep both plates alike, or ``--set
-'plates=("asymmetric",)'`` with the entry's own key to sweep that plate alone.
+``--set 'adaptive.reference.plates={}'`` to sweep both plates alike, or set the entry itself
+(``--set 'adaptive.reference.plates.asymmetric.schedule_duties=((0.22,0.22),(0.22,0.22),(0.27,0.29))'``,
+with ``--set 'plates=("asymmetric",)'`` to run that plate alone). Tuple values go through
+``--set``, one run each: ``--sweep`` splits its values on commas.
 
 The evaluation seed of the README's table is ``seed = 0``; this script refuses it, so a
 choice made here cannot have seen the evaluation trials.
