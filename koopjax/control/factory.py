@@ -36,6 +36,7 @@ from koopjax.control.interface import Controller
 from koopjax.control.mpc import shooting_mpc
 from koopjax.control.references import tracking_weights, waypoint_reference
 from koopjax.errors import ConfigError
+from koopjax.plants.params import PLATES
 
 CONTROLLER_METHODS = ("online_acd_edmd", "online_sindy", "offline_acd_edmd", "adaptive_acd_edmd")
 PRIOR_METHODS = ("offline_acd_edmd", "adaptive_acd_edmd")  # need a model fitted offline
@@ -228,8 +229,6 @@ def reference_block(config, method: str | None, plate: str | None = None):
     r = _adaptive_overlay(config, method or "", "reference")
     plates = r.get("plates", None) or {}
     where = "adaptive.reference" if method == "adaptive_acd_edmd" and "adaptive" in config else "reference"
-    from koopjax.plants.params import PLATES
-
     for name in plates.keys():
         if name not in PLATES:
             raise ConfigError(f"config: {where}.plates.{name}: unknown plate (known: {', '.join(sorted(PLATES))})")
