@@ -31,7 +31,11 @@ def schedule(config, method: str | None = None, plate: str | None = None) -> np.
     adaptive method's may be overridden, and any block's ``plates`` entry for ``plate``
     (:func:`koopjax.control.factory.reference_block`).
     """
-    r = reference_block(config, method, plate)
+    return _block_schedule(reference_block(config, method, plate), config)
+
+
+def _block_schedule(r, config) -> np.ndarray:
+    """:func:`schedule` of an already resolved reference block ``r``."""
     duties = np.asarray(r.schedule_duties, float)
     if duties.ndim == 1:
         duties = np.repeat(duties[:, None], len(INPUT_NAMES), axis=1)
@@ -62,7 +66,7 @@ def build_reference(sim, plate: str, config, method: str | None = None) -> np.nd
     steps = int(config.steps)
     if r.kind == "free_space_schedule":
         rows = [rest]
-        for duty in schedule(config, method, plate):
+        for duty in _block_schedule(r, config):
             sim.step(duty)
             rows.append(sim.true_tips_mm())
         sim.safe_stop()
