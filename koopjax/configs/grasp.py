@@ -47,6 +47,7 @@ def get_config() -> ml_collections.ConfigDict:
     m.n_t = 5
     m.horizon = 3
     m.initial_steps = 5                # M random valid inputs first
+    m.initial_duty = ml_collections.FieldReference(None, field_type=float)  # None: random; else this duty
     m.u_min = 0.20
     m.u_max = 0.35
     m.iterations = 40
@@ -78,8 +79,11 @@ def get_config() -> ml_collections.ConfigDict:
                                        # duty may move only the fingers it drives (ahead at the shared
                                        # reference with the old offline fit, behind at this one: README)
     a.mpc = ml_collections.ConfigDict(dict(   # any key of `mpc`; these override it for this method
-        n_t=5, initial_steps=5, horizon=3, iterations=40, rate_weight=0.1, effort_weight=0.0, effort_duty=None,
-        trust_radius=0.0, rate_limit=0.0, contact_lag_mm=0.0, indentation_mm=0.0))
+        n_t=5, horizon=3, iterations=40, rate_weight=0.1, effort_weight=0.0, effort_duty=None,
+        trust_radius=0.0, rate_limit=0.0, contact_lag_mm=0.0, indentation_mm=0.0,
+        # Closes at a fixed duty for 3 steps instead of 5 random inputs (the offline prior needs no
+        # excitation): +7 of 540 on the training seeds, +13 of 360 on seeds 13-18 (README).
+        initial_steps=3, initial_duty=0.30))
     # Any key of `reference`; these override it for this method only (the paper's rows, the open
     # loop and the other baselines track `reference`). A shallower free-space path (final duty
     # 0.29 instead of 0.32) presses soft objects less; 0.27 loses the weighted box (README). On

@@ -5,7 +5,7 @@ previous call and returns the input ``u_t`` to apply now::
 
     1. window update: push the pair (x_{t-1}, u_{t-1}) -> x_t into the ring buffer
     2. refit:         params = estimator.fit(params, last N_T pairs)
-    3. input:         t < M  -> a random valid input (explicit RNG; Alg. 1's initial phase)
+    3. input:         t < M  -> a random valid input (explicit RNG; Alg. 1's initial phase), or a fixed one
                       t >= M -> shooting MPC with the refreshed model toward r_{t+1..t+H_p},
                                 warm-started from the previous plan shifted by one sample
 
@@ -83,7 +83,7 @@ class StepInfo(NamedTuple):
 
     Attributes:
       t: ``()`` int32 step index of this call.
-      initial_phase: ``()`` bool, the input is one of the M random initial inputs.
+      initial_phase: ``()`` bool, the input is one of the M initial inputs (random, or ``initial_input``).
       held_input: ``()`` bool, the observation was non-finite and the last input was held.
       refit_skipped: ``()`` bool, the model was not refitted at this step (occluded sample,
         empty window, refit disabled, or a non-finite or rejected fit that was discarded).
@@ -170,6 +170,7 @@ def online_mpc_controller(
     refit: bool = True,
     initial_params: Any = None,
     safe_input: Array | float | None = None,
+    initial_input: Array | float | None = None,
     admissible: Callable | None = None,
     contact_lag: float | None = None,
     indentation: float | None = None,
@@ -192,6 +193,9 @@ def online_mpc_controller(
         empty window); required when ``refit`` is False.
       safe_input: ``(m,)`` or scalar duty held when nothing has been applied yet (default:
         the lower box bound, least pressure).
+      initial_input: ``(m,)`` or scalar duty applied in the ``M`` initial steps instead of
+        Alg. 1's uniform random inputs (``None``: random, the paper's controller); useful when
+        the model does not need the excitation (a prior fitted offline). It must lie in the box.
       admissible: ``admissible(params, x (n,), u (m,)) -> () bool``, checked on every finite
         refit at the newest observation and the last input; a refit it rejects is discarded
         (the last admitted model is kept). None admits every finite refit.
@@ -235,6 +239,12 @@ def online_mpc_controller(
     u_hi = mpc.u_max.astype(dtype)
     safe = u_lo if safe_input is None else jnp.broadcast_to(jnp.asarray(safe_input, dtype), (m,))
     safe = jnp.clip(safe, u_lo, u_hi)
+    fixed_initial = None
+    if initial_input is not None:
+        fixed_initial = jnp.broadcast_to(jnp.asarray(initial_input, dtype), (m,))
+        if not bool(jnp.all((fixed_initial >= u_lo) & (fixed_initial <= u_hi))):
+            raise ValueError(f"online_mpc_controller: initial_input must lie in the input box [{u_lo}, {u_hi}]; "
+                             f"got {initial_input}")
     if initial_params is None:
         initial_params = estimator.init(buffer_window(buffer_init(capacity, n, m, dtype), n_t))
     initial_params = cast_floating(initial_params, dtype)
@@ -276,9 +286,9 @@ def online_mpc_controller(
         if admissible is not None:
             admitted = do_refit | admissible(params, x_safe, state.u_last)
 
-        # 3a. initial phase: a uniform random input in the box.
+        # 3a. initial phase: a uniform random input in the box (or the fixed initial input).
         key, sub = jax.random.split(state.key)
-        u_random = jax.random.uniform(sub, (m,), dtype, u_lo, u_hi)
+        u_random = jax.random.uniform(sub, (m,), dtype, u_lo, u_hi) if fixed_initial is None else fixed_initial
 
         # 3b. MPC toward r_{t+1..t+H} with the refreshed model.
         r = reference_window(state.reference, state.t, horizon)

@@ -181,6 +181,22 @@ def _effort_reference(block, where: str) -> float:
     return (float(duty) - lo) / (hi - lo)
 
 
+def _initial_duty(block, where: str):
+    """``initial_duty`` of an MPC block: ``None`` (Alg. 1's random inputs) or a duty in ``[u_min, u_max]``.
+
+    Raises:
+      ConfigError: a duty outside the box.
+    """
+    duty = block.get("initial_duty", None)
+    if duty is None:
+        return None
+    lo, hi = float(block.u_min), float(block.u_max)
+    if not lo <= float(duty) <= hi:
+        raise ConfigError(f"config: {where}.initial_duty must be None (random initial inputs) or a duty in "
+                          f"[{lo}, {hi}]; got {duty}")
+    return float(duty)
+
+
 def _adaptive_overlay(config, method: str, block: str):
     """``config[block]``, with ``config.adaptive[block]`` laid over it for the adaptive method.
 
@@ -388,7 +404,8 @@ def controller_from_config(config, method: str, reference, *, initial_params=Non
     if lag < 0 or depth < 0 or (lag == 0) != (depth == 0):
         raise ConfigError(f"config: {where}.contact_lag_mm and {where}.indentation_mm are both 0 (off) or both > 0; "
                           f"got {lag} and {depth}")
-    kw = dict(state_dim=STATE_DIM, n_t=int(m.n_t), initial_steps=int(m.initial_steps), dtype=config_dtype(config),
+    kw = dict(state_dim=STATE_DIM, n_t=int(m.n_t), initial_steps=int(m.initial_steps),
+              initial_input=_initial_duty(m, where), dtype=config_dtype(config),
               admissible=admissibility_check(config, method, est.predict),
               contact_lag=lag or None, indentation=depth or None)
     if method == "offline_acd_edmd":

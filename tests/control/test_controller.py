@@ -75,6 +75,23 @@ def test_initial_phase_is_random_valid_and_reproducible(make_linear_estimator):
     assert np.std(a) > 0.01  # spread over the box, not a constant
 
 
+def test_a_fixed_initial_input_replaces_the_random_phase_then_the_mpc_takes_over(x64, make_linear_estimator):
+    u_ss = np.array([0.31, 0.24])
+    reference = np.tile(_steady_state(u_ss), (30, 1))
+    x0 = _steady_state(np.array([U_MIN, U_MIN]))
+    _, ctrl = _controller(make_linear_estimator, reference, n_t=5, initial_steps=3, initial_input=(0.30, 0.25))
+    _, U, infos = run_closed_loop(ctrl, _plant, jax.random.PRNGKey(3), jnp.asarray(x0), 25)
+    U, phase = np.asarray(U), np.asarray(infos.initial_phase)
+    np.testing.assert_array_equal(U[:3], np.tile([0.30, 0.25], (3, 1)))   # every seed alike
+    assert np.all(phase[:3]) and not np.any(phase[3:])
+    assert not np.allclose(U[3], [0.30, 0.25])                               # the MPC's own input
+    np.testing.assert_allclose(U[-3:], np.tile(u_ss, (3, 1)), atol=5e-3)     # and it still converges
+    est = make_linear_estimator()
+    mpc = shooting_mpc(est.predict, horizon=H, input_dim=M, u_min=U_MIN, u_max=U_MAX)
+    with pytest.raises(ValueError, match="initial_input must lie in the input box"):
+        online_mpc_controller(est, mpc, reference, state_dim=N, initial_input=0.5)
+
+
 def test_occluded_observation_holds_input_and_skips_refit(x64, make_linear_estimator):
     reference = np.tile(_steady_state(np.array([0.3, 0.3])), (30, 1))
     _, ctrl = _controller(make_linear_estimator, reference, n_t=5)

@@ -149,6 +149,8 @@ def test_reference_plates_entry_applies_on_its_plate_only():
     ("adaptive.mpc.contact_lag_mm", 2.0, "adaptive.mpc.contact_lag_mm"),     # without indentation_mm
     ("mpc.indentation_mm", -1.0, "mpc.contact_lag_mm"),
     ("adaptive.mpc.effort_duty", 0.5, "adaptive.mpc.effort_duty"),            # outside the PWM box
+    ("adaptive.mpc.initial_duty", 0.4, "adaptive.mpc.initial_duty"),          # outside the PWM box
+    ("mpc.initial_duty", 0.1, "mpc.initial_duty"),
 ])
 def test_bad_controller_options_are_config_errors_naming_the_key(key, value, match):
     from koopjax.control.factory import controller_from_config
@@ -163,6 +165,33 @@ def test_bad_controller_options_are_config_errors_naming_the_key(key, value, mat
     with pytest.raises(ConfigError, match=match.replace(".", r"\.")):
         controller_from_config(c, method, np.zeros((10, 9)),
                                initial_params=_offline_params() if method == "adaptive_acd_edmd" else None)
+
+
+def test_the_adaptive_method_closes_at_its_initial_duty_and_the_paper_s_rows_start_at_random():
+    import jax
+    import jax.numpy as jnp
+
+    from koopjax.control.factory import controller_from_config
+
+    c = _grasp_config()
+    assert c.mpc.initial_duty is None and c.mpc.initial_steps == 5             # Alg. 1 as in the paper
+    assert (c.adaptive.mpc.initial_steps, c.adaptive.mpc.initial_duty) == (3, 0.30)
+    ref = np.full((21, 9), -95.0)
+
+    def first_inputs(method):
+        ctrl = controller_from_config(c, method, ref, initial_params=_offline_params())
+        s, out = ctrl.init(jax.random.PRNGKey(7)), []
+        for _ in range(4):
+            s, u, info = ctrl.step(s, jnp.full((9,), -100.0))
+            out.append((np.asarray(u), bool(info.initial_phase)))
+        return out
+
+    adaptive = first_inputs("adaptive_acd_edmd")
+    assert [phase for _, phase in adaptive] == [True, True, True, False]
+    np.testing.assert_allclose(np.array([u for u, _ in adaptive[:3]]), 0.30, rtol=1e-6)
+    offline = first_inputs("offline_acd_edmd")
+    assert [phase for _, phase in offline] == [True] * 4
+    assert np.std(np.array([u for u, _ in offline])) > 0.005                   # random, as in Alg. 1
 
 
 def test_unknown_adaptive_mpc_key_and_missing_prior_are_config_errors():
