@@ -126,3 +126,14 @@ def get_config() -> ml_collections.ConfigDict:
     c.sim = _sim.sim_block()
     c.plots = True
     return c
+
+
+# The blocks a rig's ``controller`` block carries (configs/rig.py), so that every controller setting
+# can be changed from the command line there (``--config.controller.adaptive.mpc.initial_duty=None``).
+CONTROLLER_BLOCKS = ("mpc", "adaptive", "reference", "edmd", "sindy", "offline")
+
+
+def controller_blocks() -> dict:
+    """``{name: block}``: copies of this config's :data:`CONTROLLER_BLOCKS`, as defaults of a rig's controller."""
+    c = get_config()
+    return {name: c[name] for name in CONTROLLER_BLOCKS}

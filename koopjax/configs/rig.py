@@ -9,6 +9,8 @@ marker ids, the plate calibration) and ``arm.pre_grasp`` for your set-up.
 
 import ml_collections
 
+from koopjax.configs import grasp as _grasp
+
 
 def get_config():
     c = ml_collections.ConfigDict()
@@ -39,6 +41,11 @@ def get_config():
     # constant-duty sets recorded on this rig (e.g. by runs of the hold controller) to fit
     # the offline model on. Set with --config.controller.prior_data=DIR.
     c.controller.prior_data = ""
+    # mpc: the controller's settings, configs/grasp.py's blocks (mpc, adaptive, reference, edmd,
+    # sindy, offline), so that any of them can be set here, e.g.
+    # --config.controller.adaptive.mpc.initial_duty=None (Alg. 1's random first inputs).
+    for name, block in _grasp.controller_blocks().items():
+        c.controller[name] = block
 
     c.hardware = ml_collections.ConfigDict()
     c.hardware.ports = ("/dev/ttyUSB0", "/dev/ttyUSB1")  # any serial_for_url URL

@@ -194,6 +194,26 @@ def test_the_adaptive_method_closes_at_its_initial_duty_and_the_paper_s_rows_sta
     assert np.std(np.array([u for u, _ in offline])) > 0.005                   # random, as in Alg. 1
 
 
+@pytest.mark.parametrize("rig", ["rig", "emulated"])
+def test_every_controller_setting_can_be_set_from_the_rig_config_s_command_line(rig):
+    from koopjax.config import apply_overrides, load_config
+    from koopjax.control.factory import merged_config
+
+    c = load_config(rig)
+    as_is = merged_config(c.controller)
+    grasp = _grasp_config()
+    for block in ("mpc", "adaptive", "reference", "edmd", "sindy", "offline"):   # defaults: the grasp config's
+        assert as_is[block].to_dict() == grasp[block].to_dict(), block
+    apply_overrides(c, ["--config.controller.adaptive.mpc.initial_duty=None", "--config.controller.mpc.horizon=4",
+                        "--config.controller.reference.kind=waypoints"])
+    m = merged_config(c.controller)
+    assert m.adaptive.mpc.initial_duty is None and m.adaptive.mpc.initial_steps == 3   # the rest of the block kept
+    assert m.mpc.horizon == 4 and m.mpc.n_t == grasp.mpc.n_t and m.reference.kind == "waypoints"
+    assert m.adaptive.reference.plates.to_dict() == grasp.adaptive.reference.plates.to_dict()
+    with pytest.raises(ConfigError, match="controller.adaptive.mpc.initial_dutty"):
+        apply_overrides(c, ["--config.controller.adaptive.mpc.initial_dutty=0.3"])
+
+
 def test_unknown_adaptive_mpc_key_and_missing_prior_are_config_errors():
     from koopjax.control.factory import controller_from_config
 
