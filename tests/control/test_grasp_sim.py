@@ -75,7 +75,9 @@ def test_adaptive_method_runs_at_smoke_size_anchored_to_the_offline_model(small_
     U = log.trial.U[:-1]
     assert np.all(np.isfinite(U)) and np.all(U >= c.mpc.u_min - 1e-6) and np.all(U <= c.mpc.u_max + 1e-6)
     mpc_phase = ~log.flags["initial_phase"]
-    assert mpc_phase.sum() == c.steps - c.mpc.initial_steps
+    M = c.adaptive.mpc.initial_steps   # its own closing: a fixed duty, not Alg. 1's random inputs
+    assert mpc_phase.sum() == c.steps - M
+    np.testing.assert_allclose(U[:M], c.adaptive.mpc.initial_duty, rtol=1e-6)
     # It refits (unlike the offline model) on a finite model at every MPC step.
     assert not log.flags["refit_skipped"][mpc_phase & ~log.flags["held_input"]].any()
     assert not log.flags["nonfinite_model"].any()
