@@ -41,8 +41,8 @@ def get_config():
     # constant-duty sets recorded on this rig (e.g. by runs of the hold controller) to fit
     # the offline model on. Set with --config.controller.prior_data=DIR.
     c.controller.prior_data = ""
-    # mpc: the controller's settings, configs/grasp.py's blocks (mpc, adaptive, reference, edmd,
-    # sindy, offline), so that any of them can be set here, e.g.
+    # The controller's settings: configs/grasp.py's blocks (mpc, adaptive, reference, edmd, sindy,
+    # offline), laid over that config when the controller is built; any of them can be set here, e.g.
     # --config.controller.adaptive.mpc.initial_duty=None (Alg. 1's random first inputs).
     for name, block in _grasp.controller_blocks().items():
         c.controller[name] = block

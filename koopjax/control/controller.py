@@ -288,7 +288,7 @@ def online_mpc_controller(
 
         # 3a. initial phase: a uniform random input in the box (or the fixed initial input).
         key, sub = jax.random.split(state.key)
-        u_random = jax.random.uniform(sub, (m,), dtype, u_lo, u_hi) if fixed_initial is None else fixed_initial
+        u_initial = jax.random.uniform(sub, (m,), dtype, u_lo, u_hi) if fixed_initial is None else fixed_initial
 
         # 3b. MPC toward r_{t+1..t+H} with the refreshed model.
         r = reference_window(state.reference, state.t, horizon)
@@ -306,7 +306,7 @@ def online_mpc_controller(
         model_ok = sol.finite
 
         use_mpc = ~initial & observed & reference_ok & model_ok & admitted
-        u = jnp.where(initial & observed, u_random, state.u_last)
+        u = jnp.where(initial & observed, u_initial, state.u_last)
         u = jnp.where(use_mpc, sol.U[0].astype(dtype), u)
         # Last line of defence: whatever happened above, emit a finite in-box input.
         u = jnp.clip(jnp.where(jnp.isfinite(u), u, safe), u_lo, u_hi)
