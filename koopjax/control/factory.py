@@ -58,29 +58,38 @@ def default_config():
     return load_config("grasp")
 
 
+# Keys whose value is a mapping by name (plate names), laid over as a whole rather than key by key.
+WHOLE_VALUE_KEYS = ("plates",)
+
+
+def _lay_over(base, value, where: str) -> None:
+    """Sets ``value``'s keys in ``base`` in place, recursing into nested blocks; a key ``base`` lacks is an error."""
+    for key in value.keys():
+        path = f"{where}.{key}" if where else key
+        if key not in base:
+            raise ConfigError(f"controller config: unknown key {path} (known: {', '.join(sorted(base.keys()))})")
+        sub = value[key]
+        if hasattr(sub, "keys") and hasattr(base[key], "keys") and key not in WHOLE_VALUE_KEYS:
+            _lay_over(base[key], sub, path)
+        else:
+            base[key] = sub
+
+
 def merged_config(controller_config=None):
     """``configs/grasp.py`` with the blocks and keys of ``controller_config`` laid over it.
 
+    Nested blocks merge key by key at every depth (``adaptive.mpc.initial_duty`` alone changes
+    that key and keeps the rest of ``adaptive.mpc``); a ``plates`` entry replaces the block's
+    ``plates`` as a whole (:data:`WHOLE_VALUE_KEYS`).
+
     Raises:
-      ConfigError: a key that the grasp config does not define (a typo).
+      ConfigError: a key that the grasp config does not define (a typo), with its dotted path.
     """
     base = default_config()
     if controller_config is None:
         return base
-    for key in controller_config.keys():
-        value = controller_config[key]
-        if key in ("name", "duty", "method", "prior_data"):  # the run loop's own keys, read apart
-            continue
-        if key not in base:
-            raise ConfigError(f"controller config: unknown key {key!r} (known: {', '.join(sorted(base.keys()))})")
-        if hasattr(value, "keys"):
-            for sub in value.keys():
-                if sub not in base[key]:
-                    raise ConfigError(f"controller config: unknown key {key}.{sub} "
-                                      f"(known: {', '.join(sorted(base[key].keys()))})")
-                base[key][sub] = value[sub]
-        else:
-            base[key] = value
+    own = ("name", "duty", "method", "prior_data")   # the run loop's own keys, read apart
+    _lay_over(base, {k: controller_config[k] for k in controller_config.keys() if k not in own}, "")
     return base
 
 

@@ -214,6 +214,23 @@ def test_every_controller_setting_can_be_set_from_the_rig_config_s_command_line(
         apply_overrides(c, ["--config.controller.adaptive.mpc.initial_dutty=0.3"])
 
 
+def test_a_partial_nested_block_changes_only_its_keys():
+    from koopjax.control.factory import merged_config
+
+    c = ml_collections.ConfigDict(dict(name="mpc", method="adaptive_acd_edmd", adaptive=dict(
+        mpc=dict(initial_duty=None), reference=dict(plates={}))))
+    m, grasp = merged_config(c), _grasp_config()
+    assert m.adaptive.mpc.initial_duty is None
+    rest = {k: v for k, v in grasp.adaptive.mpc.items() if k != "initial_duty"}
+    assert {k: m.adaptive.mpc[k] for k in rest} == rest            # initial_steps 3 etc. kept
+    assert m.adaptive.ridge == grasp.adaptive.ridge
+    assert not m.adaptive.reference.plates                          # a plates entry replaces the whole map
+    assert m.adaptive.reference.schedule_duties == grasp.adaptive.reference.schedule_duties
+    c.adaptive.mpc.horizn = 4
+    with pytest.raises(ConfigError, match=r"unknown key adaptive\.mpc\.horizn"):
+        merged_config(c)
+
+
 def test_unknown_adaptive_mpc_key_and_missing_prior_are_config_errors():
     from koopjax.control.factory import controller_from_config
 
