@@ -175,35 +175,32 @@ def _fraction_or_none(block, key: str, where: str):
     return value if value > 0.0 else None
 
 
+def _box_duty(block, key: str, where: str, none_means: str):
+    """``block[key]``: ``None`` or a duty in the block's ``[u_min, u_max]``, as a float.
+
+    Raises:
+      ConfigError: a duty outside the box, naming ``where.key`` and what ``None`` means.
+    """
+    duty = block.get(key, None)
+    if duty is None:
+        return None
+    lo, hi = float(block.u_min), float(block.u_max)
+    if not lo <= float(duty) <= hi:
+        raise ConfigError(f"config: {where}.{key} must be None ({none_means}) or a duty in [{lo}, {hi}]; got {duty}")
+    return float(duty)
+
+
 def _effort_reference(block, where: str) -> float:
     """``effort_duty`` of an MPC block as a fraction of the PWM box (0 = ``u_min``, the default).
 
     Raises:
       ConfigError: a duty outside ``[u_min, u_max]``.
     """
-    duty = block.get("effort_duty", None)
+    duty = _box_duty(block, "effort_duty", where, "u_min")
     if duty is None:
         return 0.0
     lo, hi = float(block.u_min), float(block.u_max)
-    if not lo <= float(duty) <= hi:
-        raise ConfigError(f"config: {where}.effort_duty must be None (u_min) or a duty in [{lo}, {hi}]; got {duty}")
-    return (float(duty) - lo) / (hi - lo)
-
-
-def _initial_duty(block, where: str):
-    """``initial_duty`` of an MPC block: ``None`` (Alg. 1's random inputs) or a duty in ``[u_min, u_max]``.
-
-    Raises:
-      ConfigError: a duty outside the box.
-    """
-    duty = block.get("initial_duty", None)
-    if duty is None:
-        return None
-    lo, hi = float(block.u_min), float(block.u_max)
-    if not lo <= float(duty) <= hi:
-        raise ConfigError(f"config: {where}.initial_duty must be None (random initial inputs) or a duty in "
-                          f"[{lo}, {hi}]; got {duty}")
-    return float(duty)
+    return (duty - lo) / (hi - lo)
 
 
 def _adaptive_overlay(config, method: str, block: str):
@@ -414,7 +411,8 @@ def controller_from_config(config, method: str, reference, *, initial_params=Non
         raise ConfigError(f"config: {where}.contact_lag_mm and {where}.indentation_mm are both 0 (off) or both > 0; "
                           f"got {lag} and {depth}")
     kw = dict(state_dim=STATE_DIM, n_t=int(m.n_t), initial_steps=int(m.initial_steps),
-              initial_input=_initial_duty(m, where), dtype=config_dtype(config),
+              initial_input=_box_duty(m, "initial_duty", where, "random initial inputs"),
+              dtype=config_dtype(config),
               admissible=admissibility_check(config, method, est.predict),
               contact_lag=lag or None, indentation=depth or None)
     if method == "offline_acd_edmd":
