@@ -10,7 +10,10 @@ side in one run:
 * ``kernel``: the same route with ridge > 0 (element-wise Cholesky);
 * ``lapack``: today's exact route, ``method="vmap"`` with ``solver="dual"`` (one batched
   LAPACK ``eigh`` per window);
-* ``numpy``: a NumPy float64 loop, ``pinv(G, rcond) @ A`` per window.
+* ``numpy``: a NumPy float64 loop, ``pinv(G, rcond) @ A`` per window;
+* ``floor``: the exact route with its solve taken out (``β = k``, no factor, no rotations):
+  the window assembly, the lift and the prediction alone, an upper bound on what any solver
+  on this route can reach on this machine.
 
 It also prints the sweeps the one-sided Jacobi stopping rule ran on the benchmark's own
 windows and the largest column cosine of the last sweep (in units of eps), the largest
@@ -37,6 +40,7 @@ import koopjax as kj
 from koopjax.estimators.linalg import default_rcond
 from koopjax.estimators.numpy_reference import gripper_lift, online_predictions_numpy
 from koopjax.estimators.small_eigh import one_sided_jacobi_minor, pivoted_cholesky_minor
+import koopjax.online.kernel as kernel_route
 from koopjax.online.kernel import kernel_online_predictions
 from koopjax.online.loop import _online_jit
 from koopjax.online.windows import pair_arrays, sliding_window
@@ -61,6 +65,17 @@ def window_grams(d, X, U, n_t, limit=2000):
     return np.stack(grams[:limit])
 
 
+def floor_rate(d, Xb, Ub, n_t, repeats):
+    """Window-fits/s of the exact route without its solve (``β = k``, rank 0): the route's floor."""
+    solve = kernel_route.pinv_psd_solve_minor
+    kernel_route.pinv_psd_solve_minor = lambda S, k, rcond: (k, jnp.zeros(k.shape[1:], jnp.int32))
+    try:
+        f = jax.jit(jax.vmap(lambda x, u: kernel_online_predictions(d, x, u, n_t, capacity=n_t, ridge=0.0)))
+        return Xb.shape[0] * Ub.shape[1] / best_time(lambda: f(Xb, Ub).block_until_ready(), repeats)
+    finally:
+        kernel_route.pinv_psd_solve_minor = solve
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--steps", type=int, default=200)
@@ -81,7 +96,7 @@ def main():
     print(f"dictionary: {d.dim} terms; {args.trials} trajectories x {args.steps} steps = {fits} window fits per call")
     print()
     header = (f"{'N_T':>4} | {'sweeps':>6} | {'cos/eps':>8} | {'exact fits/s':>13} | {'kernel fits/s':>13} | "
-              f"{'lapack fits/s':>13} | {'numpy fits/s':>12} | {'exact/lapack':>12} | {'exact/numpy':>11} | "
+              f"{'lapack fits/s':>13} | {'numpy fits/s':>12} | {'floor fits/s':>12} | {'exact/lapack':>12} | {'exact/numpy':>11} | "
               f"{'|exact-lapack| mm':>17} | {'RMS vs f64 mm: exact / lapack':>29}")
     print(header)
     print("-" * len(header))
@@ -99,6 +114,7 @@ def main():
         lapack = jax.jit(jax.vmap(lambda x, u: _online_jit(est.fit, est.predict, x, u, nts, p0, n_t, "vmap")[0]))
         lapack_rate = fits / best_time(lambda: lapack(Xb, Ub).block_until_ready(), args.repeats)
         P_exact, P_lapack = np.asarray(exact(Xb, Ub)), np.asarray(lapack(Xb, Ub))
+        floor = floor_rate(d, Xb, Ub, n_t, args.repeats)
         diff = float(np.nanmax(np.abs(P_exact - P_lapack)))
         t0 = time.perf_counter()
         ref = [online_predictions_numpy(gripper_lift, X64[b], U64[b], n_t, rcond=default_rcond(np.float64, d.dim),
@@ -106,13 +122,14 @@ def main():
         numpy_rate = args.numpy_trials * (args.steps - n_t) / (time.perf_counter() - t0)
         rms = lambda P: float(np.sqrt(np.nanmean((P[:args.numpy_trials] - np.stack(ref)) ** 2)))
         print(f"{n_t:>4} | {sweeps:>6} | {off:>8.1f} | {exact_rate:>13,.0f} | {kernel_rate:>13,.0f} | "
-              f"{lapack_rate:>13,.0f} | {numpy_rate:>12,.0f} | {exact_rate / lapack_rate:>11.1f}x | "
+              f"{lapack_rate:>13,.0f} | {numpy_rate:>12,.0f} | {floor:>12,.0f} | {exact_rate / lapack_rate:>11.1f}x | "
               f"{exact_rate / numpy_rate:>10.0f}x | {diff:>17.2e} | {rms(P_exact):>14.2e} / {rms(P_lapack):.2e}", flush=True)
     print()
     print("exact: koopjax.online.kernel, ridge 0 (factored pseudo-inverse, rcond = 10 N eps); kernel: the same "
           f"route with ridge {RIDGE:g} (Cholesky); lapack: method='vmap', solver='dual' (eigh per window, same "
           "rcond); numpy: pinv(G, rcond) @ A per window, float64, on "
-          f"{args.numpy_trials} trajectories. sweeps / cos: one-sided Jacobi sweeps run by the stopping rule "
+          f"{args.numpy_trials} trajectories; floor: the exact route with the solve taken out (assembly, lift and "
+          "prediction only). sweeps / cos: one-sided Jacobi sweeps run by the stopping rule "
           "and the largest column cosine of the last sweep on the benchmark's windows (float32); RMS vs f64: "
           "float32 predictions against the NumPy float64 loop on its trajectories.")
 
