@@ -28,8 +28,8 @@ ACCEPTS_OVERRIDES = True
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--data", default=None, help="dataset directory to evaluate on (else config.data)")
     parser.add_argument("--train", default=None, help="training dataset of the offline mode (else config.train_data)")
-    parser.add_argument("--config", default=None, help="configs/table1.py, errorbars.py, design_sweep.py or a path "
-                        "(default: the generic evaluation of any dataset, koopjax/configs/generic.py)")
+    parser.add_argument("--config", default=None, help="an evaluation config: table1, errorbars, design_sweep, adaptive, "
+                        "generic or a path (default: generic, the evaluation of any dataset)")
     parser.add_argument("--held-out", type=float, default=None,
                         help="generic evaluation without --train: fraction of trials (or of a single trial's "
                              "rows) held out from the offline fit (default 0.25)")
@@ -71,7 +71,12 @@ def run(args) -> int:
         prepared, split = prepare_generic(config, args.data, args.train, out_dir=args.out, held_out=held_out)
         print(f"koopjax evaluate: generic config; {split.describe()}")
     else:
-        prepared = prepare(config, args.data, args.train)
+        from koopjax.evaluation.runner import NotAnEvaluationConfig
+
+        try:
+            prepared = prepare(config, args.data, args.train)
+        except NotAnEvaluationConfig as e:
+            raise NotAnEvaluationConfig(f"--config {args.config}: {e}") from None
     out = evaluate(prepared, args.out, progress=not args.quiet)
     for mode in ("offline", "online"):
         if mode in out:

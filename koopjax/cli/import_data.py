@@ -46,7 +46,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--inputs", required=True, help="comma-separated input columns / fields")
     parser.add_argument("--state-names", default=None, help="names of the state columns in the dataset")
     parser.add_argument("--input-names", default=None, help="names of the input columns in the dataset")
-    parser.add_argument("--sample-time", type=float, default=None, help="seconds (default: median time step)")
+    parser.add_argument("--sample-time", type=float, default=None, help="seconds (default: the mean of the time steps within 25 %% of their median)")
     parser.add_argument("--format", choices=("csv", "npz", "mat", "parquet", "rosbag2"), default=None,
                         help="override the suffix")
     parser.add_argument("--trials", default=None,
@@ -61,9 +61,16 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args) -> int:
     """Not jittable: reads and writes files."""
-    from koopjax.data.dataset import validate_dataset, write_dataset
+    import pathlib
+
+    from koopjax.data.dataset import INDEX_FILE, validate_dataset, write_dataset
+    from koopjax.errors import DatasetFormatError
     from koopjax.evaluation.importers import import_files
 
+    index = pathlib.Path(args.out) / INDEX_FILE
+    if index.exists() and not args.overwrite:   # before reading anything
+        raise DatasetFormatError(f"{index} already exists: pass --overwrite to replace that dataset, or choose "
+                                 "another --out")
     ds = import_files(args.files, time=args.time, states=_names(args.states), inputs=_names(args.inputs),
                       state_names=_names(args.state_names), input_names=_names(args.input_names),
                       sample_time=args.sample_time, fmt=args.format, trials=args.trials,
@@ -73,6 +80,7 @@ def run(args) -> int:
     summary = validate_dataset(root)
     missing = sum(summary.missing.values())
     print(f"koopjax import: {summary.num_trials} trial(s), {sum(summary.rows.values())} rows, "
-          f"{missing} missing state cells; states {list(ds.state_names)}, inputs {list(ds.input_names)}")
+          f"{missing} missing state cells; states {list(ds.state_names)}, inputs {list(ds.input_names)}; "
+          f"sample time {ds.sample_time * 1e3:.4g} ms ({1 / ds.sample_time:.4g} Hz)")
     print(f"koopjax import: dataset written to {root}")
     return 0

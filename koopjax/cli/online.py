@@ -2,7 +2,11 @@
 
 Fits the paper's 29-term dictionary at every step on the last N_T pairs of a trajectory — a
 logged dataset trial when ``--data`` is given, otherwise a synthetic gripper-like trajectory
-— and writes the one-step MSE per N_T as JSON and CSV, and a prediction plot, under ``--out``.
+— and writes the one-step error per N_T (mean and median squared error, the worst step,
+beside persistence ``x_{t+1} = x_t`` on the same steps) as JSON and CSV, and a prediction
+plot, under ``--out``. The plain refit at small ``N_T`` extrapolates far on the few steps where
+the motion changes, so its mean is far above its median; the README's *Which online method to
+pick* says what to use instead.
 """
 
 from __future__ import annotations
@@ -13,9 +17,9 @@ import pathlib
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--out", default="runs/online", help="output directory")
+    parser.add_argument("--out", default="runs/online_demo", help="output directory")
     parser.add_argument("--n-t", default="3,5,10", help="comma-separated window lengths N_T")
-    parser.add_argument("--data", default=None, help="a logged dataset directory (default: synthetic data)")
+    parser.add_argument("--data", default=None, help="a logged gripper dataset directory: 9 tip columns and 2 inputs (default: synthetic data)")
     parser.add_argument("--trial", default=None, help="trial name in --data (default: the first)")
     parser.add_argument("--steps", type=int, default=60, help="synthetic trajectory length")
     parser.add_argument("--seed", type=int, default=0)
@@ -53,18 +57,28 @@ def run(args) -> int:
     out = pathlib.Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     rows = []
-    persistence = float(np.mean((X[1:] - X[:-1]) ** 2))
     for k, n_t in enumerate(n_ts):
-        err = (P[k] - X)[n_t + 1:]
-        rows.append({"N_T": n_t, "mse_mm2": float(np.mean(err ** 2)),
-                     "persistence_mse_mm2": persistence, "predictions": int(len(err))})
+        se = np.sum((P[k] - X)[n_t + 1:] ** 2, axis=-1) / X.shape[-1]          # per step, mm²
+        se_persistence = np.sum((X[n_t:-1] - X[n_t + 1:]) ** 2, axis=-1) / X.shape[-1]
+        ok = np.isfinite(se)
+        worst = int(np.argmax(np.where(ok, se, -np.inf)))
+        rows.append({"N_T": n_t, "mse_mm2": float(np.mean(se[ok])), "median_se_mm2": float(np.median(se[ok])),
+                     "worst_step": worst + n_t + 1, "worst_se_mm2": float(se[worst]),
+                     "persistence_mse_mm2": float(np.mean(se_persistence[ok])),
+                     "persistence_median_se_mm2": float(np.median(se_persistence[ok])),
+                     "predictions": int(ok.sum())})
     (out / "online_mse.json").write_text(json.dumps(rows, indent=2))
+    keys = list(rows[0])
     with open(out / "online_mse.csv", "w") as f:
-        f.write("N_T,mse_mm2,persistence_mse_mm2,predictions\n")
+        f.write(",".join(keys) + "\n")
         for r in rows:
-            f.write(f"{r['N_T']},{r['mse_mm2']:.6g},{r['persistence_mse_mm2']:.6g},{r['predictions']}\n")
+            f.write(",".join(f"{r[key]:.6g}" for key in keys) + "\n")
     for r in rows:
-        print(f"N_T={r['N_T']:>2}: one-step MSE {r['mse_mm2']:.4g} mm² (persistence {persistence:.4g} mm²)")
+        print(f"N_T={r['N_T']:>2}: one-step MSE {r['mse_mm2']:.4g} mm², median {r['median_se_mm2']:.3g} "
+              f"(worst: step {r['worst_step']}, {r['worst_se_mm2']:.4g}); persistence {r['persistence_mse_mm2']:.4g}, "
+              f"median {r['persistence_median_se_mm2']:.3g} mm², on the same {r['predictions']} steps")
+    print("The paper's plain refit (no prior, no ridge) extrapolates far where the motion changes, which the mean "
+          "shows and the median hides; README, 'Which online method to pick', says what to use instead.")
     if not args.no_plot:
         import matplotlib
 

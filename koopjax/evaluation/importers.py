@@ -534,6 +534,28 @@ def import_trial(path, *, time: str, states: Sequence[str], inputs: Sequence[str
     return trial, s, u
 
 
+def regular_step(steps) -> float:
+    """The sample time of logged time steps: their mean within 25 % of their median.
+
+    The median alone ignores dropped samples and gaps, but on timestamps rounded to a clock
+    tick it returns one tick count (a 128 Hz log stamped in whole milliseconds steps 7 or 8 ms;
+    the median says 8). Averaging the steps near the median keeps both properties.
+
+    Args:
+      steps: ``(K,)`` time differences, seconds.
+
+    Returns:
+      The sample time in seconds (NaN when there are no finite steps).
+    """
+    steps = np.asarray(steps, float)
+    steps = steps[np.isfinite(steps)]
+    if steps.size == 0:
+        return float("nan")
+    mid = np.median(steps)
+    near = steps[np.abs(steps - mid) <= 0.25 * abs(mid)]
+    return float(np.mean(near)) if near.size else float(mid)
+
+
 def import_files(paths: Sequence, *, time: str, states: Sequence[str], inputs: Sequence[str],
                  state_names=None, input_names=None, sample_time: float | None = None, fmt: str | None = None,
                  units: dict | None = None, metadata: dict | None = None, trials: str | None = None,
@@ -544,7 +566,7 @@ def import_files(paths: Sequence, *, time: str, states: Sequence[str], inputs: S
       paths: files or bag directories.
       time, states, inputs, state_names, input_names, trials, trial_column, fmt: see
         :func:`import_trials`.
-      sample_time: seconds (default: the median time step over all trials).
+      sample_time: seconds (default: :func:`regular_step` of every trial's time steps).
       units: column -> unit, laid over the default (s, mm, duty fraction: the gripper's).
       metadata: dataset-wide metadata.
       periodic: names (dataset names) of the states that are angles in radians, stored as
@@ -570,8 +592,7 @@ def import_files(paths: Sequence, *, time: str, states: Sequence[str], inputs: S
                 trial = trial._replace(name=f"{trial.name}_{len(all_trials)}")
             all_trials.append(trial)
     if sample_time is None:
-        steps = np.concatenate([np.diff(tr.t) for tr in all_trials])
-        sample_time = float(np.median(steps))
+        sample_time = regular_step(np.concatenate([np.diff(tr.t) for tr in all_trials]))
     bad = sorted(set(periodic) - set(names[0]))
     if bad:
         raise DatasetFormatError(f"periodic states {bad} are not state columns (states: {list(names[0])})")

@@ -77,9 +77,25 @@ def _names(value) -> tuple:
     return _as_tuple(value) if value not in (None, "") else ()
 
 
+class NotAnEvaluationConfig(ConfigError):
+    """The config was made for another command (a grasp, rig or simulator config)."""
+
+
+# The command that runs a config made for another job, by a key only that job's configs have.
+OTHER_JOBS = (("protocol", "koopjax simulate"), ("controller", "koopjax run"), ("plates", "koopjax grasp"),
+              ("sim", "koopjax run --plant sim or koopjax grasp (simulator parameters)"))
+
+
 def _check_keys(config) -> None:
     known = base_config()
     unknown = sorted(set(config.keys()) - set(known.keys()))
+    if unknown and len(set(config.keys()) & set(known.keys())) < len(known) / 2:
+        job = next((cmd for key, cmd in OTHER_JOBS if key in config), None)
+        raise NotAnEvaluationConfig(
+            "this is not an evaluation config: it has " + str(len(set(config.keys()) & set(known.keys())))
+            + f" of the {len(known)} keys of koopjax.evaluation.runner.base_config(), which every evaluation "
+            "config builds on (shipped: adaptive, design_sweep, errorbars, generic, table1)"
+            + (f"; it is run by {job}" if job else ""))
     if unknown:
         raise ConfigError(f"unknown config key(s) {unknown}; known keys: {sorted(known.keys())}")
     if config.mode not in ("online", "offline", "both"):

@@ -3,6 +3,7 @@
 import json
 import pathlib
 
+import numpy as np
 import pytest
 
 from koopjax.cli.main import main
@@ -78,3 +79,40 @@ def test_missing_columns_in_training_data(tiny_sim, tmp_path, capsys):
     rc = main(["evaluate", "--config", "table1", "--data", str(tiny_sim["online"]), "--train", str(tmp_path / "train"),
                "--out", str(tmp_path / "o")])
     assert rc == 1 and "input column(s) ['u2']" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("name, command", [("grasp", "koopjax grasp"), ("rig", "koopjax run"),
+                                           ("online_trials", "koopjax simulate")])
+def test_a_config_of_another_command_is_refused_by_name(name, command, tiny_sim, tmp_path, capsys):
+    rc = main(["evaluate", "--config", name, "--data", str(tiny_sim["online"]), "--out", str(tmp_path / "o")])
+    err = capsys.readouterr().err
+    assert rc == 1
+    assert f"--config {name}: this is not an evaluation config" in err and f"it is run by {command}" in err
+    assert "unknown config key" not in err and not (tmp_path / "o").exists()
+
+
+def test_online_demo_reports_mean_median_worst_step_and_persistence_on_the_same_steps(tmp_path, capsys):
+    from koopjax.plants.synthetic import synthetic_gripper_trajectory
+
+    out = tmp_path / "demo"
+    assert main(["online", "--out", str(out), "--n-t", "3,10", "--steps", "40", "--no-plot"]) == 0
+    assert "median" in capsys.readouterr().out
+    rows = json.loads((out / "online_mse.json").read_text())
+    X, _ = synthetic_gripper_trajectory(np.random.default_rng(0), 40, noise_mm=0.05, hold=4)   # the demo's default
+    for row, n_t in zip(rows, (3, 10)):
+        persistence = np.mean((X[n_t + 1:] - X[n_t:-1]) ** 2)     # float64, on the steps the window predicts
+        assert row["N_T"] == n_t and row["predictions"] == len(X) - n_t - 1
+        assert row["persistence_mse_mm2"] == pytest.approx(persistence, rel=1e-9)
+        assert row["median_se_mm2"] <= row["worst_se_mm2"] and row["mse_mm2"] <= row["worst_se_mm2"]
+        assert n_t + 1 <= row["worst_step"] <= len(X) - 1
+    assert (out / "online_mse.csv").read_text().splitlines()[0].startswith("N_T,mse_mm2,median_se_mm2")
+
+
+def test_online_demo_says_it_needs_gripper_data(tmp_path, capsys):
+    from koopjax.data.dataset import Dataset, Trial, write_dataset
+
+    t = 0.5 * np.arange(10)
+    trial = Trial("a", t, np.zeros((10, 2)), np.zeros((10, 1)), {})
+    write_dataset(tmp_path / "ds", Dataset([trial], ("y", "d"), ("u",), 0.5, {}, {}))
+    assert main(["online", "--data", str(tmp_path / "ds"), "--out", str(tmp_path / "o"), "--no-plot"]) == 1
+    assert "needs 9 tip columns and 2 inputs" in capsys.readouterr().err

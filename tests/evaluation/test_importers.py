@@ -367,3 +367,30 @@ def test_import_cli_trials_trial_column_periodic_and_units(tmp_path, rng, capsys
     rc = main(["import", str(mat), "--trials", "train", "--time", "t", "--states", "y", "--inputs", "u",
                "--periodic", "phi", "--out", str(tmp_path / "bad")])
     assert rc == 1 and "periodic states ['phi'] are not state columns" in capsys.readouterr().err
+
+
+def test_sample_time_of_quantised_stamps_with_a_dropped_sample():
+    from koopjax.evaluation.importers import regular_step
+
+    rng = np.random.default_rng(4)
+    t = np.round((np.arange(500) / 128.0 + rng.uniform(0, 1e-4)) * 1e3) / 1e3   # 128 Hz stamped in whole ms
+    t = np.delete(t, 250)                                                       # one dropped sample
+    steps = np.diff(t)
+    assert set(np.round(steps[steps < 0.01] * 1e3)) == {7.0, 8.0} and steps.max() >= 0.015
+    assert np.median(steps) == pytest.approx(0.008)          # the median alone says 125 Hz
+    assert regular_step(steps) == pytest.approx(1 / 128, rel=2e-3)
+    assert regular_step(np.r_[steps, np.nan]) == regular_step(steps)
+    assert np.isnan(regular_step([]))
+
+
+def test_import_refuses_an_existing_dataset_before_reading_and_names_the_flag(tmp_path, arrays, capsys):
+    t, X, U = arrays
+    p = tmp_path / "trial.npz"
+    np.savez(p, t=t, tips=X, pwm=U)
+    args = ["import", str(p), "--out", str(tmp_path / "ds"), "--time", "t", "--states", "tips", "--inputs", "pwm"]
+    assert main(args) == 0
+    before = (tmp_path / "ds" / "dataset.json").read_text()
+    p.unlink()                       # the refusal comes before any file is read
+    assert main(args) == 1
+    assert "pass --overwrite" in capsys.readouterr().err
+    assert (tmp_path / "ds" / "dataset.json").read_text() == before
