@@ -10,11 +10,12 @@ Not jittable (host-side set-up before a run); the fits inside are the jitted cor
 
 from __future__ import annotations
 
+import warnings
 from typing import NamedTuple
 
 import numpy as np
 
-from koopjax.errors import ConfigError, DataError
+from koopjax.errors import ConfigError, DataError, RankWarning
 
 
 class OfflineFit(NamedTuple):
@@ -94,8 +95,22 @@ def fit_offline_model(config, pairs: tuple, dictionary, *, structure=None) -> Of
     o = config.get("offline", {})
     rcond = o["rcond"] if "rcond" in o else config.edmd.rcond
     ridge = float(o["ridge"] if "ridge" in o else config.edmd.ridge)
-    model = fit_edmd(dictionary, X, U, Xn, Un, rcond=rcond, ridge=ridge, structure=structure)
-    return OfflineFit(model, fit_prior(dictionary, X, U, Xn, rcond=rcond, ridge=ridge))
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", RankWarning)
+        model = fit_edmd(dictionary, X, U, Xn, Un, rcond=rcond, ridge=ridge, structure=structure)
+        prior = fit_prior(dictionary, X, U, Xn, rcond=rcond, ridge=ridge)
+    explained = rcond is None    # the default tolerance's rank loss on these sets is by design: one note
+    ranks = [w for w in caught if issubclass(w.category, RankWarning)]
+    for w in caught:
+        if not (explained and w in ranks):
+            warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)
+    if explained and ranks:
+        warnings.warn(f"offline fit: kept rank {int(model.rank)} of {dictionary.dim} on {int(model.count)} pairs. On "
+                      "constant-duty sets (the unloaded protocol: each holds both boards at one duty) the default "
+                      "tolerance drops the directions they barely excite, on purpose: kept, they gave one board an "
+                      "effect on fingers it does not drive (README, 'Why the structure and the tolerance'). Set "
+                      "offline.rcond to keep them.", RankWarning, stacklevel=2)
+    return OfflineFit(model, prior)
 
 
 def initial_params(config, method: str, fit: OfflineFit):

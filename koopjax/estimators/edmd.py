@@ -288,10 +288,19 @@ def warn_rank_loss(where: str, rank, count, feature_dim: int, ridge: float, disc
     if ridge > 0 or not rank_loss(rank, count, feature_dim) or float(np.max(discarded)) <= floor:
         return
     r, c = int(np.min(np.asarray(rank))), int(np.min(np.asarray(count)))
+    svd_rcond = (10.0 * int(feature_dim) * eps) ** 2     # σ_i / σ_1 = 10 N eps, what an SVD of Ψ resolves
+    if route == "svd":
+        advice = (f"rcond cuts the Gram's eigenvalues (σ² of the data); the svd route resolves them down to "
+                  f"about {svd_rcond:.1e} of the largest: pass rcond={svd_rcond:.1e}")
+    else:
+        advice = (f"the {route} route forms the Gram, which squares the data's condition number: "
+                  f"solver='svd', rcond={svd_rcond:.1e} keeps the directions down to σ/σ_1 = "
+                  f"{np.sqrt(svd_rcond):.1e}" + (" (or compute in float64)" if eps > 1e-10 else ""))
     warnings.warn(f"{where}: the fit kept rank {r} of min(pairs={c}, features={int(feature_dim)}) = "
                   f"{min(c, int(feature_dim))}; the discarded directions hold {float(np.max(discarded)):.2e} of "
-                  f"the Gram's trace (above the rounding level {floor:.1e}). Normalise the data, lower rcond, "
-                  f"or set ridge > 0 to regularise instead.", RankWarning, stacklevel=3)
+                  f"the Gram's trace (above the rounding level {floor:.1e}). If the data have them, {advice}; "
+                  "or set ridge > 0 to regularise instead. Normalise the data's columns first if they are not "
+                  "(Dictionary.with_bounds).", RankWarning, stacklevel=3)
 
 
 class KoopmanSpectrum(NamedTuple):

@@ -357,12 +357,20 @@ def _pct(v) -> str:
     return "n/a" if v is None else f"{100 * v:.0f} %"
 
 
+# Below this many trials per cell the table says it is a smoke run (--quick runs 1).
+SMOKE_TRIALS = 5
+
+
 def table_markdown(table: dict, not_run: dict | None = None) -> str:
     """The success table as Markdown: one block per plate, methods as rows, paper first."""
     lines = ["# Grasp success rate (paper Table III) on the simulator", "",
              f"{table['trials']} trials per object and plate; N_T = {table.get('n_t', '?')}, "
              f"H_p = {table.get('horizon', '?')}. "
              f"Paper numbers from `{table['paper_source']}` are the real rig's, ours the simulator's.", ""]
+    n = int(table["trials"])
+    if n < SMOKE_TRIALS:
+        lines += [f"**{n} trial(s) per cell: a smoke run.** A cell moves in steps of {100 / n:.0f} points, so these "
+                  "rates say nothing about the methods; the full table has 10 trials per cell.", ""]
     objects = table["objects"]
     for plate in table["plates"]:
         lines += [f"## {plate} plate", "", "| method | " + " | ".join(f"obj {o}" for o in objects) + " |",

@@ -246,8 +246,16 @@ def evaluate(prepared: Prepared, out_dir, *, progress: bool = True) -> dict:
                 kw["prior_data"] = prepared.train
             else:
                 kw["train"] = prepared.train
+            designs = prepared.designs
+            if mode == "offline":   # fitted once on --train, an adaptive method is its prior: the plain fit's row
+                designs = [d for d in prepared.designs if d.method not in ADAPTIVE_METHODS]
+                if len(designs) < len(prepared.designs):
+                    md.append("The adaptive methods are online only (fitted once, each is its prior, the plain "
+                              "ACD-EDMD fit): they are not in the offline table.\n\n")
+                if not designs:
+                    continue
             try:
-                result = run_sweep(prepared.designs, data, **kw)
+                result = run_sweep(designs, data, **kw)
             except SweepInterrupted as stop:
                 result = stop.partial
                 out["partial"] = True

@@ -434,3 +434,37 @@ def test_offline_fit_takes_its_own_tolerance_and_ridge():
         ref = fit_edmd(d, *pairs, rcond=rcond, ridge=ridge)
         np.testing.assert_allclose(np.asarray(fit.model.readout), np.asarray(ref.readout), rtol=1e-6, atol=1e-7)
         np.testing.assert_allclose(np.asarray(fit.prior.readout), np.asarray(ref.readout), rtol=1e-4, atol=1e-6)
+
+
+def test_the_offline_fit_explains_its_rank_loss_once_and_passes_other_tolerances_through():
+    """Constant-duty sets: the default tolerance's truncation is by design and says so, once."""
+    import warnings
+
+    from koopjax.control import offline
+    from koopjax.control.factory import gripper_model_dictionary
+    from koopjax.errors import RankWarning
+
+    c = _grasp_config()
+    d = gripper_model_dictionary(c)
+    rng = np.random.default_rng(8)
+    X, U = [], []
+    for duty in ((0.22, 0.30), (0.30, 0.22), (0.34, 0.34)):       # each set holds both boards at one duty
+        z = -100.0 + 60.0 * (np.asarray(duty) - 0.2)[[0, 1, 0]] * (1 - np.exp(-np.arange(21) / 4.0))[:, None]
+        x = np.tile([0.0, 60.0, -100.0], (21, 3)).astype(float)
+        x[:, 2::3] = z + rng.normal(scale=0.1, size=z.shape)
+        X.append(x)
+        U.append(np.tile(duty, (21, 1)))
+    pairs = (np.vstack([x[:-1] for x in X]), np.vstack([u[:-1] for u in U]),
+             np.vstack([x[1:] for x in X]), np.vstack([u[1:] for u in U]))
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        fit = offline.fit_offline_model(c, pairs, d)
+    ranks = [w for w in caught if issubclass(w.category, RankWarning)]
+    assert len(ranks) == 1 and "on purpose" in str(ranks[0].message) and "offline.rcond" in str(ranks[0].message)
+    assert f"kept rank {int(fit.model.rank)} of {d.dim}" in str(ranks[0].message) and int(fit.model.rank) < d.dim
+    c.offline.rcond = 1e-2                              # a user's own tolerance: the fits' own reports
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        offline.fit_offline_model(c, pairs, d)
+    ranks = [str(w.message) for w in caught if issubclass(w.category, RankWarning)]
+    assert ranks and all(m.startswith("fit_edmd:") for m in ranks)

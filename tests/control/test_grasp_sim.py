@@ -171,6 +171,8 @@ def test_success_table_counts_and_places_paper_numbers(small_config, tmp_path):
     assert table["paper"] == {"symmetric": [1.0, 0.5], "asymmetric": [0.9, 0.8]}
     md = grasping.table_markdown(table, {"online_sindy": "not merged"})
     assert "| 50 % | 100 % |" in md and "n/a" in md and "not run" in md
+    assert "2 trial(s) per cell: a smoke run" in md                   # below SMOKE_TRIALS it says so
+    assert "smoke run" not in grasping.table_markdown({**table, "trials": grasping.SMOKE_TRIALS})
 
 
 def test_paper_reference_is_found_from_the_repo():

@@ -2,6 +2,7 @@
 one factorisation per fit with unchanged answers, rank reporting and the rank warning."""
 
 import os
+import re
 import warnings
 
 import jax
@@ -230,6 +231,28 @@ def test_host_fit_warns_once_when_a_direction_is_discarded(x64, rng):
         kj.fit_edmd(d, repeated, np.repeat(U[:1], 5, 0), repeated + 0.1)
         # jitted fits never warn, whatever they truncate
         jax.jit(lambda w: fit_window(d, w, EDMDOptions(rcond=1e-8)))(make_window(X, U, X + 0.1))
+
+
+def test_following_the_float32_warning_s_advice_recovers_the_float64_fit():
+    """The README's ten-line example in float32: the Gram route drops two real directions and
+    says so; the svd route at the rcond the warning names keeps them and matches float64."""
+    d = kj.gripper_dictionary().with_bounds((-100, 100), (0.20, 0.35))
+    X = np.random.default_rng(0).normal(0, 30, (41, 9))
+    U = np.random.default_rng(1).uniform(0.2, 0.35, (40, 2))
+    Psi = np.asarray(d.lift_batch(jnp.asarray(X[:-1]), jnp.asarray(U)), np.float64)   # float32 lift, then float64
+    Y = np.asarray(d.normalize_state(jnp.asarray(X[1:])), np.float64)
+    W_ref = np.linalg.lstsq(Psi, Y, rcond=None)[0]          # float64 NumPy oracle, full rank (σ_29/σ_1 = 2.5e-3)
+    with pytest.warns(RankWarning, match=r"rank 27 of .* solver='svd', rcond=(\S+) keeps") as caught:
+        plain = kj.fit_edmd(d, X[:-1], U, X[1:])
+    advised = float(re.search(r"rcond=(\S+) keeps", str(caught[0].message)).group(1))
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", RankWarning)
+        svd = kj.fit_edmd(d, X[:-1], U, X[1:], solver="svd", rcond=advised)
+    assert int(plain.rank) == 27 and int(svd.rank) == 29
+    pred = lambda m: Psi @ np.asarray(m.readout, np.float64)
+    scale = np.sqrt(np.mean((Psi @ W_ref) ** 2))
+    assert np.max(np.abs(pred(svd) - Psi @ W_ref)) < 1e-4 * scale
+    assert np.max(np.abs(pred(plain) - Psi @ W_ref)) > 1e-2 * scale     # what the warning is about
 
 
 def test_edmdc_warns_for_the_c_solve_too(x64, rng):

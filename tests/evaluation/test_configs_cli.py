@@ -116,3 +116,15 @@ def test_online_demo_says_it_needs_gripper_data(tmp_path, capsys):
     write_dataset(tmp_path / "ds", Dataset([trial], ("y", "d"), ("u",), 0.5, {}, {}))
     assert main(["online", "--data", str(tmp_path / "ds"), "--out", str(tmp_path / "o"), "--no-plot"]) == 1
     assert "needs 9 tip columns and 2 inputs" in capsys.readouterr().err
+
+
+def test_adaptive_methods_are_online_rows_only(tiny_sim, tmp_path, capsys):
+    out = tmp_path / "t1"
+    rc = main(["evaluate", "--config", "table1", "--data", str(tiny_sim["online"]), "--train", str(tiny_sim["unloaded"]),
+               "--out", str(out), "--quiet", *TINY, "--config.methods=acd_edmd,acd_edmd_prior,persistence"])
+    assert rc == 0, capsys.readouterr().err
+    methods = {mode: {r["method"] for r in json.loads((out / f"table1_{mode}.json").read_text())["rows"]}
+               for mode in ("offline", "online")}
+    assert methods["online"] == {"ACD-EDMD", "ACD-EDMD prior", "persistence"}
+    assert methods["offline"] == {"ACD-EDMD", "persistence"}
+    assert "online only" in (out / "table1_summary.md").read_text()
