@@ -26,19 +26,27 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
 }
 
 
+OVERRIDES_HELP = ("Any key of the config can be overridden after the options: --config.KEY=VALUE or "
+                  "--config.KEY VALUE, dotted for nested blocks (e.g. --config.steps=10, "
+                  "--config.mpc.horizon=4). An unknown key is refused before anything runs and the "
+                  "error lists the keys that exist.")
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="koopjax", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     for name, (module_name, help_text) in SUBCOMMANDS.items():
-        p = sub.add_parser(name, help=help_text, description=help_text)
-        p.set_defaults(_module=module_name)
         try:
             module = importlib.import_module(module_name)
         except ModuleNotFoundError as err:
             if err.name != module_name:
                 raise
-            p.set_defaults(_missing=True)
+            sub.add_parser(name, help=help_text, description=help_text).set_defaults(_module=module_name,
+                                                                                     _missing=True)
             continue
+        p = sub.add_parser(name, help=help_text, description=help_text,
+                           epilog=OVERRIDES_HELP if getattr(module, "ACCEPTS_OVERRIDES", False) else None)
+        p.set_defaults(_module=module_name)
         module.add_arguments(p)
     return parser
 

@@ -128,3 +128,10 @@ def test_adaptive_methods_are_online_rows_only(tiny_sim, tmp_path, capsys):
     assert methods["online"] == {"ACD-EDMD", "ACD-EDMD prior", "persistence"}
     assert methods["offline"] == {"ACD-EDMD", "persistence"}
     assert "online only" in (out / "table1_summary.md").read_text()
+
+
+@pytest.mark.parametrize("command, says", [("run", True), ("grasp", True), ("evaluate", True), ("import", False)])
+def test_help_says_how_to_override_config_keys_where_a_command_takes_them(command, says, capsys):
+    with pytest.raises(SystemExit):
+        main([command, "--help"])
+    assert ("--config.KEY=VALUE" in capsys.readouterr().out) == says
