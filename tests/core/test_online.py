@@ -1,4 +1,4 @@
-"""The online loop against a NumPy per-window loop, masks, vmap, traces and RLS."""
+"""The online loop against a NumPy per-window loop, masks, vmap and traces (RLS: test_recursive.py)."""
 
 import jax
 import jax.numpy as jnp
@@ -119,28 +119,6 @@ def test_pair_buffer_matches_sliding_window(x64, trajectory):
         w_ref = sliding_window(pairs, t, 4, 6)
         for a, b in zip(w_buf[:3] + (w_buf.weights,), w_ref[:3] + (w_ref.weights,)):
             np.testing.assert_allclose(a, b)
-
-
-def test_recursive_least_squares_matches_batch_ridge(x64, trajectory):
-    X, U = trajectory
-    d = _dictionary()
-    n_t, delta = 8, 1e-3
-    R = kj.recursive_online_predictions(d, X, U, n_t, delta=delta)
-    B = kj.online_predictions(d, X, U, n_t, ridge=delta / n_t, solver="primal")
-    np.testing.assert_allclose(R, B, rtol=1e-6, atol=1e-6, equal_nan=True)
-
-
-def test_recursive_forgetting_matches_exponentially_weighted_batch(x64, trajectory):
-    X, U = trajectory
-    d = _dictionary()
-    beta, delta, t = 0.8, 1e-4, 20
-    R = kj.recursive_online_predictions(d, X, U, None, forgetting=beta, delta=delta)
-    Psi = d.lift_batch(jnp.asarray(X[:t]), jnp.asarray(U[:t]))
-    w = beta ** np.arange(t - 1, -1, -1.0)
-    W = weighted_lstsq(Psi, d.normalize_state(jnp.asarray(X[1:t + 1])), jnp.asarray(w),
-                       ridge=delta * beta ** t / w.sum(), solver="primal").W
-    pred = d.denormalize_state(d.lift(X[t], U[t]) @ W)
-    np.testing.assert_allclose(R[t + 1], pred, rtol=1e-6, atol=1e-6)
 
 
 def test_prior_toward_previous_keeps_tiny_windows_finite(rng):
