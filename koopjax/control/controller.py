@@ -41,6 +41,7 @@ from typing import Any, Callable, NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from koopjax.control.interface import Controller
 from koopjax.control.mpc import ShootingMPC, shift_plan
@@ -237,14 +238,17 @@ def online_mpc_controller(
                          f"got {contact_lag} and {indentation}")
     u_lo = mpc.u_min.astype(dtype)
     u_hi = mpc.u_max.astype(dtype)
-    safe = u_lo if safe_input is None else jnp.broadcast_to(jnp.asarray(safe_input, dtype), (m,))
-    safe = jnp.clip(safe, u_lo, u_hi)
-    fixed_initial = None
-    if initial_input is not None:
-        fixed_initial = jnp.broadcast_to(jnp.asarray(initial_input, dtype), (m,))
-        if not bool(jnp.all((fixed_initial >= u_lo) & (fixed_initial <= u_hi))):
-            raise ValueError(f"online_mpc_controller: initial_input must lie in the input box [{u_lo}, {u_hi}]; "
-                             f"got {initial_input}")
+    def _in_box(name, value):
+        if np.shape(value) not in ((), (m,)):
+            raise ValueError(f"online_mpc_controller: {name} must be a scalar or ({m},); got shape {np.shape(value)}")
+        duty = jnp.broadcast_to(jnp.asarray(value, dtype), (m,))
+        if not bool(jnp.all((duty >= u_lo) & (duty <= u_hi))):
+            raise ValueError(f"online_mpc_controller: {name} must lie in the input box [{u_lo}, {u_hi}]; "
+                             f"got {value}")
+        return duty
+
+    safe = u_lo if safe_input is None else _in_box("safe_input", safe_input)
+    fixed_initial = None if initial_input is None else _in_box("initial_input", initial_input)
     if initial_params is None:
         initial_params = estimator.init(buffer_window(buffer_init(capacity, n, m, dtype), n_t))
     initial_params = cast_floating(initial_params, dtype)
@@ -257,6 +261,9 @@ def online_mpc_controller(
             contact=jnp.full((n,), jnp.nan, dtype))
 
     def step(state: OnlineMPCState, x_obs: Array):
+        if jnp.shape(x_obs) != (n,):        # static: checked when traced, free under jit
+            raise ValueError(f"online_mpc_controller step: x_obs must be ({n},), the measured state; "
+                             f"got shape {jnp.shape(x_obs)}")
         x_obs = jnp.asarray(x_obs, dtype)
         observed = jnp.all(jnp.isfinite(x_obs))
         x_safe = jnp.where(observed, x_obs, 0.0)

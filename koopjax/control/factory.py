@@ -451,6 +451,8 @@ def make_controller(controller_config=None, *, state_dim: int = STATE_DIM, input
     if state_dim != STATE_DIM or input_dim != INPUT_DIM:
         raise ConfigError(f"make_controller: the gripper controller takes {STATE_DIM} states and {INPUT_DIM} "
                           f"inputs; the plant has {state_dim} and {input_dim}")
+    if plate not in PLATES:
+        raise ConfigError(f"make_controller: unknown plate {plate!r} (known: {', '.join(sorted(PLATES))})")
     config = merged_config(controller_config)
     method = "online_acd_edmd"
     if controller_config is not None and "method" in controller_config:

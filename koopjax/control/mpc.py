@@ -44,7 +44,10 @@ from typing import Any, Callable, NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 import optax
+
+from koopjax.errors import ShapeError
 
 Array = jax.Array
 Params = Any
@@ -125,6 +128,22 @@ def default_optimizer(learning_rate: float = 0.1, iterations: int = 40) -> optax
     return optax.chain(optax.zero_nans(), optax.adam(schedule))
 
 
+def _check_solve_shapes(x0, reference, u_prev, U_init, horizon: int, m: int, q) -> None:
+    """Static shape checks of :func:`shooting_mpc`'s ``solve`` (run at trace time, free under jit)."""
+    if len(x0) != 1:
+        raise ShapeError(f"shooting_mpc solve: x0 must be (n,); got shape {x0}")
+    n = x0[0]
+    if reference not in ((horizon, n), (n,)):
+        raise ShapeError(f"shooting_mpc solve: reference must be ({horizon}, {n}) (one row per horizon step) "
+                         f"or ({n},); got shape {reference}")
+    if u_prev != (m,):
+        raise ShapeError(f"shooting_mpc solve: u_prev must be ({m},); got shape {u_prev}")
+    if U_init != (horizon, m):
+        raise ShapeError(f"shooting_mpc solve: U_init must be ({horizon}, {m}); got shape {U_init}")
+    if q not in ((), (n,)):
+        raise ShapeError(f"shooting_mpc: state_weights must be a scalar or ({n},) for {n} states; got shape {q}")
+
+
 def shooting_mpc(
     predict: Callable[[Params, Array, Array], Array],
     *,
@@ -176,6 +195,20 @@ def shooting_mpc(
     for name, value in (("trust_radius", trust_radius), ("rate_limit", rate_limit)):
         if value is not None and not 0.0 < float(value) <= 1.0:
             raise ValueError(f"shooting_mpc: {name} must be None or in (0, 1] (fraction of the box), got {value}")
+    if isinstance(input_dim, bool) or not isinstance(input_dim, (int, np.integer)) or input_dim < 1:
+        raise ValueError(f"shooting_mpc: input_dim must be an int >= 1, got {input_dim!r}")
+    for name, value in (("learning_rate", learning_rate), ("terminal_weight", terminal_weight),
+                        ("effort_weight", effort_weight), ("rate_weight", rate_weight)):
+        if not (np.isfinite(float(value)) and float(value) >= (0.0 if name != "learning_rate" else 1e-300)):
+            raise ValueError(f"shooting_mpc: {name} must be finite and "
+                             f"{'> 0' if name == 'learning_rate' else '>= 0'}, got {value}")
+    q = np.asarray(state_weights, float)
+    if q.ndim > 1 or not np.all(np.isfinite(q)) or np.any(q < 0):
+        raise ValueError(f"shooting_mpc: state_weights must be a scalar or (n,) of finite values >= 0, got {q}")
+    for name, value in (("u_min", u_min), ("u_max", u_max), ("effort_reference", effort_reference)):
+        if np.shape(value) not in ((), (input_dim,)):
+            raise ShapeError(f"shooting_mpc: {name} must be a scalar or ({input_dim},) (one per input); "
+                             f"got shape {np.shape(value)}")
     _float = jnp.result_type(float)  # float64 only when x64 is enabled
     u_lo = jnp.broadcast_to(jnp.asarray(u_min, dtype=_float), (input_dim,))
     u_hi = jnp.broadcast_to(jnp.asarray(u_max, dtype=_float), (input_dim,))
@@ -234,6 +267,8 @@ def shooting_mpc(
 
     def solve(params, x0, reference, u_prev, U_init):
         """One fixed-iteration projected solve; see :class:`ShootingMPC`."""
+        _check_solve_shapes(jnp.shape(x0), jnp.shape(reference), jnp.shape(u_prev), jnp.shape(U_init),
+                            int(horizon), int(input_dim), q.shape)
         dtype = jnp.result_type(x0.dtype, U_init.dtype)
         V0 = jnp.clip(to_v(jnp.asarray(U_init, dtype)), 0.0, 1.0)
         # A non-finite initial plan would poison Adam's moments: start from mid-box instead.

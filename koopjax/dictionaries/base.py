@@ -106,6 +106,16 @@ class DictionarySpec:
     rbf_kind: str = ""
     label: str = ""
 
+    def __post_init__(self):
+        n, m = self.state_dim, self.input_dim
+        if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 1:
+            raise ValueError(f"dictionary: state_dim must be an int >= 1; got {n!r}")
+        if isinstance(m, bool) or not isinstance(m, (int, np.integer)) or m < 0:
+            raise ValueError(f"dictionary: input_dim must be an int >= 0; got {m!r}")
+        if len(self.var_names) != n + m:
+            raise ValueError(f"dictionary: var_names must name the {n} states and {m} inputs ({n + m} names); "
+                             f"got {len(self.var_names)}: {list(self.var_names)}")
+
     @property
     def names(self) -> tuple[str, ...]:
         return tuple(term_name(t, self.var_names, self.state_dim) for t in self.terms)
@@ -322,8 +332,17 @@ class Dictionary:
                                        (input_bounds, slice(n, n + m), m, "input")):
             if bounds is None or size == 0:
                 continue
-            lo = np.broadcast_to(np.asarray(bounds[0], np.float64), (size,))
-            hi = np.broadcast_to(np.asarray(bounds[1], np.float64), (size,))
+            if np.ndim(bounds) == 0 or len(bounds) != 2:
+                raise ShapeError(f"with_bounds: {what}_bounds must be (lo, hi); got {bounds!r}")
+            try:
+                lo = np.broadcast_to(np.asarray(bounds[0], np.float64), (size,))
+                hi = np.broadcast_to(np.asarray(bounds[1], np.float64), (size,))
+            except ValueError:
+                raise ShapeError(f"with_bounds: {what}_bounds lo and hi must be scalars or have {size} entries "
+                                 f"(the dictionary's {what}_dim); got shapes {np.shape(bounds[0])} and "
+                                 f"{np.shape(bounds[1])}") from None
+            if not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi))):
+                raise ValueError(f"with_bounds: {what} bounds must be finite; got {lo}, {hi}")
             if np.any(hi <= lo):
                 raise ValueError(f"with_bounds: {what} bounds need hi > lo everywhere; got {lo}, {hi}")
             shift[sl] = 0.5 * (hi + lo)

@@ -5,6 +5,8 @@ from __future__ import annotations
 import itertools
 from typing import Sequence
 
+import numpy as np
+
 from koopjax.dictionaries.base import (Dictionary, DictionarySpec, canonical, default_var_names,
                                        make_dictionary, unique_terms)
 from koopjax.dictionaries.inputs import combine_inputs
@@ -40,6 +42,8 @@ def polynomial_dictionary(state_dim: int, degree: int, input_dim: int = 0, *,
     """
     if basis not in ("monomial", "hermite"):
         raise ValueError(f"polynomial_dictionary: basis must be 'monomial' or 'hermite'; got {basis!r}")
+    if isinstance(degree, bool) or not isinstance(degree, (int, np.integer)) or degree < 0:
+        raise ValueError(f"polynomial_dictionary: degree must be an int >= 0; got {degree!r}")
     kind = "pow" if basis == "monomial" else "he"
     state = [canonical(tuple((i, kind, k) for i, k in enumerate(ks)))
              for ks in monomial_exponents(state_dim, degree)]

@@ -37,6 +37,9 @@ def rbf_dictionary(centers, kind: str = "thin_plate", include_state: bool = True
     centers = np.asarray(centers, dtype=np.float64)
     if centers.ndim != 2 or centers.shape[0] < 1:
         raise ShapeError(f"rbf_dictionary: centers must be (K, n) with K >= 1; got {centers.shape}")
+    if not np.all(np.isfinite(centers)):
+        bad = tuple(int(i) for i in np.argwhere(~np.isfinite(centers))[0])
+        raise ValueError(f"rbf_dictionary: centers must be finite; centers[{bad[0]}, {bad[1]}] = {centers[bad]}")
     k, n = centers.shape
     state = [canonical(((i, "pow", 1),)) for i in range(n)] if include_state else []
     if include_constant:

@@ -48,6 +48,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from koopjax import _validation as V
 from koopjax.dictionaries.base import Dictionary
 from koopjax.errors import ConfigError, DataError, ShapeError
 from koopjax.estimators.base import Estimator, Window, make_window
@@ -116,6 +117,7 @@ def fit_prior(dictionary: Dictionary, X, U, X_next, *, weights=None, rcond=None,
       ShapeError: inconsistent shapes. DataError: no finite pair.
     """
     check_pairs(dictionary, X, U, X_next, where="fit_prior")
+    V.check_fit_options("fit_prior", np.shape(X)[0], weights=weights, ridge=ridge, rcond=rcond)
     window = make_window(X, U, X_next, weights=weights)
     if int(window.count()) == 0:
         raise DataError("fit_prior: every offline snapshot pair has a non-finite entry or zero weight")

@@ -24,7 +24,7 @@ import numpy as np
 from koopjax import _validation as V
 from koopjax.dictionaries.base import Dictionary
 from koopjax.dictionaries.structure import as_structure, structure_groups
-from koopjax.errors import DataError, RankWarning, ShapeError
+from koopjax.errors import ConfigError, DataError, RankWarning, ShapeError
 from koopjax.estimators.base import Estimator, Window, make_window
 from koopjax.estimators.linalg import (LstsqResult, choose_route, rank_loss, weighted_lstsq,
                                        weighted_lstsq_many)
@@ -212,8 +212,10 @@ def check_pairs(dictionary: Dictionary, X, U, X_next, U_next=None, where: str = 
         if U is None:
             raise ShapeError(f"{where}: the dictionary uses {m} inputs; pass U of shape ({rows}, {m})")
         V.check_matrix("U", U, rows=rows, where=where)
-        if m and np.shape(U)[1] != m:
-            raise ShapeError(f"U in {where} must have {m} columns (the dictionary's input_dim); "
+        if np.shape(U)[1] != m:
+            hint = (" (it takes no inputs: use a dictionary with inputs, or fit_edmdc for a linear input term)"
+                    if not m else "")
+            raise ShapeError(f"U in {where} must have {m} columns (the dictionary's input_dim{hint}); "
                              f"got shape {np.shape(U)}")
     if U_next is not None:
         V.check_matrix("U_next", U_next, rows=rows, cols=np.shape(U)[1], where=where)
@@ -243,7 +245,12 @@ def fit_edmd(dictionary: Dictionary, X, U, X_next, U_next=None, *, weights=None,
     Raises:
       ShapeError: inconsistent shapes. DataError: no finite pair left.
     """
-    check_pairs(dictionary, X, U, X_next, U_next)
+    check_pairs(dictionary, X, U, X_next, U_next, where="fit_edmd")
+    V.check_fit_options("fit_edmd", np.shape(X)[0], weights=weights, ridge=ridge, rcond=rcond)
+    if prior is not None and not isinstance(prior, EDMDModel):
+        raise ConfigError(f"fit_edmd: prior must be an EDMDModel (e.g. a fit on offline data) or None; got "
+                          f"{type(prior).__name__} (online_predictions(..., prior='previous') anchors to the "
+                          "previous window)")
     window = make_window(X, U, X_next, U_next, weights)
     if int(window.count()) == 0:
         raise DataError("fit_edmd: every snapshot pair has a non-finite entry or zero weight")

@@ -11,11 +11,13 @@ Rollouts stay in the lifted space, which is what makes the model usable in a lin
 
 from __future__ import annotations
 
+import dataclasses
 from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
 
+from koopjax import _validation as V
 from koopjax.dictionaries.base import Dictionary
 from koopjax.errors import DataError, ShapeError
 from koopjax.estimators.base import Estimator, Window, make_window
@@ -103,6 +105,7 @@ def fit_edmdc(dictionary: Dictionary, X, U, X_next, *, weights=None, rcond=None,
     check_pairs(dictionary, X, None, X_next)
     if U is None or jnp.ndim(U) != 2 or jnp.shape(U)[0] != jnp.shape(X)[0]:
         raise ShapeError(f"fit_edmdc: U must be (M, m) with M = {jnp.shape(X)[0]}; got {jnp.shape(U) if U is not None else None}")
+    V.check_fit_options("fit_edmdc", jnp.shape(X)[0], weights=weights, ridge=ridge, rcond=rcond)
     window = make_window(X, U, X_next, U, weights)
     if int(window.count()) == 0:
         raise DataError("fit_edmdc: every snapshot pair has a non-finite entry or zero weight")
@@ -135,7 +138,10 @@ def edmdc_estimator(dictionary: Dictionary, *, rcond=None, ridge: float = 0.0,
     return Estimator(init, _EDMDcFit(options), lambda p, x, u: p.predict_one(x, u))
 
 
-class _EDMDcFit(NamedTuple):
+@dataclasses.dataclass(frozen=True)
+class _EDMDcFit:
+    """``fit(params, window)`` of :func:`edmdc_estimator`; hashable by its options (jit-able directly)."""
+
     options: EDMDOptions
 
     def __call__(self, params: EDMDcModel, window: Window) -> EDMDcModel:

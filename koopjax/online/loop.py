@@ -174,9 +174,10 @@ def _params_from_shapes(init, X, U, capacity: int):
     once on the host and its parameters enter the compiled call as arrays: estimators that
     differ only in the numbers they close over then share one compilation.
     """
-    zeros = lambda k: jnp.zeros((capacity, k), X.dtype)  # noqa: E731
+    dtype = jax.dtypes.canonicalize_dtype(X.dtype)     # float64 host data run as float32 without x64
+    zeros = lambda k: jnp.zeros((capacity, k), dtype)  # noqa: E731
     n, m = X.shape[-1], U.shape[-1]
-    return init(Window(zeros(n), zeros(m), zeros(n), zeros(m), jnp.zeros((capacity,), X.dtype)))
+    return init(Window(zeros(n), zeros(m), zeros(n), zeros(m), jnp.zeros((capacity,), dtype)))
 
 
 @partial(jax.jit, static_argnames=("fit", "predict", "capacity", "method", "squeeze"))

@@ -8,10 +8,12 @@ import numpy as np
 import pytest
 from hypothesis import given, settings, strategies as st
 
+import koopjax as kj
 from koopjax.control.controller import (contact_limited_reference, online_mpc_controller, reference_window,
                                          run_closed_loop)
 from koopjax.control.mpc import shooting_mpc
-from koopjax.estimators.base import Estimator
+from koopjax.errors import ShapeError
+from koopjax.estimators.base import Estimator, make_window
 
 N, M, H = 3, 2, 3
 U_MIN, U_MAX = 0.20, 0.35
@@ -315,3 +317,28 @@ def test_contact_limit_needs_both_settings(make_linear_estimator):
         online_mpc_controller(est, mpc, np.zeros((5, N)), state_dim=N, contact_lag=1.0)
     with pytest.raises(ValueError, match="contact_lag > 0"):
         online_mpc_controller(est, mpc, np.zeros((5, N)), state_dim=N, contact_lag=0.0, indentation=1.0)
+
+
+def test_controller_arguments_out_of_shape_or_box_are_refused_by_name():
+    d = kj.identity_dictionary(2, 1)
+    mpc = kj.shooting_mpc(kj.edmd_estimator(d).predict, horizon=3, input_dim=1, u_min=0.2, u_max=0.35)
+    est = kj.edmd_estimator(d, ridge=1e-3)
+    ref = np.zeros((10, 2))
+    with pytest.raises(ValueError, match=r"safe_input must lie in the input box"):
+        online_mpc_controller(est, mpc, ref, state_dim=2, n_t=3, safe_input=0.9)
+    ctrl = online_mpc_controller(est, mpc, ref, state_dim=2, n_t=3, safe_input=0.3)
+    state = ctrl.init(jax.random.PRNGKey(0))
+    with pytest.raises(ValueError, match=r"x_obs must be \(2,\)"):
+        ctrl.step(state, np.zeros(3))
+    with pytest.raises(ShapeError, match=r"u_min must be a scalar or \(1,\)"):
+        kj.shooting_mpc(est.predict, horizon=3, input_dim=1, u_min=np.array([0.2, 0.2, 0.2]))
+    with pytest.raises(ValueError, match="input_dim must be an int >= 1"):
+        kj.shooting_mpc(est.predict, horizon=3, input_dim=0)
+    with pytest.raises(ValueError, match="learning_rate must be finite and > 0"):
+        kj.shooting_mpc(est.predict, horizon=3, input_dim=1, learning_rate=-1.0)
+    bad_q = kj.shooting_mpc(est.predict, horizon=3, input_dim=1, state_weights=np.ones(5))
+    params = est.init(make_window(np.zeros((3, 2)), np.zeros((3, 1)), np.zeros((3, 2))))
+    with pytest.raises(ShapeError, match=r"state_weights must be a scalar or \(2,\)"):
+        bad_q.solve(params, jnp.zeros(2), jnp.zeros((3, 2)), jnp.full(1, 0.3), jnp.full((3, 1), 0.3))
+    with pytest.raises(ShapeError, match=r"reference must be \(3, 2\)"):
+        mpc.solve(params, jnp.zeros(2), jnp.zeros((2, 2)), jnp.full(1, 0.3), jnp.full((3, 1), 0.3))

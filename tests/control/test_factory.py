@@ -468,3 +468,8 @@ def test_the_offline_fit_explains_its_rank_loss_once_and_passes_other_tolerances
         offline.fit_offline_model(c, pairs, d)
     ranks = [str(w.message) for w in caught if issubclass(w.category, RankWarning)]
     assert ranks and all(m.startswith("fit_edmd:") for m in ranks)
+
+
+def test_make_controller_refuses_an_unknown_plate():
+    with pytest.raises(ConfigError, match="unknown plate 'foo'"):
+        make_controller(None, plate="foo")

@@ -139,3 +139,18 @@ def test_lift_shape_errors_name_the_argument():
         d.lift(jnp.ones(9))
     with pytest.raises(ValueError, match="coordinate"):
         kj.gripper_dictionary(coordinate="w")
+
+
+@pytest.mark.parametrize("build, error, message", [
+    (lambda: kj.acd_dictionary(("R",), 1, -1), ValueError, "input_dim must be an int >= 0; got -1"),
+    (lambda: kj.acd_dictionary(("R", "R"), 1, 1, var_names=["a"]), ValueError, r"3 names\); got 1"),
+    (lambda: kj.polynomial_dictionary(3, -1), ValueError, "degree must be an int >= 0"),
+    (lambda: kj.identity_dictionary(0), ValueError, "state_dim must be an int >= 1"),
+    (lambda: kj.rbf_dictionary(np.full((3, 2), np.nan)), ValueError, r"centers\[0, 0\] = nan"),
+    (lambda: kj.gripper_dictionary().with_bounds((np.nan, 100), (0.2, 0.35)), ValueError, "must be finite"),
+    (lambda: kj.gripper_dictionary().with_bounds((np.zeros(8), np.ones(8))), ShapeError, "have 9 entries"),
+    (lambda: kj.gripper_dictionary().with_bounds(5), ShapeError, r"must be \(lo, hi\)"),
+])
+def test_a_dictionary_with_impossible_sizes_or_boxes_is_refused(build, error, message):
+    with pytest.raises(error, match=message):
+        build()

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 import koopjax as kj
-from koopjax.errors import DataError, ShapeError
+from koopjax.errors import ConfigError, DataError, ShapeError
 from koopjax.estimators.linalg import weighted_lstsq
 from koopjax.estimators.numpy_reference import edmd_pinv
 
@@ -160,6 +160,24 @@ def test_bad_input_raises_named_errors(rng):
         kj.koopman_spectrum(kj.fit_edmd(d, X, U, X))
 
 
+@pytest.mark.parametrize("call, error, message", [
+    (lambda d, X, U: kj.fit_edmd(kj.polynomial_dictionary(9, 1), X, U, X), ShapeError, "it takes no inputs"),
+    (lambda d, X, U: kj.fit_edmd(d, X, U, X, weights=np.ones(4)), ShapeError, r"weights in fit_edmd must have shape \(5,\)"),
+    (lambda d, X, U: kj.fit_edmd(d, X, U, X, weights=-np.ones(5)), DataError, r"weights\[0\] = -1"),
+    (lambda d, X, U: kj.fit_edmd(d, X, U, X, ridge=np.nan), ConfigError, "ridge in fit_edmd must be finite"),
+    (lambda d, X, U: kj.fit_edmd(d, X, U, X, rcond=2.0), ConfigError, r"rcond in fit_edmd must be None .* \[0, 1\)"),
+    (lambda d, X, U: kj.fit_edmd(d, X, U, X, rcond=-1.0), ConfigError, "rcond in fit_edmd"),
+    (lambda d, X, U: kj.fit_edmd(d, X, U, X, prior="previous"), ConfigError, "prior must be an EDMDModel"),
+    (lambda d, X, U: kj.fit_edmdc(kj.identity_dictionary(9), X, U, X, weights=np.ones(3)), ShapeError,
+     "weights in fit_edmdc"),
+    (lambda d, X, U: kj.fit_prior(d, X, U, X, ridge=-1.0), ConfigError, "ridge in fit_prior"),
+])
+def test_bad_fit_options_are_refused_by_name(rng, call, error, message):
+    X, U = rng.normal(size=(5, 9)), rng.uniform(0.2, 0.35, size=(5, 2))
+    with pytest.raises(error, match=message):
+        call(kj.gripper_dictionary(), X, U)
+
+
 def test_nan_pairs_are_masked_in_fit(x64, rng):
     A, B, X, U, Xn = _linear_data(rng, M=20)
     Xn_bad = Xn.copy()
@@ -167,3 +185,22 @@ def test_nan_pairs_are_masked_in_fit(x64, rng):
     model = kj.fit_edmd(kj.identity_dictionary(3, 2), X, U, Xn_bad)
     assert int(model.count) == 18
     np.testing.assert_allclose(model.readout, np.vstack([A.T, B.T]), atol=1e-12)
+
+
+def test_every_estimator_s_fit_can_be_jitted_directly(x64, rng):
+    """``jax.jit(est.fit)`` (not only a lambda around it) for the estimators built from options."""
+    from koopjax.estimators.adaptive import adaptive_estimator, fit_prior
+    from koopjax.estimators.base import make_window
+    from koopjax.estimators.edmdc import edmdc_estimator
+
+    d = kj.gripper_dictionary().with_bounds((-100, 100), (0.2, 0.35))
+    X, U = rng.normal(0, 30, (30, 9)), rng.uniform(0.2, 0.35, (30, 2))
+    Xn = X + rng.normal(0, 1, X.shape)
+    window = make_window(*(jnp.asarray(a) for a in (X, U, Xn)))
+    prior = fit_prior(d, X, U, Xn, ridge=1e-3)
+    for est in (kj.edmd_estimator(d, ridge=1e-3), edmdc_estimator(kj.identity_dictionary(9), ridge=1e-3),
+                adaptive_estimator(d, prior, "prior", ridge=1.0)):
+        params = est.init(window)
+        jitted, plain = jax.jit(est.fit)(params, window), est.fit(params, window)
+        x_next = jax.jit(est.predict)(jitted, window.X[0], window.U[0])
+        np.testing.assert_allclose(x_next, est.predict(plain, window.X[0], window.U[0]), rtol=1e-9, atol=1e-9)

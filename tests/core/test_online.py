@@ -198,3 +198,13 @@ def test_batched_calls_trace_once_and_check_on_the_host():
     with pytest.raises(DataError, match=r"trial\(s\) \[1\]"):
         kj.online_predictions(d, bad, Ub, 4)
     assert TRACE_COUNT["online"] == before  # refused calls never reach the compiled program
+
+
+def test_float64_host_data_with_an_estimator_run_in_float32_without_a_warning(trajectory):
+    import warnings
+
+    X, U = trajectory                              # float64 NumPy, JAX without x64
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        P = kj.online_predictions(kj.edmd_estimator(_dictionary(), ridge=1e-3), X, U, 5)
+    assert P.dtype == np.float32 and np.isfinite(P[6:]).all()
