@@ -173,11 +173,31 @@ def predict(model, x, u):
     Returns:
       ``(n,)`` predicted next state. Pure; jit/vmap/grad-compatible.
     """
+    _check_step_shapes(model, "predict", x=jnp.shape(x), u=None if u is None else jnp.shape(u))
     if hasattr(model, "predict_one"):
         return model.predict_one(x, u)
     d = model.dictionary
     z = d.lift(x, u) if d.input_dim else d.lift(x)
     return d.denormalize_state(z @ model.readout.astype(z.dtype))
+
+
+def _check_step_shapes(model, where: str, **shapes) -> None:
+    """Static shape checks of :func:`predict` / :func:`rollout` (trace time, free under jit)."""
+    d = getattr(model, "dictionary", None)
+    if d is None:
+        return
+    n = d.state_dim
+    B = getattr(model, "B", None)                    # an EDMDc model's inputs enter through B, not Ψ
+    m = int(jnp.shape(B)[-1]) if B is not None and not d.input_dim else d.input_dim
+    want = {"x": (n,), "x0": (n,), "u": (m,)}
+    for name, shape in shapes.items():
+        if shape is None or (m == 0 and name in ("u", "U")):     # a state-only model ignores its inputs
+            continue
+        if name == "U":
+            if len(shape) != 2 or shape[1] != m:
+                raise ShapeError(f"{where}: U must be (T, {m}), one input row per step; got shape {shape}")
+        elif shape != want[name]:
+            raise ShapeError(f"{where}: {name} must have shape {want[name]}; got {shape}")
 
 
 def rollout(model, x0, U):
@@ -191,6 +211,7 @@ def rollout(model, x0, U):
     Returns:
       ``(T + 1, n)`` predicted states, ``X[0] = x0``. Pure (``lax.scan``).
     """
+    _check_step_shapes(model, "rollout", x0=jnp.shape(x0), U=jnp.shape(U))
     if hasattr(model, "rollout"):
         return model.rollout(x0, U)
 
@@ -338,6 +359,9 @@ def koopman_spectrum(model: EDMDModel) -> KoopmanSpectrum:
     Raises:
       DataError: the model has no square ``K`` (fit with ``U_next``) or no state selection.
     """
+    if not isinstance(model, EDMDModel):
+        raise ConfigError(f"koopman_spectrum: takes an EDMDModel (fit_edmd with U_next); got {type(model).__name__} "
+                          "(an EDMDc model's linear part is model.A, its eigenvalues np.linalg.eigvals(model.A))")
     if model.K is None:
         raise DataError("koopman_spectrum: the model has no square K; fit it with U_next")
     idx = model.dictionary.state_features
@@ -354,7 +378,14 @@ def koopman_spectrum(model: EDMDModel) -> KoopmanSpectrum:
 
 
 def eigenfunctions(model: EDMDModel, spectrum: KoopmanSpectrum, X, U=None):
-    """Evaluates ``φ_n(x_m, u_m) = Ψ(x_m, u_m) η_n``: ``X (M, n)`` -> ``(M, N)`` complex."""
+    """Evaluates ``φ_n(x_m, u_m) = Ψ(x_m, u_m) η_n``: ``X (M, n)`` -> ``(M, N)`` complex.
+
+    Raises:
+      ShapeError: ``X`` is not ``(M, n)`` or ``U`` not ``(M, m)`` (one sample per row).
+    """
+    rows, _ = V.check_matrix("X", X, cols=model.dictionary.state_dim, where="eigenfunctions")
+    if model.dictionary.input_dim:
+        V.check_matrix("U", U, cols=model.dictionary.input_dim, rows=rows, where="eigenfunctions")
     Psi = np.asarray(_lift_pairs(model.dictionary, jnp.asarray(X), None if U is None else jnp.asarray(U)))
     return Psi @ spectrum.eigenvectors
 

@@ -204,3 +204,21 @@ def test_every_estimator_s_fit_can_be_jitted_directly(x64, rng):
         jitted, plain = jax.jit(est.fit)(params, window), est.fit(params, window)
         x_next = jax.jit(est.predict)(jitted, window.X[0], window.U[0])
         np.testing.assert_allclose(x_next, est.predict(plain, window.X[0], window.U[0]), rtol=1e-9, atol=1e-9)
+
+
+def test_predict_rollout_and_the_spectrum_name_what_is_wrong(rng):
+    X, U = rng.normal(size=(30, 3)), rng.normal(size=(30, 1))
+    edmdc = kj.fit_edmdc(kj.identity_dictionary(3), X, U, X, ridge=1e-3)
+    edmd = kj.fit_edmd(kj.identity_dictionary(3, 1), X, U, X, U_next=U, ridge=1e-3)
+    with pytest.raises(ShapeError, match=r"predict: u must have shape \(1,\)"):
+        kj.predict(edmdc, X[0], U[0, :0])
+    with pytest.raises(ShapeError, match=r"predict: x must have shape \(3,\)"):
+        kj.predict(edmd, X[0, :2], U[0])
+    with pytest.raises(ShapeError, match=r"rollout: U must be \(T, 1\)"):
+        kj.rollout(edmd, X[0], U[0])
+    with pytest.raises(ConfigError, match="takes an EDMDModel"):
+        kj.koopman_spectrum(edmdc)
+    with pytest.raises(ShapeError, match="X in eigenfunctions"):
+        kj.eigenfunctions(edmd, kj.koopman_spectrum(edmd), X[0], U[0])
+    assert kj.predict(edmdc, X[0], U[0]).shape == (3,) and kj.rollout(edmdc, X[0], U[:5]).shape == (6, 3)
+    assert jax.jit(lambda x, u: kj.predict(edmd, x, u))(X[0], U[0]).shape == (3,)
