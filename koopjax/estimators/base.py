@@ -24,6 +24,8 @@ from typing import Any, Callable, NamedTuple
 import jax
 import jax.numpy as jnp
 
+from koopjax.errors import ShapeError
+
 Array = jax.Array
 Params = Any  # a pytree of arrays
 
@@ -70,6 +72,17 @@ class Estimator(NamedTuple):
     predict: Callable[[Params, Array, Array], Array]
 
 
+def _check_window_shapes(X, U, X_next, U_next, weights) -> None:
+    """Static shape checks of :func:`make_window` (trace time, free under jit)."""
+    if len(X) != 2 or len(U) != 2:
+        raise ShapeError(f"make_window: X must be (M, n) and U (M, m); got shapes {X} and {U}")
+    M = X[0]
+    for name, shape, want in (("U", U, (M, U[1])), ("X_next", X_next, X), ("U_next", U_next, (M, U[1])),
+                              ("weights", weights, (M,))):
+        if shape is not None and tuple(shape) != tuple(want):
+            raise ShapeError(f"make_window: {name} must have shape {tuple(want)} (X is {X}, U is {U}); got {shape}")
+
+
 def make_window(X, U, X_next, U_next=None, weights=None) -> Window:
     """Builds a :class:`Window` from explicit pairs, masking pairs with non-finite entries.
 
@@ -86,6 +99,8 @@ def make_window(X, U, X_next, U_next=None, weights=None) -> Window:
       A window whose non-finite pairs have weight 0 and zeroed data. Jittable.
     """
     X, U, X_next = jnp.asarray(X), jnp.asarray(U), jnp.asarray(X_next)
+    _check_window_shapes(X.shape, U.shape, X_next.shape, None if U_next is None else jnp.shape(U_next),
+                         None if weights is None else jnp.shape(weights))
     derived = U_next is None
     if derived:
         U_next = jnp.concatenate([U[1:], U[-1:]], axis=0)

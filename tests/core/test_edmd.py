@@ -222,3 +222,16 @@ def test_predict_rollout_and_the_spectrum_name_what_is_wrong(rng):
         kj.eigenfunctions(edmd, kj.koopman_spectrum(edmd), X[0], U[0])
     assert kj.predict(edmdc, X[0], U[0]).shape == (3,) and kj.rollout(edmdc, X[0], U[:5]).shape == (6, 3)
     assert jax.jit(lambda x, u: kj.predict(edmd, x, u))(X[0], U[0]).shape == (3,)
+
+
+def test_make_window_refuses_pairs_of_different_shapes(rng):
+    from koopjax.estimators.base import make_window
+
+    X, U = rng.normal(size=(5, 9)), rng.normal(size=(5, 2))
+    with pytest.raises(ShapeError, match=r"U must have shape \(5, 2\)"):
+        make_window(X, U[:4], X)
+    with pytest.raises(ShapeError, match=r"X_next must have shape \(5, 9\)"):
+        make_window(X, U, X[:, :8])
+    with pytest.raises(ShapeError, match=r"weights must have shape \(5,\)"):
+        make_window(X, U, X, weights=np.ones(3))
+    assert jax.jit(make_window)(X, U, X).weights.shape == (5,)
