@@ -33,7 +33,7 @@ replaces a finite plan with NaNs.
 
 Typical use (the library does not jit; callers do)::
 
-    mpc = shooting_mpc(est.predict, horizon=3, u_min=0.20, u_max=0.35, state_weights=q)
+    mpc = shooting_mpc(est.predict, horizon=3, input_dim=2, u_min=0.20, u_max=0.35, state_weights=q)
     sol = jax.jit(mpc.solve)(params, x_t, reference, u_prev, shift_plan(prev_plan))
     u_t = sol.U[0]
 """
@@ -197,11 +197,12 @@ def shooting_mpc(
             raise ValueError(f"shooting_mpc: {name} must be None or in (0, 1] (fraction of the box), got {value}")
     if isinstance(input_dim, bool) or not isinstance(input_dim, (int, np.integer)) or input_dim < 1:
         raise ValueError(f"shooting_mpc: input_dim must be an int >= 1, got {input_dim!r}")
-    for name, value in (("learning_rate", learning_rate), ("terminal_weight", terminal_weight),
-                        ("effort_weight", effort_weight), ("rate_weight", rate_weight)):
-        if not (np.isfinite(float(value)) and float(value) >= (0.0 if name != "learning_rate" else 1e-300)):
-            raise ValueError(f"shooting_mpc: {name} must be finite and "
-                             f"{'> 0' if name == 'learning_rate' else '>= 0'}, got {value}")
+    if not (np.isfinite(float(learning_rate)) and float(learning_rate) > 0):
+        raise ValueError(f"shooting_mpc: learning_rate must be finite and > 0, got {learning_rate}")
+    for name, value in (("terminal_weight", terminal_weight), ("effort_weight", effort_weight),
+                        ("rate_weight", rate_weight)):
+        if not (np.isfinite(float(value)) and float(value) >= 0):
+            raise ValueError(f"shooting_mpc: {name} must be finite and >= 0, got {value}")
     q = np.asarray(state_weights, float)
     if q.ndim > 1 or not np.all(np.isfinite(q)) or np.any(q < 0):
         raise ValueError(f"shooting_mpc: state_weights must be a scalar or (n,) of finite values >= 0, got {q}")
