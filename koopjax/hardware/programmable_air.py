@@ -353,35 +353,60 @@ class PneumaticBank:
         """
         duty = self.clamp(u)
         seqs = [board.send("SET", board.encode_duty(duty[j])) for board, j in zip(self.boards, self.input_map)]
-        pressures = np.empty(len(self.boards))
+        pressures = np.full(len(self.boards), np.nan)     # NaN where a board gave no reading
+        refused = {}
         for i, (board, seq) in enumerate(zip(self.boards, seqs)):
             try:
                 pressures[i] = float(board.receive(seq, "SET").fields[0])
             except _NoReply:
                 pressures[i] = board.set_duty(duty[self.input_map[i]])  # retry once the slow way
             except _Rejected as err:
-                if board.watchdog_tripped or err.code == str(int(P.ErrorCode.NOT_ARMED)):
-                    break
-                raise HardwareError(str(err)) from None
+                if not (board.watchdog_tripped or err.code == str(int(P.ErrorCode.NOT_ARMED))):
+                    raise HardwareError(str(err)) from None
+                # The board says its pump is off, whatever the host saw: a reset whose BOOT line
+                # was lost leaves no other trace. Read the other boards' replies, then stop.
+                refused[board.name] = "WDOG" if board.watchdog_tripped else "NOT_ARMED"
+                board.armed = False
         for board in self.boards:
             if board.watchdog_tripped or not board.armed:
-                raise SafetyError(f"{board.name}: the board is no longer armed: its firmware watchdog "
-                                  f"({board.watchdog_ms} ms without a command) or a reset stopped the "
-                                  "pump; the loop was too slow or the link stalled")
+                why = {"WDOG": f"its firmware watchdog ({board.watchdog_ms} ms without a command) stopped the "
+                               "pump: the loop was too slow or the link stalled",
+                       "NOT_ARMED": "it answered NOT_ARMED to SET: it reset (its BOOT line was not seen) or "
+                                    "was disarmed, so its pump is off"}.get(refused.get(board.name))
+                if why is None:
+                    seen = [e.fields[0] for e in board.events if e.fields[:1] in (("WDOG",), ("BOOT",))]
+                    why = (f"it reported {seen[-1]}" if seen else "it is no longer armed") + ", so its pump is off"
+                raise SafetyError(f"{board.name}: the board is no longer armed: {why}")
         return duty, pressures
 
     def safe_stop(self, log: Callable[[str], None] | None = None) -> list[str]:
         """Pumps off and vent on every board; tries a reconnect for a lost link. Never raises.
 
+        ``STOP`` goes to every reachable board before any reply is awaited, so a board that
+        does not answer (retries, a reconnect) does not delay the others' stop.
+
         Returns:
           One message per board that could not be confirmed stopped (empty when all are).
         """
         problems = []
-        for board in self.boards:
+        sent = {}
+        for board in self.boards:            # 1. every board's STOP on the wire at once
             try:
-                if board._port is None:
-                    board.reconnect(attempts=2, delay=0.05)
-                board.stop()
+                if board._port is not None:
+                    sent[board.name] = board.send("STOP")
+            except Exception:  # noqa: BLE001 - the confirmation pass retries and reports it
+                pass
+        for board in self.boards:            # 2. confirm each, retrying (and reconnecting) the silent ones
+            try:
+                try:
+                    if board.name not in sent:
+                        raise _NoReply("not sent")
+                    board.receive(sent[board.name], "STOP")
+                    board.armed = False
+                except HardwareError:
+                    if board._port is None:
+                        board.reconnect(attempts=2, delay=0.05)
+                    board.stop()
             except Exception as err:  # noqa: BLE001 - keep going: the other board must stop too
                 msg = (f"{board.name}: STOP not confirmed ({err}); its firmware watchdog "
                        f"({board.watchdog_ms} ms) stops the pumps")

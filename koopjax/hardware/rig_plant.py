@@ -170,7 +170,7 @@ class RigPlant:
         self.io_time = (t_sent - t_start) + (time.perf_counter() - t_woke)
         return obs
 
-    def lift_test(self, duty, hold_s: float = 3.0) -> GraspOutcome:
+    def lift_test(self, duty, hold_s: float = 3.0, record=None) -> GraspOutcome:
         """Lifts by ``lift_mm`` while holding ``duty`` (boards fed every period), then holds.
 
         Success: one settling period after the move, the object's tracked height has risen
@@ -181,23 +181,35 @@ class RigPlant:
         An arm with ``start_lift`` (the simulated one) moves in this plant's clock and the
         plant steps until it reports the move done; any other arm's blocking ``lift`` runs in
         a thread while the plant keeps stepping.
+
+        Args:
+          duty: ``(m,)`` duties held through the lift and the hold, fractions.
+          hold_s: hold time after the move, seconds.
+          record: optional ``record(phase, observation)`` called with every sample taken
+            (``phase``: ``"lift"``, ``"settle"`` or ``"hold"``), e.g. to log it as it comes.
         """
+        def step(phase):
+            obs = self.step(duty)
+            if record is not None:
+                record(phase, obs)
+            return obs
+
         h0 = self.tracker.object_height(self.mocap.latest())
         start_lift = getattr(self.arm, "start_lift", None)
         if start_lift is not None:
             finished = start_lift(self.lift_mm)  # raises HardwareError when the arm cannot lift
             while not finished():
-                self.step(duty)
+                step("lift")
         else:
-            self._lift_in_thread(duty)
+            self._lift_in_thread(lambda: step("lift"))
         if not np.isfinite(h0):
             return GraspOutcome(False, float("nan"), 0.0, "object not tracked (no object rigid body "
                                                            "configured or visible): judge by eye")
-        self.step(duty)  # one period for the object to settle (and the mocap to show the move)
+        step("settle")  # one period for the object to settle (and the mocap to show the move)
         held, lifted = 0.0, float("nan")
         need = self.lift_mm - self.lift_tolerance_mm
         while True:
-            obs = self.step(duty)
+            obs = step("hold")
             lifted = obs.info["object_height_mm"] - h0
             if not np.isfinite(lifted) or lifted < need:
                 reason = "slipped during lift" if held == 0.0 else f"slipped after {held:.1f} s of hold"
@@ -206,8 +218,8 @@ class RigPlant:
                 return GraspOutcome(True, float(lifted), held, "held")
             held += self.sample_time
 
-    def _lift_in_thread(self, duty) -> None:
-        """A blocking ``arm.lift`` in a thread, the boards fed every period until it returns."""
+    def _lift_in_thread(self, step) -> None:
+        """A blocking ``arm.lift`` in a thread, ``step()`` (the boards fed) every period until it returns."""
         done = threading.Event()
         failure: list[BaseException] = []
 
@@ -222,7 +234,7 @@ class RigPlant:
         mover = threading.Thread(target=move, name="arm-lift", daemon=True)
         mover.start()
         while not done.is_set():  # keep the pumps commanded (and the watchdog fed) during the move
-            self.step(duty)
+            step()
         mover.join()
         if failure:
             raise HardwareError(f"arm: lift failed ({failure[0]})") from failure[0]

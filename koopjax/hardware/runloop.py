@@ -13,15 +13,23 @@ Order of events in :func:`run_trial`:
    *before* ``u_k`` is sent -> ``plant.step(u_k)`` (on the rig this holds the 2 Hz clock);
    a per-step shell record (pressures, timings, deadline flag, controller info) goes to
    ``<log_dir>/shell/<trial>.jsonl``, flushed too;
-4. optionally the lift test;
+4. optionally the lift test: on a plant whose ``lift_test`` takes ``record`` (the rig), every
+   lift, settle and hold sample goes to the shell log as it is measured
+   (``{"lift": phase, "t", "tips", "duty", "pressures", "plant"}``), then the outcome
+   (``{"lift_outcome": {...}}``);
 5. always, whatever happened (exception, SIGINT/SIGTERM, watchdog expiry, stale mocap,
    serial loss, a controller that raised or returned a non-finite input):
-   ``plant.safe_stop()`` (pumps off, vent), the logs are closed, and a fault is re-raised as
-   :class:`RunAborted` naming the step, the cause and where the log is.
+   ``plant.safe_stop()`` (pumps off, vent; a further SIGINT/SIGTERM is held off until it
+   returns), the logs are closed, and a fault is re-raised as :class:`RunAborted` naming the
+   step, the cause and where the log is (and a ``{"fault": ...}`` record ends the shell log).
+
+The shell log's records: control steps carry ``"k"``; lift samples ``"lift"``; then at most
+one ``"lift_outcome"`` and one ``"fault"``.
 """
 
 from __future__ import annotations
 
+import inspect
 import json
 import math
 import pathlib
@@ -169,6 +177,27 @@ class _Signals:
             signal.signal(sig, old)
 
 
+class _Shield:
+    """SIGINT/SIGTERM are held off (counted, not raised) while the pumps are being stopped.
+
+    A second Ctrl-C during :meth:`safe_stop` would otherwise interrupt it half-way: one board
+    stopped, the other still pumping until its watchdog, and no fault record in the log.
+    """
+
+    def __enter__(self):
+        self.held = []
+        self._old = {}
+        if threading.current_thread() is threading.main_thread():
+            for sig in (signal.SIGINT, signal.SIGTERM):
+                self._old[sig] = signal.getsignal(sig)
+                signal.signal(sig, lambda signum, _frame: self.held.append(signal.Signals(signum).name))
+        return self
+
+    def __exit__(self, *exc):
+        for sig, old in self._old.items():
+            signal.signal(sig, old)
+
+
 def run_trial(plant, controller, *, steps: int, log_dir, trial: str, key=None, metadata: dict | None = None,
               lift: bool = False, hold_s: float = 3.0, jit: bool = True, object_id: int | None = None,
               plate: str = "symmetric", seed: int = 0,
@@ -269,22 +298,38 @@ def run_trial(plant, controller, *, steps: int, log_dir, trial: str, key=None, m
                 phase = "lift test"
                 if not np.all(np.isfinite(u)):
                     raise SafetyError("the lift test holds the last input: run at least one step first")
-                outcome = plant.lift_test(np.asarray(u), hold_s=hold_s)
+                if "record" in inspect.signature(plant.lift_test).parameters:
+                    def record(lift_phase, sample):  # every lift and hold sample, flushed as it comes
+                        shell.write(json.dumps({"lift": lift_phase, "t": sample.t, "tips": _jsonable(sample.tips),
+                                                "duty": _jsonable(sample.duty),
+                                                "pressures": _jsonable(sample.pressures),
+                                                "plant": _jsonable(sample.info)}) + "\n")
+                        shell.flush()
+
+                    outcome = plant.lift_test(np.asarray(u), hold_s=hold_s, record=record)
+                else:   # a plant that judges the lift internally (the simulator)
+                    outcome = plant.lift_test(np.asarray(u), hold_s=hold_s)
+                shell.write(json.dumps({"lift_outcome": _jsonable(outcome._asdict())}) + "\n")
+                shell.flush()
     except KeyboardInterrupt as err:
         fault = f"interrupted ({err.args[0] if err.args else 'SIGINT'}) at {phase}"
     except Exception as err:  # noqa: BLE001 - every fault ends in the safe state
         fault = f"{type(err).__name__} at {phase}: {err}"
     finally:
-        try:
-            unconfirmed = plant.safe_stop() or []
-        except Exception as err:  # noqa: BLE001 - a plant's safe_stop should never raise; report it
-            unconfirmed = [f"safe_stop raised {err!r}"]
-        if writer is not None:
-            writer.close()
-        if shell is not None:
-            if fault is not None:
-                shell.write(json.dumps({"fault": fault}) + "\n")
-            shell.close()
+        with _Shield() as shield:
+            try:
+                unconfirmed = plant.safe_stop() or []
+            except Exception as err:  # noqa: BLE001 - a plant's safe_stop should never raise; report it
+                unconfirmed = [f"safe_stop raised {err!r}"]
+            if shield.held:
+                fault = (fault or "interrupted") + (f" ({' and '.join(shield.held)} during the stop held off "
+                                                    "until the pumps were stopped)")
+            if writer is not None:
+                writer.close()
+            if shell is not None:
+                if fault is not None:
+                    shell.write(json.dumps({"fault": fault}) + "\n")
+                shell.close()
 
     def _stats(v):
         return (float(np.mean(v)), float(np.max(v))) if v else (float("nan"), float("nan"))

@@ -217,5 +217,6 @@ def test_koopjax_run_emulated_runs_the_avr_firmware(avr_build, tmp_path, capsys)
     trial = read_dataset(run_dir).trial("trial_00")
     assert trial.num_samples == 5 and "4 steps" in out and "lift:" in out
     # the chamber pressures the physics produced reached the driver through the MCU's ADC
-    steps = [json.loads(line) for line in (run_dir / "shell" / "trial_00.jsonl").read_text().splitlines()]
-    assert max(max(s["pressures"]) for s in steps) > 1.0
+    records = [json.loads(line) for line in (run_dir / "shell" / "trial_00.jsonl").read_text().splitlines()]
+    steps = [r for r in records if "k" in r]          # the control steps (then the lift samples, the outcome)
+    assert len(steps) == 4 and max(max(s["pressures"]) for s in steps) > 1.0

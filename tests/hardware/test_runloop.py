@@ -6,6 +6,7 @@ The rig runs on a simulated clock (``conftest.py``): a slow controller is one th
 ``rig.clock``, and every deadline, watchdog and stall limit is judged in that clock's time.
 """
 
+import json
 import signal
 
 import jax
@@ -216,6 +217,26 @@ def test_sigint_stops_safely(rig, plant, tmp_path):
     assert _rows(tmp_path).num_samples == err.result.rows == 4
 
 
+def test_a_second_sigint_during_the_stop_is_held_off_until_both_boards_are_stopped(rig, plant, tmp_path, monkeypatch):
+    stop = plant.safe_stop
+
+    def impatient_stop():
+        signal.raise_signal(signal.SIGINT)          # the operator presses Ctrl-C again
+        return stop()
+
+    monkeypatch.setattr(plant, "safe_stop", impatient_stop)
+
+    def progress(k, obs):
+        if k == 3:
+            signal.raise_signal(signal.SIGINT)
+
+    err = _abort(plant, constant_controller(), tmp_path, progress=progress)
+    assert "interrupted (SIGINT) at step 3 (SIGINT during the stop held off" in str(err) and rig.all_safe
+    shell_log = (tmp_path / "shell" / "t0.jsonl").read_text().splitlines()
+    assert "held off" in json.loads(shell_log[-1])["fault"]
+    assert _rows(tmp_path).num_samples == err.result.rows == 4
+
+
 def test_lift_test_judged_from_mocap(rig, plant, tmp_path):
     res = run_trial(plant, constant_controller((0.33, 0.33)), steps=STEPS, log_dir=tmp_path, trial="t0",
                     lift=True, hold_s=0.3)
@@ -224,6 +245,22 @@ def test_lift_test_judged_from_mocap(rig, plant, tmp_path):
     res = run_trial(plant, constant_controller((0.20, 0.20)), steps=2, log_dir=tmp_path, trial="t1",
                     lift=True, hold_s=0.3)
     assert not res.outcome.success and "slipped" in res.outcome.reason
+
+
+def test_every_lift_and_hold_sample_and_the_outcome_are_logged(rig, plant, tmp_path):
+    res = run_trial(plant, constant_controller((0.33, 0.33)), steps=STEPS, log_dir=tmp_path, trial="t0",
+                    lift=True, hold_s=0.3)
+    records = [json.loads(line) for line in (tmp_path / "shell" / "t0.jsonl").read_text().splitlines()]
+    lift = [r for r in records if "lift" in r]
+    phases = [r["lift"] for r in lift]
+    assert phases.count("settle") == 1 and phases[-1] == "hold"      # "lift" samples while the arm moves
+    assert phases == sorted(phases, key=["lift", "settle", "hold"].index)
+    assert all(len(r["tips"]) == 9 and r["duty"] == pytest.approx([0.33, 0.33], abs=1e-3) for r in lift)
+    times = [r["t"] for r in lift]
+    assert times == sorted(times) and times[0] > records[len(records) - len(lift) - 2]["t"]
+    assert records[-1]["lift_outcome"] == {"success": res.outcome.success, "lifted_mm": res.outcome.lifted_mm,
+                                           "held_s": res.outcome.held_s, "reason": res.outcome.reason}
+    assert rig.all_safe
 
 
 def test_out_of_box_controller_outputs_are_clamped_and_logged_as_applied(rig, plant, tmp_path):
