@@ -550,6 +550,35 @@ class TipTracker:
         out = (world - p) @ R  # R^T (w - p), row-wise
         return (out * self.length_scale).reshape(-1)
 
+    def missing(self, frame: Frame) -> list[str]:
+        """What the configuration names that ``frame`` does not carry at all (not: occluded now).
+
+        A tip id absent from the labeled markers (or a marker set / index absent), or a plate
+        or object rigid body absent from the frame, is a configuration mistake, not an
+        occlusion: the rig's pre-flight refuses to start the pumps on it.
+
+        Returns:
+          One message per missing item, naming what the frame has instead (empty: all there).
+        """
+        problems = []
+        ids = {int(i) for i in frame.labeled.ids}
+        for i, tid in enumerate(self.tip_ids):
+            if isinstance(tid, tuple):
+                pts = frame.marker_sets.get(tid[0])
+                if pts is None:
+                    problems.append(f"tip {i + 1}: marker set {tid[0]!r} is not in the stream (it has "
+                                    f"{sorted(frame.marker_sets) or 'none'})")
+                elif tid[1] >= len(pts):
+                    problems.append(f"tip {i + 1}: marker set {tid[0]!r} has {len(pts)} markers, no index {tid[1]}")
+            elif tid not in ids:
+                problems.append(f"tip {i + 1}: labeled marker id {tid} is not in the stream (ids seen: "
+                                f"{sorted(ids)[:12] or 'none'})")
+        bodies = sorted(rb.id for rb in frame.rigid_bodies)
+        for what, body in (("plate", self.plate_body_id), ("object", self.object_body_id)):
+            if body is not None and body not in bodies:
+                problems.append(f"{what} rigid body id {body} is not in the stream (bodies seen: {bodies or 'none'})")
+        return problems
+
     def object_height(self, frame: Frame) -> float:
         """World height (z, mm) of the object body; NaN if not configured or not tracked."""
         if self.object_body_id is None:

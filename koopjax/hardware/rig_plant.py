@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import threading
 import time
+import warnings
 from typing import Callable
 
 import numpy as np
@@ -129,6 +130,30 @@ class RigPlant:
                 "arm": getattr(self.arm, "phase", "")}
         return Observation(t, tips, pressures, duty, info)
 
+    def _preflight(self, frames: int = 5) -> None:
+        """Before any pump is armed: the stream must carry every configured tip and body.
+
+        Waits for up to ``frames`` sample periods for a frame with everything in it (a marker
+        may flicker); a plate or tip that never appears is a wrong id in the config, reported
+        now instead of as an occlusion after the pumps have run for seconds. A configured
+        object body that is absent only warns: the lift is then judged by eye.
+
+        Raises:
+          HardwareError: a tip or the plate body is not in the stream.
+        """
+        problems = []
+        for attempt in range(frames):
+            problems = self.tracker.missing(self.mocap.latest())
+            if not problems:
+                return
+            self.clock.sleep(self.sample_time)
+        fatal = [p for p in problems if not p.startswith("object")]
+        if fatal:
+            raise HardwareError("mocap pre-flight (no pump started): " + "; ".join(problems)
+                                + ". Check mocap.tip_ids and mocap.plate_body_id in the rig config against Motive")
+        warnings.warn(f"mocap pre-flight: {problems[0]}; the lift cannot be judged from mocap (check "
+                      "mocap.object_body_id)", RuntimeWarning, stacklevel=3)
+
     def clamp_duty(self, duty) -> np.ndarray:
         """The duties that :meth:`step` would put on the wire for ``duty`` (clamped, rounded)."""
         return self.bank.clamp(duty)
@@ -142,6 +167,7 @@ class RigPlant:
         """
         self.bank.safe_stop()
         self._armed = False
+        self._preflight()
         self.arm.pre_grasp()
         if self.settle_s:
             self.clock.sleep(self.settle_s)

@@ -318,3 +318,21 @@ def test_ticker_counts_misses_and_reanchors():
     now[0] = 1.4
     assert t.wait() == (pytest.approx(1.8), False)  # next tick one period after the late one
     assert now[0] == pytest.approx(1.8)
+
+
+def test_a_wrong_tip_or_plate_id_is_refused_before_any_pump_starts(rig, plant):
+    from koopjax.errors import HardwareError
+    from koopjax.hardware.emulators.rig import OBJECT_BODY_ID, PLATE_BODY_ID
+    from koopjax.hardware.natnet import TipTracker
+
+    good = rig.tip_ids()
+    plant.tracker = TipTracker([good[0], 99999, good[2]], plate_body_id=PLATE_BODY_ID, object_body_id=OBJECT_BODY_ID)
+    with pytest.raises(HardwareError, match=r"pre-flight \(no pump started\): tip 2: labeled marker id 99999"):
+        plant.reset()
+    assert rig.all_safe and not any(b.core.armed for b in rig.boards)
+    plant.tracker = TipTracker(good, plate_body_id=42, object_body_id=OBJECT_BODY_ID)
+    with pytest.raises(HardwareError, match=r"plate rigid body id 42 is not in the stream \(bodies seen: \["):
+        plant.reset()
+    plant.tracker = TipTracker(good, plate_body_id=PLATE_BODY_ID, object_body_id=77)
+    with pytest.warns(RuntimeWarning, match="object rigid body id 77"):
+        plant.reset()                                   # the lift is then judged by eye; the run may go on
