@@ -134,6 +134,9 @@ def run(args) -> int:
             print(f"\r  {trial}: {res.steps} steps, {res.deadline_misses} deadline misses, controller "
                   f"{res.controller_ms[0]:.2f} ms (max {res.controller_ms[1]:.2f}), shell "
                   f"{res.shell_ms[0]:.2f} ms (max {res.shell_ms[1]:.2f}){grasp}")
+            if res.clamped_steps:
+                print(f"  {trial}: the controller's input was clamped into the duty box at {res.clamped_steps} "
+                      "of the steps (u_controller beside duty in the shell log)")
     finally:
         try:
             plant.close()

@@ -154,6 +154,10 @@ class RigPlant:
         warnings.warn(f"mocap pre-flight: {problems[0]}; the lift cannot be judged from mocap (check "
                       "mocap.object_body_id)", RuntimeWarning, stacklevel=3)
 
+    def driver_stats(self) -> dict:
+        """The boards' link counters (commands, retries, garbage, stale replies, timeouts)."""
+        return {board.name: dict(board.stats) for board in self.bank.boards}
+
     def clamp_duty(self, duty) -> np.ndarray:
         """The duties that :meth:`step` would put on the wire for ``duty`` (clamped, rounded)."""
         return self.bank.clamp(duty)

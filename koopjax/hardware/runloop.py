@@ -24,7 +24,9 @@ Order of events in :func:`run_trial`:
    step, the cause and where the log is (and a ``{"fault": ...}`` record ends the shell log).
 
 The shell log's records: control steps carry ``"k"``; lift samples ``"lift"``; then at most
-one ``"lift_outcome"`` and one ``"fault"``.
+one ``"lift_outcome"``, the driver's counters (``"driver"``: per board commands, retries,
+garbage, stale replies, timeouts; and ``"clamped_steps"``) on a plant that has them, and at most
+one ``"fault"``.
 """
 
 from __future__ import annotations
@@ -62,6 +64,7 @@ class RunResult(NamedTuple):
       outcome: the lift-test outcome, if one ran.
       fault: message of the fault that ended the trial, or ``None``.
       unconfirmed_stops: boards whose STOP could not be confirmed (watchdog covers them).
+      clamped_steps: steps whose controller input the plant clamped into its duty box.
     """
 
     trial: str
@@ -77,6 +80,7 @@ class RunResult(NamedTuple):
     outcome: GraspOutcome | None
     fault: str | None
     unconfirmed_stops: list
+    clamped_steps: int = 0
 
 
 class RunAborted(SafetyError):
@@ -237,7 +241,7 @@ def run_trial(plant, controller, *, steps: int, log_dir, trial: str, key=None, m
     warmup_end = time.monotonic()
     state = warm.state
     writer = shell = None
-    k = rows = misses = 0
+    k = rows = misses = clamped = 0
     ctrl_ms: list[float] = []
     shell_ms: list[float] = []
     outcome = None
@@ -273,6 +277,7 @@ def run_trial(plant, controller, *, steps: int, log_dir, trial: str, key=None, m
                 clamp = getattr(plant, "clamp_duty", None)
                 if clamp is not None:
                     u = np.asarray(clamp(u), dtype=float)
+                    clamped += int(np.any(np.abs(u - u_raw) > 5e-4))
                 writer.append(obs.t, obs.tips, u)
                 rows += 1
                 log_s = time.perf_counter() - t_l
@@ -327,6 +332,12 @@ def run_trial(plant, controller, *, steps: int, log_dir, trial: str, key=None, m
             if writer is not None:
                 writer.close()
             if shell is not None:
+                stats = getattr(plant, "driver_stats", None)
+                if stats is not None:
+                    try:
+                        shell.write(json.dumps({"driver": _jsonable(stats()), "clamped_steps": clamped}) + "\n")
+                    except Exception:  # noqa: BLE001 - the counters must not hide the fault below
+                        pass
                 if fault is not None:
                     shell.write(json.dumps({"fault": fault}) + "\n")
                 shell.close()
@@ -335,7 +346,7 @@ def run_trial(plant, controller, *, steps: int, log_dir, trial: str, key=None, m
         return (float(np.mean(v)), float(np.max(v))) if v else (float("nan"), float("nan"))
 
     result = RunResult(trial, log_dir, k, rows, misses, warm.warmup_s, warmup_end, warm.traces(),
-                       _stats(ctrl_ms), _stats(shell_ms), outcome, fault, list(unconfirmed))
+                       _stats(ctrl_ms), _stats(shell_ms), outcome, fault, list(unconfirmed), clamped)
     if fault is not None:
         stopped = "pumps stopped and vented" if not unconfirmed else "STOP NOT CONFIRMED on: " + "; ".join(unconfirmed)
         raise RunAborted(f"run stopped: {fault}. {stopped}; {rows} samples logged in "

@@ -55,7 +55,9 @@ def test_normal_trial_logs_every_step_and_ends_safe(rig, plant, tmp_path, finger
     # the controller was compiled and warmed up before any pump was armed
     arm_lines = [i for i, line in enumerate(rig.boards[0].core.wire_log) if b" ARM*" in line]
     assert arm_lines and res.warmup_s > 0
-    assert (tmp_path / "shell" / "t0.jsonl").read_text().count("\n") == STEPS
+    records = [json.loads(line) for line in (tmp_path / "shell" / "t0.jsonl").read_text().splitlines()]
+    assert [r["k"] for r in records if "k" in r] == list(range(STEPS)) and len(records) == STEPS + 1
+    assert records[-1]["clamped_steps"] == 0 and "driver" in records[-1]
 
 
 def test_warmup_happens_before_any_pump(rig, plant, tmp_path):
@@ -257,9 +259,11 @@ def test_every_lift_and_hold_sample_and_the_outcome_are_logged(rig, plant, tmp_p
     assert phases == sorted(phases, key=["lift", "settle", "hold"].index)
     assert all(len(r["tips"]) == 9 and r["duty"] == pytest.approx([0.33, 0.33], abs=1e-3) for r in lift)
     times = [r["t"] for r in lift]
-    assert times == sorted(times) and times[0] > records[len(records) - len(lift) - 2]["t"]
-    assert records[-1]["lift_outcome"] == {"success": res.outcome.success, "lifted_mm": res.outcome.lifted_mm,
-                                           "held_s": res.outcome.held_s, "reason": res.outcome.reason}
+    assert times == sorted(times) and times[0] > [r for r in records if "k" in r][-1]["t"]
+    outcome = [r["lift_outcome"] for r in records if "lift_outcome" in r]
+    assert outcome == [{"success": res.outcome.success, "lifted_mm": res.outcome.lifted_mm,
+                        "held_s": res.outcome.held_s, "reason": res.outcome.reason}]
+    assert "driver" in records[-1]                    # the link counters close the log
     assert rig.all_safe
 
 
@@ -268,11 +272,15 @@ def test_out_of_box_controller_outputs_are_clamped_and_logged_as_applied(rig, pl
         u = jnp.stack([jnp.where(state % 2 == 0, 7.0, -3.0), 0.31 + 0.0 * state])
         return state + 1, u.astype(x.dtype), ()
 
-    run_trial(plant, Controller(lambda k: jnp.zeros(()), step), steps=6, log_dir=tmp_path, trial="t0")
+    res = run_trial(plant, Controller(lambda k: jnp.zeros(()), step), steps=6, log_dir=tmp_path, trial="t0")
     tr = _rows(tmp_path)
     np.testing.assert_allclose(tr.U[:-1, 0], [0.35, 0.20] * 3)
     np.testing.assert_allclose(tr.U[:-1, 1], 0.31)
     assert rig.boards[0].core.set_log[-6:] == [350, 200] * 3 and rig.all_safe
+    assert res.clamped_steps == 6
+    last = json.loads((tmp_path / "shell" / "t0.jsonl").read_text().splitlines()[-1])
+    assert last["clamped_steps"] == 6 and set(last["driver"]) == {b.name for b in plant.bank.boards}
+    assert all(stats["commands"] > 6 and stats["timeouts"] == 0 for stats in last["driver"].values())
 
 
 def test_deadline_misses_are_counted(rig, plant, tmp_path):
