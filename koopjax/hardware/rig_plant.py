@@ -308,8 +308,16 @@ def build_rig_plant(config) -> RigPlant:
     from koopjax.hardware.programmable_air import ProgrammableAirBoard
 
     hw, mc, ac = config.hardware, config.mocap, config.arm
+    ports = hw.ports                      # --config.hardware.ports=A,B arrives as one string, "A,B"
+    if isinstance(ports, str) or any("," in str(p) for p in ports):
+        raise ConfigError(f"hardware.ports must be a tuple of port names, one per board; got {ports!r}. On the "
+                          "command line: '--config.hardware.ports=(\"/dev/ttyUSB0\", \"/dev/ttyUSB1\")'")
+    for key in ("board_ids", "input_map"):
+        if isinstance(hw[key], str):
+            raise ConfigError(f"hardware.{key} must be a tuple, one entry per board, e.g. (1, 2); got {hw[key]!r}")
     if len(hw.ports) != len(hw.board_ids) or len(hw.ports) != len(hw.input_map):
-        raise ConfigError("hardware.ports, hardware.board_ids and hardware.input_map must have the same length")
+        raise ConfigError(f"hardware.ports, hardware.board_ids and hardware.input_map must have the same length "
+                          f"(one entry per board); got {len(hw.ports)}, {len(hw.board_ids)} and {len(hw.input_map)}")
     opened, client = [], None
     try:
         for url, bid, j in zip(hw.ports, hw.board_ids, hw.input_map):

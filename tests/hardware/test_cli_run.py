@@ -56,3 +56,13 @@ def test_the_mpc_controller_is_built_for_the_run_s_plate(monkeypatch):
     config = load_config("emulated")
     config.controller.name, config.plate = "mpc", "asymmetric"
     assert build_controller(config, 9, 2) == "controller" and seen["plate"] == "asymmetric"
+
+
+def test_ports_given_as_a_bare_list_are_refused_with_the_tuple_syntax():
+    from koopjax.config import load_config
+    from koopjax.errors import ConfigError
+    from koopjax.hardware.rig_plant import build_rig_plant
+
+    config = load_config("rig", ["--config.hardware.ports=A,B"])
+    with pytest.raises(ConfigError, match=r"hardware.ports must be a tuple.*--config.hardware.ports=\("):
+        build_rig_plant(config)
