@@ -169,11 +169,10 @@ class _Signals:
         if threading.current_thread() is threading.main_thread():
             for sig in (signal.SIGINT, signal.SIGTERM):
                 self._old[sig] = signal.getsignal(sig)
-                signal.signal(sig, self._raise)
+                signal.signal(sig, self._handle)
         return self
 
-    @staticmethod
-    def _raise(signum, _frame):
+    def _handle(self, signum, _frame):
         raise KeyboardInterrupt(signal.Signals(signum).name)
 
     def __exit__(self, *exc):
@@ -181,7 +180,7 @@ class _Signals:
             signal.signal(sig, old)
 
 
-class _Shield:
+class _Shield(_Signals):
     """SIGINT/SIGTERM are held off (counted, not raised) while the pumps are being stopped.
 
     A second Ctrl-C during :meth:`safe_stop` would otherwise interrupt it half-way: one board
@@ -190,16 +189,10 @@ class _Shield:
 
     def __enter__(self):
         self.held = []
-        self._old = {}
-        if threading.current_thread() is threading.main_thread():
-            for sig in (signal.SIGINT, signal.SIGTERM):
-                self._old[sig] = signal.getsignal(sig)
-                signal.signal(sig, lambda signum, _frame: self.held.append(signal.Signals(signum).name))
-        return self
+        return super().__enter__()
 
-    def __exit__(self, *exc):
-        for sig, old in self._old.items():
-            signal.signal(sig, old)
+    def _handle(self, signum, _frame):
+        self.held.append(signal.Signals(signum).name)
 
 
 def run_trial(plant, controller, *, steps: int, log_dir, trial: str, key=None, metadata: dict | None = None,
