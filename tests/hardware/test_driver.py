@@ -183,47 +183,45 @@ def test_bank_maps_inputs_to_boards(bank_pair):
     bank.arm()
 
 
-def test_a_reset_whose_boot_line_is_lost_stops_the_run_by_name():
-    """The board answers NOT_ARMED to SET: its pump is off even though no BOOT event arrived."""
+@pytest.fixture
+def fresh_pair():
+    """An armed two-board bank of its own, for the tests that leave a board reset or muted."""
     e1, e2 = _emulator(1), _emulator(2)
     bank = PneumaticBank([_board(e1, 1), _board(e2, 2)], (0, 1), LO, HI)
-    try:
-        bank.arm()
-        duty, pressures = bank.apply([0.3, 0.3])
-        assert np.all(np.isfinite(pressures))
-        e1.core.boot()                                  # reset; its BOOT line never reaches the host
-        with pytest.raises(SafetyError, match="board 1: the board is no longer armed: it answered NOT_ARMED"):
-            bank.apply([0.3, 0.3])
-        assert bank.safe_stop() == []
-        assert e1.core.is_safe and e2.core.is_safe
-    finally:
-        bank.close()
-        e1.close()
-        e2.close()
+    bank.arm()
+    yield bank, e1, e2
+    bank.close()
+    e1.close()
+    e2.close()
 
 
-def test_safe_stop_sends_every_stop_before_waiting_on_a_silent_board():
+def test_a_reset_whose_boot_line_is_lost_stops_the_run_by_name(fresh_pair):
+    """The board answers NOT_ARMED to SET: its pump is off even though no BOOT event arrived."""
+    bank, e1, e2 = fresh_pair
+    duty, pressures = bank.apply([0.3, 0.3])
+    assert np.all(np.isfinite(pressures))
+    e1.core.boot()                                  # reset; its BOOT line never reaches the host
+    with pytest.raises(SafetyError, match="board 1: the board is no longer armed: it answered NOT_ARMED"):
+        bank.apply([0.3, 0.3])
+    assert bank.safe_stop() == []
+    assert e1.core.is_safe and e2.core.is_safe
+
+
+def test_safe_stop_sends_every_stop_before_waiting_on_a_silent_board(fresh_pair):
     import threading
 
-    e1, e2 = _emulator(1), _emulator(2)
-    bank = PneumaticBank([_board(e1, 1), _board(e2, 2)], (0, 1), LO, HI)
-    try:
-        bank.arm()
-        bank.apply([0.3, 0.3])
-        e1.mute = True                                  # board 1 obeys but never answers
-        t0 = time.monotonic()
-        done = {}
-        thread = threading.Thread(target=lambda: done.setdefault("problems", bank.safe_stop()))
-        thread.start()
-        assert wait_until(lambda: e2.core.is_safe)
-        board2_stopped = time.monotonic() - t0
-        thread.join()
-        total = time.monotonic() - t0
-        # Board 1's STOP is retried for (1 + retries) reply timeouts; board 2 stopped at once.
-        assert board2_stopped < REPLY_TIMEOUT < total
-        assert len(done["problems"]) == 1 and done["problems"][0].startswith("board 1: STOP not confirmed")
-        assert e1.core.is_safe                          # it obeyed the STOP it could not confirm
-    finally:
-        bank.close()
-        e1.close()
-        e2.close()
+    bank, e1, e2 = fresh_pair
+    bank.apply([0.3, 0.3])
+    e1.mute = True                                  # board 1 obeys but never answers
+    t0 = time.monotonic()
+    done = {}
+    thread = threading.Thread(target=lambda: done.setdefault("problems", bank.safe_stop()))
+    thread.start()
+    assert wait_until(lambda: e2.core.is_safe)
+    board2_stopped = time.monotonic() - t0
+    thread.join()
+    total = time.monotonic() - t0
+    # Board 1's STOP is retried for (1 + retries) reply timeouts; board 2 stopped at once.
+    assert board2_stopped < REPLY_TIMEOUT < total
+    assert len(done["problems"]) == 1 and done["problems"][0].startswith("board 1: STOP not confirmed")
+    assert e1.core.is_safe                          # it obeyed the STOP it could not confirm
