@@ -40,6 +40,7 @@ def run(args) -> int:
     import pathlib
     import sys
 
+    from koopjax.cli.progress import Progress
     from koopjax.config import apply_overrides, load_config
     from koopjax.evaluation.grasping import method_names, run_grasp_experiment
 
@@ -58,9 +59,7 @@ def run(args) -> int:
             not_run["online_sindy"] = "koopjax.models.sindy is not available in this version"
     config.methods = tuple(methods)
 
-    def progress(method, done, total):
-        print(f"\r  {method}: {done}/{total} trials", end="\n" if done == total else "", file=sys.stderr,
-              flush=True)
+    progress = Progress("trials")
 
     print(f"koopjax grasp: {len(methods)} method(s) x {len(config.plates)} plate(s) x "
           f"{len(config.objects)} object(s) x {config.trials} trial(s) on {config.threads} thread(s)",

@@ -89,7 +89,9 @@ def _open_plant(kind: str, config):
 def run(args) -> int:
     import datetime
     import pathlib
+    import sys
 
+    from koopjax.cli.progress import is_terminal
     from koopjax.config import load_config
     from koopjax.hardware.runloop import RunAborted, run_trial
 
@@ -112,11 +114,14 @@ def run(args) -> int:
     code = 0
     try:
         hold_s = config.hold_s / (config.emulator.time_scale if kind == "emulated" else 1.0)
+        interactive = is_terminal(sys.stdout)
+        cr = "\r" if interactive else ""
         for i in range(config.trials):
             trial = f"{config.trial_prefix}_{i:02d}"
 
             def progress(k, obs):
-                print(f"\r  {trial}: step {k + 1}/{config.steps}", end="", flush=True)
+                if interactive:  # one rewritten line; a log gets the trial's summary only
+                    print(f"\r  {trial}: step {k + 1}/{config.steps}", end="", flush=True)
 
             try:
                 res = run_trial(plant, controller, steps=config.steps, log_dir=out, trial=trial,
@@ -131,7 +136,7 @@ def run(args) -> int:
             if res.outcome is not None:
                 o = res.outcome
                 grasp = f", lift: {'held' if o.success else 'FAILED'} ({o.reason}, {o.lifted_mm:.1f} mm)"
-            print(f"\r  {trial}: {res.steps} steps, {res.deadline_misses} deadline misses, controller "
+            print(f"{cr}  {trial}: {res.steps} steps, {res.deadline_misses} deadline misses, controller "
                   f"{res.controller_ms[0]:.2f} ms (max {res.controller_ms[1]:.2f}), shell "
                   f"{res.shell_ms[0]:.2f} ms (max {res.shell_ms[1]:.2f}){grasp}")
             if res.clamped_steps:

@@ -52,11 +52,11 @@ def run(args) -> int:
     import json
     import os
     import pathlib
-    import sys
     import time
 
     os.environ.setdefault("MUJOCO_GL", "egl")  # headless offscreen rendering where available
 
+    from koopjax.cli.progress import Progress
     from koopjax.config import load_config
     from koopjax.plants.batch import run_trial
     from koopjax.plants.protocols import build_specs, run_protocol
@@ -67,15 +67,14 @@ def run(args) -> int:
     out_dir = pathlib.Path(args.out)
     out_dir.mkdir(parents=True, exist_ok=True)
 
+    counter = Progress("trials", enabled=not args.quiet)
+
     def progress(done, total):
-        if not args.quiet:
-            print(f"\r  simulate {config.protocol}: {done}/{total} trials", end="", file=sys.stderr, flush=True)
+        counter(f"simulate {config.protocol}", done, total)
 
     wall, cpu = time.perf_counter(), time.process_time()
     out = run_protocol(config, out_dir, progress_fn=progress)
     wall, cpu = time.perf_counter() - wall, time.process_time() - cpu
-    if not args.quiet:
-        print(file=sys.stderr)
     results = out["results"]
     summary = {
         "protocol": config.protocol,

@@ -1,5 +1,6 @@
 """Every shipped evaluation config at a tiny size through the CLI; bad input errors."""
 
+import io
 import json
 import pathlib
 
@@ -7,6 +8,7 @@ import numpy as np
 import pytest
 
 from koopjax.cli.main import main
+from koopjax.cli.progress import Progress
 
 CONFIGS = pathlib.Path(__file__).resolve().parents[2] / "koopjax" / "configs"
 TINY = ["--config.lstm.num_steps=3", "--config.n_t=2,3"]
@@ -135,3 +137,27 @@ def test_help_says_how_to_override_config_keys_where_a_command_takes_them(comman
     with pytest.raises(SystemExit):
         main([command, "--help"])
     assert ("--config.KEY=VALUE" in capsys.readouterr().out) == says
+
+
+class _Log(io.StringIO):
+    """A log file: not a terminal."""
+
+
+class _Terminal(io.StringIO):
+    def isatty(self):
+        return True
+
+
+def test_progress_redraws_one_line_on_a_terminal_and_prints_tenths_in_a_log():
+    log, tty = _Log(), _Terminal()
+    for stream in (log, tty):
+        counter = Progress("trials", stream=stream)
+        for done in range(1, 21):
+            counter("grasp", done, 20)
+    lines = log.getvalue().splitlines()
+    assert "\r" not in log.getvalue()
+    assert lines == [f"  grasp: {d}/20 trials" for d in range(2, 21, 2)]
+    assert tty.getvalue().count("\r") == 20 and tty.getvalue().endswith("20/20 trials\n")
+    quiet = _Log()
+    Progress("trials", stream=quiet, enabled=False)("grasp", 20, 20)
+    assert quiet.getvalue() == ""
