@@ -76,7 +76,8 @@ def _open_plant(kind: str, config):
         hw = config.hardware
         try:
             plant = rig.make_plant(duty_min=hw.duty_min, duty_max=hw.duty_max, reply_timeout=hw.reply_timeout,
-                                   watchdog_ms=hw.watchdog_ms, max_occluded_steps=config.mocap.max_occluded_steps)
+                                   watchdog_ms=hw.watchdog_ms, max_occluded_steps=config.mocap.max_occluded_steps,
+                                   max_plate_lost_steps=config.mocap.get("max_plate_lost_steps", 1))
         except BaseException:
             rig.close()
             raise

@@ -70,6 +70,7 @@ def get_config():
     c.mocap.calibration = (1.0, 0.0, 0.0, 0.0,  0.0, 1.0, 0.0, 0.0,  0.0, 0.0, 1.0, 0.0,  0.0, 0.0, 0.0, 1.0)
     c.mocap.length_scale = 1000.0         # Motive metres -> mm
     c.mocap.max_occluded_steps = 6
+    c.mocap.max_plate_lost_steps = 1  # the plate body (every tip's frame) may vanish for this many samples
 
     c.arm = ml_collections.ConfigDict()
     c.arm.backend = "interbotix"          # interbotix | simulated

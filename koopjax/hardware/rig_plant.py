@@ -83,6 +83,8 @@ class RigPlant:
       arm: anything with the :class:`~koopjax.hardware.arm.Arm` moves.
       sample_time: seconds (0.5 on the rig).
       max_occluded_steps: a tip missing for more consecutive samples than this is a fault.
+      max_plate_lost_steps: the plate rigid body (which every tip is located from) missing
+        for more consecutive samples than this is a fault (default 1: the second sample).
       lift_mm: lift height of the lift test, mm.
       lift_tolerance_mm: how far below the arm's rise the object may end and still be held.
       settle_s: wait after the pre-grasp move before the first sample.
@@ -98,13 +100,16 @@ class RigPlant:
     input_names = INPUT_NAMES
 
     def __init__(self, bank: PneumaticBank, mocap: NatNetClient, tracker: TipTracker, arm, *,
-                 sample_time: float = 0.5, max_occluded_steps: int = 6, lift_mm: float = 100.0,
+                 sample_time: float = 0.5, max_occluded_steps: int = 6, max_plate_lost_steps: int = 1,
+                 lift_mm: float = 100.0,
                  lift_tolerance_mm: float = 20.0, settle_s: float = 0.0,
                  on_close: Callable[[], None] | None = None, clock: Clock = WALL_CLOCK):
         self.clock = clock
         self.bank, self.mocap, self.tracker, self.arm = bank, mocap, tracker, arm
         self.sample_time = float(sample_time)
         self.max_occluded_steps = int(max_occluded_steps)
+        self.max_plate_lost_steps = int(max_plate_lost_steps)
+        self._plate_lost_run = 0
         self.lift_mm, self.lift_tolerance_mm = float(lift_mm), float(lift_tolerance_mm)
         self.settle_s = float(settle_s)
         self.ticker = Ticker(self.sample_time, clock=clock.now, sleep=clock.sleep)
@@ -117,6 +122,17 @@ class RigPlant:
     # -- helpers ----------------------------------------------------------------------------
     def _observe(self, t: float, duty: np.ndarray, pressures: np.ndarray, missed: bool) -> Observation:
         frame = self.mocap.latest()
+        if self.tracker.plate_body_id is not None and self.tracker.world_T_plate(frame) is None:
+            # Every tip is expressed in the plate's frame: without the plate nothing is observed,
+            # and the controller would hold its last input blind.
+            self._plate_lost_run += 1
+            if self._plate_lost_run > self.max_plate_lost_steps:
+                raise SafetyError(f"mocap: the plate rigid body (id {self.tracker.plate_body_id}) is not "
+                                  f"tracked for {self._plate_lost_run} consecutive samples (limit "
+                                  f"{self.max_plate_lost_steps}); no tip can be located without it: check "
+                                  "the plate's markers and Motive's rigid-body tracking")
+        else:
+            self._plate_lost_run = 0
         tips = self.tracker.tips(frame)
         hidden = np.isnan(tips.reshape(-1, 3)).any(axis=1)
         self._occluded_run = np.where(hidden, self._occluded_run + 1, 0)
@@ -177,6 +193,7 @@ class RigPlant:
             self.clock.sleep(self.settle_s)
         pressures = np.array([b.read_pressure() for b in self.bank.boards])
         self._occluded_run[:] = 0
+        self._plate_lost_run = 0
         self.ticker.start()
         self.meta = {"object": object_id, "plate": plate, "seed": seed}
         return self._observe(0.0, np.zeros(self.bank.input_dim), pressures, False)
@@ -348,5 +365,6 @@ def build_rig_plant(config) -> RigPlant:
             b.close()
         raise
     return RigPlant(bank, client, tracker, arm, sample_time=config.sample_time,
-                    max_occluded_steps=mc.max_occluded_steps, lift_mm=ac.lift_mm,
+                    max_occluded_steps=mc.max_occluded_steps,
+                    max_plate_lost_steps=mc.get("max_plate_lost_steps", 1), lift_mm=ac.lift_mm,
                     lift_tolerance_mm=ac.lift_tolerance_mm, settle_s=ac.settle_s)

@@ -178,6 +178,30 @@ def test_short_occlusion_bursts_become_nan_long_ones_abort(rig, plant, tmp_path)
     assert read_dataset(tmp_path).trial("t1").num_samples == info.value.result.rows
 
 
+def test_a_lost_plate_body_aborts_on_the_second_sample_and_names_it(rig, plant, tmp_path):
+    from koopjax.hardware.emulators.natnet_server import PLATE_BODY_ID
+
+    def blink(k, obs):  # one sample without the plate: every tip NaN once, no fault
+        if k == 2:
+            rig.natnet.lose_body(PLATE_BODY_ID, duration=1.5 * plant.sample_time)
+
+    res = run_trial(plant, constant_controller(), steps=STEPS, log_dir=tmp_path, trial="t0", progress=blink)
+    X = _rows(tmp_path).X
+    assert res.fault is None and np.isnan(X).all(axis=1).sum() == 1
+
+    def lose(k, obs):
+        if k == 2:
+            rig.natnet.lose_body(PLATE_BODY_ID)
+
+    with pytest.raises(RunAborted, match=rf"plate rigid body \(id {PLATE_BODY_ID}\) is not tracked for 2 "
+                                         r"consecutive samples \(limit 1\)") as info:
+        run_trial(plant, constant_controller(), steps=STEPS, log_dir=tmp_path, trial="t1", progress=lose)
+    # lost from sample 4 on: samples 0-4 logged (4 as NaN, its input held), the fault with sample 5
+    assert info.value.result.rows == 5
+    assert np.isnan(_rows(tmp_path, "t1").X[4]).all() and np.isfinite(_rows(tmp_path, "t1").X[:4]).all()
+    assert rig.all_safe
+
+
 def test_stalled_stream(rig, plant, tmp_path):
     def progress(k, obs):
         if k == 3:

@@ -8,7 +8,8 @@ fingertips as labeled markers (and as the marker set ``"gripper"``), the plate a
 as rigid bodies, all in world coordinates, metres, as Motive streams them.
 
 Faults for tests: ``drop_probability`` (packet loss, seeded), :meth:`occlude` (markers flagged
-occluded, e.g. a burst), :meth:`stall` / :meth:`resume` (no frames at all).
+occluded, e.g. a burst), :meth:`lose_body` (a rigid body streamed untracked, as when Motive
+loses it), :meth:`stall` / :meth:`resume` (no frames at all).
 
 Time: on the wall clock (default) a thread streams the frames. Given a
 :class:`~koopjax.hardware.clock.SimulatedClock`, frames are sent by that clock instead, one
@@ -83,6 +84,7 @@ class NatNetEmulator:
         self._occluded: dict[int, float] = {}  # finger -> clock time the occlusion ends
         self._stalled = False
         self._rng = np.random.default_rng(seed)
+        self._lost_bodies: dict[int, float] = {}
         self._subscribers: dict[tuple, float] = {}
         self._frame = 0
         self._t0 = self._now()
@@ -102,6 +104,11 @@ class NatNetEmulator:
         end = self._now() + duration
         for f in np.atleast_1d(fingers):
             self._occluded[int(f)] = end
+
+    def lose_body(self, body_id: int, duration: float = float("inf")) -> None:
+        """Streams rigid body ``body_id`` untracked (its valid flag cleared, as Motive does when
+        it loses the body) for ``duration`` seconds of its clock."""
+        self._lost_bodies[int(body_id)] = self._now() + duration
 
     def stall(self) -> None:
         """Stops sending frames (the stream stalls)."""
@@ -141,6 +148,11 @@ class NatNetEmulator:
         if scene.object_pos is not None:
             bodies.append(N.RigidBody(OBJECT_BODY_ID, np.asarray(scene.object_pos, float),
                                       np.array([0.0, 0.0, 0.0, 1.0]), 0.0002, True))
+        for body_id, end in list(self._lost_bodies.items()):
+            if now < end:
+                bodies = [b._replace(valid=False) if b.id == body_id else b for b in bodies]
+            else:
+                del self._lost_bodies[body_id]
         self._frame += 1
         return N.Frame(self._frame, {"gripper": pos}, np.zeros((0, 3)), bodies, [], labeled,
                        timestamp=now - self._t0)

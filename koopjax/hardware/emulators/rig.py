@@ -266,6 +266,7 @@ class EmulatedRig:
 
     def make_plant(self, *, duty_min: float = 0.20, duty_max: float = 0.35, reply_timeout: float = 0.2,
                    watchdog_ms: int = 1000, stall_timeout: float | None = None, max_occluded_steps: int = 6,
+                   max_plate_lost_steps: int = 1,
                    lift_mm: float | None = None, swap_ports: bool = False):
         """A :class:`~koopjax.hardware.rig_plant.RigPlant` over the real driver and client.
 
@@ -300,7 +301,8 @@ class EmulatedRig:
         if lift_mm is None:
             lift_mm = getattr(self.physics, "lift_mm", 80.0)
         return RigPlant(bank, client, tracker, self.arm, sample_time=self.sample_period,
-                        max_occluded_steps=max_occluded_steps, lift_mm=lift_mm, clock=self.clock)
+                        max_occluded_steps=max_occluded_steps, max_plate_lost_steps=max_plate_lost_steps,
+                        lift_mm=lift_mm, clock=self.clock)
 
     def close(self) -> None:
         if self._timer is not None:
