@@ -172,7 +172,8 @@ def prepare_generic(config, data_dir, train_dir=None, *, out_dir, held_out: floa
         config.input_bounds = _box([tr.U[:, [d.input_names.index(n) for n in inputs]]
                                     for d in sets for tr in d.trials])
     try:
-        return prepare(config, data_dir, train_dir if offline else None), split
+        # the training set is given on to online-only runs too: the adaptive methods fit their prior on it
+        return prepare(config, data_dir, train_dir), split
     except Exception:  # refused before any computation: leave no output behind
         if split.how in ("by trial", "in time"):
             shutil.rmtree(root, ignore_errors=True)

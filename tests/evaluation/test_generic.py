@@ -229,3 +229,14 @@ def test_given_training_data_and_online_only(tmp_path, rng, capsys):
                "--config.methods=persistence", "--config.n_t=5"])
     assert rc == 0 and "online only" in capsys.readouterr().out
     assert not (tmp_path / "p" / "split").exists()
+
+
+def test_online_only_adaptive_rows_fit_their_prior_on_the_given_training_set(tmp_path, rng, capsys):
+    train = write_dataset(tmp_path / "train", _dataset([_bilinear(rng) for _ in range(2)]))
+    data = write_dataset(tmp_path / "data", _dataset([_bilinear(rng) for _ in range(2)]))
+    rc = main(["evaluate", "--data", str(data), "--train", str(train), "--out", str(tmp_path / "o"), "--quiet",
+               "--config.mode=online", "--config.methods=acd_edmd_prior,persistence", "--config.n_t=5"])
+    assert rc == 0, capsys.readouterr()
+    rows = _rows(tmp_path / "o", "online")
+    prior = [r for (method, _), r in rows.items() if method == "ACD-EDMD prior"]
+    assert len(prior) == 1 and np.all(np.isfinite(_mse(prior[0], ("x1", "x2"))))
