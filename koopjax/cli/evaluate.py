@@ -78,9 +78,20 @@ def run(args) -> int:
         except NotAnEvaluationConfig as e:
             raise NotAnEvaluationConfig(f"--config {args.config}: {e}") from None
     out = evaluate(prepared, args.out, progress=not args.quiet)
+    from koopjax.evaluation.metrics import MIN_COVERAGE, coverage, ranked_rows
+
     for mode in ("offline", "online"):
         if mode in out:
-            best = min((r for r in out[mode] if r.overall == r.overall), key=lambda r: r.overall, default=None)
+            rows = out[mode]
+            ranked = ranked_rows(rows)
+            kept = {id(r) for r in ranked}
+            left_out = [(r, c) for r, c in zip(rows, coverage(rows)) if id(r) not in kept]
+            if left_out:
+                print(f"koopjax evaluate: {mode}: {len(left_out)} row(s) not ranked (no finite MSE, or predictions on "
+                      f"fewer than {MIN_COVERAGE:.0%} of the samples the best-covered row scored): "
+                      + "; ".join(f"{r.design} N_T {r.n_t or 'offline'} ({c:.0%})" for r, c in left_out[:6])
+                      + (" ..." if len(left_out) > 6 else ""))
+            best = ranked[0] if ranked else None
             if best is not None:
                 print(f"koopjax evaluate: {mode}: {len(out[mode])} rows; best {best.design} "
                       f"(N_T {best.n_t or 'offline'}) MSE {best.overall:.4g} (pooled {best.pooled_overall:.4g}) "

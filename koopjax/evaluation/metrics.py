@@ -172,9 +172,41 @@ def finger_table(row: SummaryRow, state_names: Sequence[str], which: str = "mean
     return {name: [float(values[i]) for i in idx] for name, idx in finger_groups(state_names)}
 
 
-def best_row(rows: Sequence[SummaryRow]) -> SummaryRow:
-    """The row with the smallest overall MSE (NaN rows never win)."""
-    finite = [r for r in rows if np.isfinite(r.overall)]
+MIN_COVERAGE = 0.9
+"""A row is ranked only if it scored at least this fraction of the samples that the best-covered
+row of the same ``N_T`` scored: a fit that predicts NaN on most windows must not win on the few
+it predicted."""
+
+
+def coverage(rows: Sequence[SummaryRow]) -> list[float]:
+    """Per row: its evaluated rows over the most any row of ``rows`` with the same ``N_T`` evaluated.
+
+    Samples every method skips (a NaN in the truth, an occluded marker) count against none, so
+    this measures only the predictions a row failed to make (1.0: as many as the best row).
+    """
+    most: dict = {}
+    for r in rows:
+        most[r.n_t] = max(most.get(r.n_t, 0), r.rows)
+    return [r.rows / most[r.n_t] if most[r.n_t] else 0.0 for r in rows]
+
+
+def ranked_rows(rows: Sequence[SummaryRow], min_coverage: float = MIN_COVERAGE) -> list[SummaryRow]:
+    """The rows that may be ranked: a finite overall MSE on at least ``min_coverage`` of the samples
+    (:func:`coverage`), best first."""
+    keep = [r for r, c in zip(rows, coverage(rows)) if np.isfinite(r.overall) and c >= min_coverage]
+    return sorted(keep, key=lambda r: r.overall)
+
+
+def best_row(rows: Sequence[SummaryRow], min_coverage: float = MIN_COVERAGE) -> SummaryRow:
+    """The row with the smallest overall MSE among :func:`ranked_rows` (NaN rows, and rows that
+    predicted on fewer than ``min_coverage`` of the samples, never win).
+
+    Raises:
+      ValueError: no row qualifies (the message counts the rows left out and why).
+    """
+    finite = ranked_rows(rows, min_coverage)
     if not finite:
-        raise ValueError("no row has a finite MSE")
-    return min(finite, key=lambda r: r.overall)
+        n_nan = sum(not np.isfinite(r.overall) for r in rows)
+        raise ValueError(f"no row can be ranked: {n_nan} of {len(rows)} have no finite MSE and the others "
+                         f"predicted on fewer than {min_coverage:.0%} of the samples the best-covered row did")
+    return finite[0]

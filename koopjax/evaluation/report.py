@@ -14,7 +14,7 @@ from typing import Sequence
 import numpy as np
 
 from koopjax.data.dataset import to_jsonable
-from koopjax.evaluation.metrics import SummaryRow, common_unit, finger_groups, mse_units
+from koopjax.evaluation.metrics import MIN_COVERAGE, SummaryRow, common_unit, coverage, finger_groups, mse_units
 
 
 def _num(v):
@@ -111,20 +111,24 @@ def markdown_table(rows: Sequence[SummaryRow], state_names: Sequence[str], *, la
                    with_std: bool = True, units: dict | None = None) -> str:
     """Table I layout: method, design, ``N_T``, MSE per column group (``[x, y, z]`` per finger
     for a gripper, one column per state otherwise) as mean ± 1σ over trials, the pooled MSE
-    averaged over coordinates, trials and skipped rows. Units come from ``units`` (the
-    dataset's column -> unit map)."""
+    averaged over coordinates, trials and skipped rows (a row that scored fewer than
+    :data:`~koopjax.evaluation.metrics.MIN_COVERAGE` of the samples is marked not ranked).
+    Units come from ``units`` (the dataset's column -> unit map)."""
     groups = finger_groups(state_names)
     head = (["method", "design", "N_T"] + [_group_header(g, idx, state_names, units) for g, idx in groups]
             + ["pooled MSE (mean over columns)", "trials", "skipped"])
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
-    for r in rows:
+    for r, cover in zip(rows, coverage(rows)):
         cells = [r.method, r.design, "offline" if r.n_t == 0 else str(r.n_t)]
         for _, idx in groups:
             cell = fmt_triple(r.mean[idx])
             if with_std:
                 cell += " ± " + fmt_triple(r.std[idx])
             cells.append(cell)
-        cells += [fmt_triple([r.pooled_overall])[1:-1], str(r.trials), str(r.skipped)]
+        skipped = str(r.skipped)
+        if cover < MIN_COVERAGE:
+            skipped += f" (scored {cover:.0%} of the samples: not ranked)"
+        cells += [fmt_triple([r.pooled_overall])[1:-1], str(r.trials), skipped]
         lines.append("| " + " | ".join(cells) + " |")
     title = (f"**{label}** (MSE in {unit_phrase(state_names, units)}; mean ± 1σ of the per-trial MSEs, "
              f"and the pooled MSE over all evaluated rows)\n\n" if label else "")

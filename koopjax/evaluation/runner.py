@@ -165,7 +165,9 @@ def prepare(config, data_dir=None, train_dir=None) -> Prepared:
                       f"{max(n_t) + 2} samples: {', '.join(skipped)}", file=sys.stderr)
         check_windows(data, n_t)
     if config.selection.enabled and len(data.names) < 2:
-        raise DataError("model selection needs at least 2 evaluation trials (train and held-out)")
+        raise DataError(f"model selection needs at least 2 evaluation trials (train and held-out); {data_dir} "
+                        f"holds {len(data.names)}: set --config.selection.enabled=false, or split the log into "
+                        "trials (koopjax import --trials)")
     return Prepared(config, designs, data, train, data_dir, train_dir, skipped)
 
 

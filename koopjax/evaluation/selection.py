@@ -16,7 +16,7 @@ from typing import NamedTuple, Sequence
 import numpy as np
 
 from koopjax.errors import ConfigError
-from koopjax.evaluation.metrics import SummaryRow, best_row, summarize
+from koopjax.evaluation.metrics import MIN_COVERAGE, SummaryRow, ranked_rows, summarize
 
 
 class Selection(NamedTuple):
@@ -26,7 +26,8 @@ class Selection(NamedTuple):
       train_trials, test_trials: trial names of each split.
       chosen: the winning row scored on the training trials.
       held_out: the same design and ``N_T`` scored on the held-out trials.
-      ranking: every (design, ``N_T``) row on the training trials, best first.
+      ranking: every rankable (design, ``N_T``) row on the training trials, best first (a finite
+        MSE on at least :data:`~koopjax.evaluation.metrics.MIN_COVERAGE` of the samples).
     """
 
     train_trials: tuple
@@ -66,10 +67,13 @@ def select_design(result, held_out: int | float = 0.25, seed: int = 0, methods: 
     """
     train, test = split_trials(result.trials, held_out, seed)
     rows = summarize(result, train)
+    ranking = ranked_rows(rows)  # coverage is judged against every row, before the method filter
     if methods:
-        rows = [r for r in rows if r.method in methods]
-    ranking = sorted([r for r in rows if np.isfinite(r.overall)], key=lambda r: r.overall)
-    chosen = best_row(rows)
+        ranking = [r for r in ranking if r.method in methods]
+    if not ranking:
+        raise ValueError(f"design selection: no (design, N_T) of {list(methods) if methods else 'any method'} "
+                         f"has a finite MSE on at least {MIN_COVERAGE:.0%} of the training samples")
+    chosen = ranking[0]
     test_rows = summarize(result, test)
     k = list(result.n_t).index(chosen.n_t)
     held = test_rows[chosen.design_index * len(result.n_t) + k]

@@ -8,7 +8,8 @@ import pytest
 
 from koopjax.errors import ConfigError
 from koopjax.evaluation.designs import Design
-from koopjax.evaluation.metrics import finger_groups, mean_std, mse_units, squared_unit, summarize, trial_mse
+from koopjax.evaluation.metrics import (best_row, coverage, finger_groups, mean_std, mse_units, ranked_rows,
+                                      squared_unit, summarize, trial_mse)
 from koopjax.evaluation.report import error_bar_figure, markdown_table, write_tables
 from koopjax.evaluation.selection import select_design, split_trials
 from koopjax.evaluation.sweep import SweepResult
@@ -101,11 +102,13 @@ def test_selection_uses_only_training_trials(rng):
     with np.errstate(divide="ignore", invalid="ignore"):
         mse = res.sse / res.count[..., None]
     scores = {}
+    counted = res.count[:, :, train].sum(-1)  # (D, K): rows scored on the training trials
     for d in range(3):
         for k in range(2):
             m = mse[d, k, train]
             m = m[np.isfinite(m).all(1)]
-            scores[d, k] = m.mean(0).mean()
+            if counted[d, k] >= 0.9 * counted[:, k].max():  # coverage rule
+                scores[d, k] = m.mean(0).mean()
     d, k = min(scores, key=scores.get)
     assert (sel.chosen.design_index, sel.chosen.n_t) == (d, res.n_t[k])
     held = mse[d, k, test]
@@ -128,3 +131,23 @@ def test_writers_round_trip(tmp_path, rng):
     assert md.count("\n") == len(rows) + 2 and "MSE finger3" in md
     png = error_bar_figure(rows, NAMES, tmp_path / "eb.png")
     assert png.read_bytes()[:4] == b"\x89PNG"
+
+
+def test_a_row_that_predicted_few_samples_is_not_ranked(rng):
+    res = fake_result(rng, B=8)
+    res.count[:] = 100
+    res.sse[1, 0] = 1e-6        # design 1 at N_T 3: near-perfect, but on 5 of 100 samples per trial
+    res.count[1, 0] = 5
+    rows = summarize(res)
+    cov = dict(zip([(r.design_index, r.n_t) for r in rows], coverage(rows)))
+    assert cov[1, 3] == pytest.approx(0.05) and cov[0, 3] == 1.0
+    best = best_row(rows)
+    assert (best.design_index, best.n_t) != (1, 3) and best.overall > rows[2].overall
+    assert (1, 3) not in {(r.design_index, r.n_t) for r in ranked_rows(rows)}
+    sel = select_design(res, held_out=0.25, seed=3)
+    assert (sel.chosen.design_index, sel.chosen.n_t) != (1, 3)
+    table = markdown_table(rows, NAMES)
+    assert table.count("not ranked") == 1 and "scored 5% of the samples" in table
+    res.sse[:] = np.nan
+    with pytest.raises(ValueError, match="no row can be ranked"):
+        best_row(summarize(res))
