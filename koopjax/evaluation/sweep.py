@@ -45,11 +45,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from koopjax.errors import DataError, DatasetFormatError
+from koopjax.errors import DataError, DatasetFormatError, RankWarning
 from koopjax.estimators.base import make_window
 from koopjax.evaluation import sharding as S
 from koopjax.evaluation.designs import ADAPTIVE_METHODS, BuiltDesign, Design, build_design
-from koopjax.online.kernel import kernel_online_predictions
+from koopjax.online.kernel import kernel_online_fit
 from koopjax.online.windows import pair_arrays, sliding_window
 
 MODES = ("online", "offline")
@@ -346,10 +346,11 @@ def _kernel_group(stacked, X, U, lengths, n_ts, score_from, item_d, item_k, item
     def _item(d, k, b):
         dictionary, ridge, rcond = _take(stacked, d)
         nt = n_ts[k]
-        P = kernel_online_predictions(dictionary, X[b], U[b], nt, capacity=capacity, ridge=ridge, rcond=rcond,
-                                      solver=solver)
-        out = _metrics(P, None, X[b], U[b], lengths[b], jnp.maximum(nt, score_from), 1)
-        out["P"] = P
+        fit = kernel_online_fit(dictionary, X[b], U[b], nt, capacity=capacity, ridge=ridge, rcond=rcond,
+                                solver=solver)
+        out = _metrics(fit.predictions, None, X[b], U[b], lengths[b], jnp.maximum(nt, score_from), 1)
+        out["P"] = fit.predictions
+        out["unresolved"] = jnp.sum(fit.dropped > 0)   # windows whose ridge the precision does not resolve
         return out
 
     return _map_items(_item, item_d, item_k, item_b, lanes, inner)
@@ -488,7 +489,8 @@ def run_sweep(designs: Sequence[Design], data: TrialBatch, *, mode: str = "onlin
     n_ts = S.replicate(jnp.asarray(n_t, jnp.int32), mesh)
     score_from = S.replicate(jnp.asarray(max(n_t) if common_rows else 0, jnp.int32), mesh)
     out = {"sse": np.zeros((D, K, B, n)), "count": np.zeros((D, K, B), np.int64),
-           "skipped": np.zeros((D, K, B), np.int64), "P": np.full((D, K, B, L, n), np.nan)}
+           "skipped": np.zeros((D, K, B), np.int64), "P": np.full((D, K, B, L, n), np.nan),
+           "unresolved": np.zeros((D, K, B), np.int64)}
     if horizon > 1:
         out["rollout_sse"] = np.zeros((D, K, B, horizon, n))
         out["rollout_count"] = np.zeros((D, K, B, horizon), np.int64)
@@ -562,6 +564,14 @@ def _run_groups(groups, built, designs, data, mode, dtype, capacity, window, lan
                 progress_fn(done, total, first.design.label)
         records.append({"designs": [designs[i].label for i in members], "route": first.route,
                         "items": len(items), "seconds": time.perf_counter() - t0})
+        for i in members:
+            bad = int(out["unresolved"][i].sum())
+            if bad:
+                records[-1].setdefault("unresolved_windows", {})[designs[i].label] = bad
+                warnings.warn(f"sweep: {designs[i].label}: its ridge is below what {np.dtype(dtype).name} resolves "
+                              f"in {bad} window fits (the kernel route's Cholesky dropped samples there, so those "
+                              "fits follow rounding); compare it only with a larger ridge or in float64",
+                              RankWarning, stacklevel=2)
         finished.extend(members)
 
 

@@ -63,10 +63,15 @@ class KernelOnlineResult(NamedTuple):
         numerical rank of the weighted data for ``λ = 0``; the valid pair count, at most
         ``N``, for ``"cholesky"``); row ``t + 1`` belongs to the window predicting ``x_{t+1}``,
         row 0 is 0.
+      dropped: ``(T + 1,)`` int, window samples the ``"cholesky"`` solver dropped because the
+        window's Gram plus ``M λ I`` does not resolve them at this precision (a ridge below
+        the dtype's resolution; :func:`_inverse_pivot`); 0 for ``"jacobi"``, whose cut-off is
+        the pseudo-inverse's own.
     """
 
     predictions: jax.Array
     rank: jax.Array
+    dropped: jax.Array
 
 
 class _Windows(NamedTuple):
@@ -119,16 +124,37 @@ def _windows_sliced(Psi, Y, v, n_t, C: int) -> _Windows:
                     w=jnp.stack(w), Y=jnp.stack([Y_pad[a:a + T] for a in range(C)]), m_w=sum(w))
 
 
-def _cholesky_solve(S, r):
-    """Solves ``S β = r`` for all windows at once; ``S[a][b]`` and ``r[a]`` are ``(T,)`` arrays."""
+def _inverse_pivot(d, tol):
+    """``1 / sqrt(d)`` for a resolved pivot, 0 for one at or below ``tol`` (the slot is dropped).
+
+    The pivot ``d_j`` is the squared distance of window sample ``j`` (plus its ridge) from the
+    span of the earlier ones. At or below ``tol = C · eps · max_a S_aa`` over the window's
+    valid slots (the rounding of the
+    pivot's own computation: a larger, pseudo-inverse-like cut-off measurably lost accuracy on
+    windows that were fine, FASTER log, float32) that sample adds nothing
+    the precision can resolve (the Gram plus ``M λ I`` is singular in floating point, as with a
+    ridge below float32's resolution): its coefficient is set to zero, as the pseudo-inverse
+    would discard that direction, instead of a NaN (``d < 0``) or a blow-up (``d ≈ 0``).
+    """
+    return jnp.where(d > tol, jax.lax.rsqrt(jnp.where(d > tol, d, 1.0)), 0.0)
+
+
+def _cholesky_solve(S, r, tol):
+    """Solves ``S β = r`` for all windows at once; ``S[a][b]``, ``r[a]`` and ``tol`` are ``(T,)`` arrays.
+
+    Returns ``(β, dropped)``: ``β`` a list of ``(T,)``, ``dropped (T,)`` the slots whose pivot
+    :func:`_inverse_pivot` dropped, per window.
+    """
     C = len(S)
     L = [[None] * C for _ in range(C)]
     inv_diag = [None] * C
+    dropped = jnp.zeros(S[0][0].shape, jnp.int32)
     for j in range(C):
         d = S[j][j]
         for k in range(j):
             d = d - L[j][k] * L[j][k]
-        inv_diag[j] = jax.lax.rsqrt(d)
+        dropped = dropped + (d <= tol)
+        inv_diag[j] = _inverse_pivot(d, tol)
         for i in range(j + 1, C):
             s = S[i][j]
             for k in range(j):
@@ -146,23 +172,29 @@ def _cholesky_solve(S, r):
         for k in range(i + 1, C):
             s = s - L[k][i] * x[k]
         x[i] = s * inv_diag[i]
-    return x
+    return x, dropped
 
 
-def _cholesky_solve_looped(S, r):
-    """``S β = r`` with ``S (C, C, T)``, ``r (C, T)``: column loops, compiled size independent of ``C``."""
+def _cholesky_solve_looped(S, r, tol):
+    """``S β = r`` with ``S (C, C, T)``, ``r (C, T)``, ``tol (T,)``: column loops, compiled size independent of ``C``.
+
+    Returns ``(β (C, T), dropped (T,))`` as :func:`_cholesky_solve`.
+    """
     C = S.shape[0]
     below = jnp.arange(C)[:, None]
 
     def _column(j, carry):   # left-looking: column j of the strictly lower L and 1/L_jj
-        L, inv = carry
+        L, inv, dropped = carry
         row = jax.lax.dynamic_index_in_dim(L, j, 0, keepdims=False)                        # L[j, :]
         col = jax.lax.dynamic_index_in_dim(S, j, 1, keepdims=False) - jnp.sum(L * row[None], axis=1)
-        inv_j = jax.lax.rsqrt(jax.lax.dynamic_index_in_dim(col, j, 0))                     # (1, T)
+        d = jax.lax.dynamic_index_in_dim(col, j, 0)                                        # (1, T)
+        inv_j = _inverse_pivot(d, tol[None])
         L = jax.lax.dynamic_update_index_in_dim(L, jnp.where(below > j, col * inv_j, 0), j, 1)
-        return L, jax.lax.dynamic_update_index_in_dim(inv, inv_j, j, 0)
+        return (L, jax.lax.dynamic_update_index_in_dim(inv, inv_j, j, 0),
+                dropped + (d[0] <= tol).astype(jnp.int32))
 
-    L, inv = jax.lax.fori_loop(0, C, _column, (jnp.zeros_like(S), jnp.zeros_like(r)))
+    L, inv, dropped = jax.lax.fori_loop(
+        0, C, _column, (jnp.zeros_like(S), jnp.zeros_like(r), jnp.zeros(r.shape[1:], jnp.int32)))
 
     def _forward(i, z):      # z_i = (r_i - Σ_{k<i} L_ik z_k) / L_ii
         s = jax.lax.dynamic_index_in_dim(r, i, 0) - jnp.sum(
@@ -176,7 +208,7 @@ def _cholesky_solve_looped(S, r):
         return jax.lax.dynamic_update_index_in_dim(x, s * jax.lax.dynamic_index_in_dim(inv, i, 0), i, 0)
 
     z = jax.lax.fori_loop(0, C, _forward, jnp.zeros_like(r))
-    return jax.lax.fori_loop(0, C, _backward, jnp.zeros_like(r))
+    return jax.lax.fori_loop(0, C, _backward, jnp.zeros_like(r)), dropped
 
 
 def _solver_for(solver: str, ridge) -> str:
@@ -231,14 +263,19 @@ def kernel_online_fit(dictionary: Dictionary, X, U, n_t, *, capacity: int, ridge
     if solver == "jacobi":
         rcond = default_rcond(X.dtype, dictionary.dim) if rcond is None else rcond
         beta, rank = pinv_psd_solve_minor(win.S + eye * ridge_diag[None], win.k, rcond)
+        dropped = jnp.zeros_like(rank)
     else:   # padding slots get a unit diagonal so S stays SPD; they do not couple to the rest
         S = win.S + eye * (ridge_diag + (1.0 - win.w))[None]
+        diag = jnp.diagonal(win.S, axis1=0, axis2=1).T + ridge_diag                          # (C, T)
+        tol = C * jnp.finfo(X.dtype).eps * jnp.max(diag, axis=0)   # padding slots' unit diagonal excluded
         if C <= UNROLL_MAX:
-            beta = jnp.stack(_cholesky_solve([[S[a, b] for b in range(C)] for a in range(C)],
-                                              [win.k[a] for a in range(C)]))
+            beta, dropped = _cholesky_solve([[S[a, b] for b in range(C)] for a in range(C)],
+                                            [win.k[a] for a in range(C)], tol)
+            beta = jnp.stack(beta)
         else:
-            beta = _cholesky_solve_looped(S, win.k)
-        rank = jnp.minimum(jnp.sum(win.w > 0, axis=0), dictionary.dim)
+            beta, dropped = _cholesky_solve_looped(S, win.k, tol)
+        # a dropped pivot is a sample the window's Gram does not resolve at this precision
+        rank = jnp.minimum(jnp.sum(win.w > 0, axis=0) - dropped, dictionary.dim)
     # A contraction, not a broadcast product + sum: XLA CPU (jaxlib 0.10.2) returned zeros for the
     # latter in float32 under a vmap over trials and over N_T (the float32 test catches it).
     pred = jnp.einsum("at,atn->tn", beta * win.w, win.Y)      # (T, n)
@@ -247,9 +284,11 @@ def kernel_online_fit(dictionary: Dictionary, X, U, n_t, *, capacity: int, ridge
     pred = dictionary.denormalize_state(pred)
     ok = (jnp.arange(U.shape[0]) >= n_t) & (win.m_w > 0) & cur_ok
     P = jnp.where(ok[:, None], pred, jnp.nan)
+    dropped = jnp.where(ok, dropped, 0)
     return KernelOnlineResult(
         jnp.concatenate([jnp.full((1, X.shape[1]), jnp.nan, P.dtype), P], axis=0),
-        jnp.concatenate([jnp.zeros((1,), rank.dtype), rank]))
+        jnp.concatenate([jnp.zeros((1,), rank.dtype), rank]),
+        jnp.concatenate([jnp.zeros((1,), dropped.dtype), dropped]))
 
 
 def kernel_online_predictions(dictionary: Dictionary, X, U, n_t, *, capacity: int, ridge=0.0,

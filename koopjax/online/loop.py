@@ -20,6 +20,7 @@ shapes, dtypes, options and dictionary spec reuse one compilation (``TRACE_COUNT
 
 from __future__ import annotations
 
+import warnings
 from functools import partial
 from typing import Sequence
 
@@ -28,10 +29,10 @@ import jax.numpy as jnp
 import numpy as np
 
 from koopjax.dictionaries.base import Dictionary
-from koopjax.errors import ConfigError, DataError, ShapeError
+from koopjax.errors import ConfigError, DataError, RankWarning, ShapeError
 from koopjax.estimators.base import Estimator, Window
 from koopjax.estimators.edmd import edmd_estimator
-from koopjax.online.kernel import kernel_online_predictions
+from koopjax.online.kernel import kernel_online_fit
 from koopjax.online.windows import pair_arrays, sliding_window
 
 METHODS = ("auto", "scan", "vmap", "kernel")
@@ -190,16 +191,22 @@ def _estimator_call(X, U, n_ts, params0, *, fit, predict, capacity, method, sque
 
 @partial(jax.jit, static_argnames=("capacity", "ridge", "solver", "squeeze"))
 def _kernel_call(dictionary, prior_readout, X, U, n_ts, rcond=None, *, capacity, ridge, solver="auto", squeeze=()):
-    """The kernel route for a batch ``X (B, T + 1, n)``: ``(B, K, T + 1, n)`` (one program)."""
+    """The kernel route for a batch ``X (B, T + 1, n)``: ``(B, K, T + 1, n)`` (one program), and the
+    number of windows whose Cholesky dropped an unresolved sample (:class:`KernelOnlineResult`)."""
     TRACE_COUNT["online"] += 1
     dictionary = jax.tree_util.tree_map(lambda a: jnp.asarray(a, X.dtype), dictionary)
     readout = None if prior_readout is None else prior_readout.astype(X.dtype)
 
     def _one(x, u):
-        return _batched(lambda nt: kernel_online_predictions(dictionary, x, u, nt, capacity=capacity, ridge=ridge,
-                                                             prior_readout=readout, rcond=rcond, solver=solver), n_ts)
+        def _fit(nt):
+            res = kernel_online_fit(dictionary, x, u, nt, capacity=capacity, ridge=ridge, prior_readout=readout,
+                                    rcond=rcond, solver=solver)
+            return res.predictions, jnp.sum(res.dropped > 0)
 
-    return _shaped(_batched(_one, X, U), squeeze)
+        return _batched(_fit, n_ts)
+
+    P, unresolved = _batched(_one, X, U)
+    return _shaped(P, squeeze), jnp.sum(unresolved)
 
 
 def _float_array(value, dtype=None):
@@ -286,6 +293,7 @@ def online_predictions(model, X, U, window: int | Sequence[int], *, capacity: in
                                           or (method == "kernel" and model.input_dim != m)):
         raise ShapeError(f"online_predictions: the dictionary expects {model.state_dim} states and "
                          f"{model.input_dim} inputs; data have {n} and {m}")
+    automatic = method == "auto"
     if method == "auto":
         if isinstance(model, Dictionary) and not isinstance(prior, str):
             # the kernel route gives the same fits as "vmap" (tests), without a LAPACK call
@@ -301,8 +309,25 @@ def online_predictions(model, X, U, window: int | Sequence[int], *, capacity: in
             raise ConfigError(f"online_predictions: method='kernel' takes solver 'auto', 'dual' or 'cholesky' "
                               f"(ridge > 0); got solver={solver!r} with ridge={ridge!r}")
         readout = None if prior is None else prior.readout
-        P = _kernel_call(model, readout, Xb, Ub, n_ts, None if rcond is None else np.asarray(rcond, Xb.dtype),
-                         capacity=capacity, ridge=float(ridge), solver=_KERNEL_SOLVER[solver], squeeze=squeeze)
+        kernel_solver = _KERNEL_SOLVER[solver]
+        P, unresolved = _kernel_call(model, readout, Xb, Ub, n_ts,
+                                     None if rcond is None else np.asarray(rcond, Xb.dtype), capacity=capacity,
+                                     ridge=float(ridge), solver=kernel_solver, squeeze=squeeze)
+        unresolved = int(unresolved)
+        if unresolved:
+            fallback = automatic and not isinstance(prior, str)
+            total = Xb.shape[0] * len(n_ts) * Ub.shape[1]
+            warnings.warn(
+                f"online_predictions: ridge={ridge:g} is below what {Xb.dtype} resolves in {unresolved} of "
+                f"{total} window fits (the kernel route's Cholesky of the window Gram dropped samples "
+                "there: their fits follow rounding, not the data); "
+                + ("recomputed on the per-window LAPACK route (method='vmap'). " if fallback else "")
+                + "Raise the ridge, or compute in float64 (jax_enable_x64)", RankWarning, stacklevel=2)
+            if fallback:
+                options = (None if rcond is None else float(rcond), float(ridge), "zero" if prior is None else "fixed",
+                           solver)
+                P = _dictionary_call(model, prior, Xb, Ub, n_ts, options=options, capacity=capacity,
+                                     method="vmap", squeeze=squeeze)
     elif isinstance(model, Dictionary):
         if isinstance(prior, str) and prior != "previous":
             raise ValueError(f"online_predictions: prior must be None, 'previous' or an EDMDModel; got {prior!r}")

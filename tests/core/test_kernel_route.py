@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 import koopjax as kj
-from koopjax.errors import ConfigError, ShapeError
+from koopjax.errors import ConfigError, RankWarning, ShapeError
 from koopjax.estimators.linalg import default_rcond
 from koopjax.estimators.numpy_reference import gripper_lift
 from koopjax.estimators.small_eigh import (FACTORED_MAX, default_sweeps, factored_tolerance, jacobi_eigh,
@@ -348,3 +348,37 @@ def test_kernel_route_rejects_what_it_cannot_do(trajectory):
         kernel_online_predictions(d, X, U, 3, capacity=3, ridge=0.0, solver="cholesky")
     with pytest.raises(ValueError, match="method must be one of"):
         kj.online_predictions(d, X, U, 3, method="magic")
+
+
+FASTER_SLICE = __import__("pathlib").Path(__file__).resolve().parents[1] / "data" / "faster_slice.csv"
+
+
+def _faster_float32():
+    """The real FASTER log's slice (128 Hz: consecutive samples nearly collinear), float32."""
+    A = np.genfromtxt(FASTER_SLICE, delimiter=",", skip_header=1)
+    X, U = A[:, [3, 4]].astype(np.float32), A[:-1, [2]].astype(np.float32)
+    pad = lambda lo, hi: (lo - 0.1 * (hi - lo), hi + 0.1 * (hi - lo))  # noqa: E731
+    d = kj.acd_dictionary(("R", "R"), order=2, input_dim=1).with_bounds(pad(X.min(0), X.max(0)),
+                                                                         pad(U.min(0), U.max(0)))
+    return d, X, U
+
+
+def test_a_ridge_below_float32_resolution_never_gives_nan_and_warns_on_real_data():
+    """FASTER at N_T = 20, ridge 1e-8 in float32: the window Gram plus M λ I is singular at this
+    precision. The Cholesky once returned NaN for most windows; now it drops the unresolved
+    samples (finite), says so, and ``method="auto"`` recomputes on the LAPACK route."""
+    d, X, U = _faster_float32()
+    with pytest.warns(RankWarning, match=r"ridge=1e-08 is below what float32 resolves in \d+ of"):
+        P_kernel = np.asarray(kj.online_predictions(d, X, U, window=20, ridge=1e-8, method="kernel"))
+    assert np.isfinite(P_kernel[21:]).all()
+    with pytest.warns(RankWarning, match="recomputed on the per-window LAPACK route"):
+        P_auto = np.asarray(kj.online_predictions(d, X, U, window=20, ridge=1e-8))
+    P_vmap = np.asarray(kj.online_predictions(d, X, U, window=20, ridge=1e-8, method="vmap"))
+    np.testing.assert_array_equal(P_auto, P_vmap)
+    # a ridge the precision resolves: no warning, and the kernel route is taken (same fits)
+    import warnings
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", RankWarning)
+        P = np.asarray(kj.online_predictions(d, X, U, window=10, ridge=1e-5))
+    ref = np.asarray(kj.online_predictions(d, X, U, window=10, ridge=1e-5, method="vmap"))
+    np.testing.assert_allclose(P[11:], ref[11:], rtol=0, atol=1e-3 * np.abs(ref[11:]).max())
