@@ -18,11 +18,15 @@ Both forms track the ridge-regularised normal equations of the pairs seen so far
   but ``P`` holds ``1/δ`` along every direction the window does not excite, and a sliding
   window's downdates amplify rounding by ``κ(R)``: in float32, on 200 steps of a 29-term
   gripper trajectory with ``N_T = 10`` and ``δ = 1e-6``, its predictions leave the float64
-  answer by 3e27 mm, against 0.4 mm for the square-root form (``experiments/bench_recursive.py``).
-  Kept as a reference and for float64; it is about 30× faster per step.
+  answer by 3e27 mm, against 0.1 mm for the square-root form (``experiments/bench_recursive.py``).
+  Kept as a reference and for float64; it is about 35× faster per step.
 
-With ``β = 1`` and a window of ``N_T`` pairs either form equals the batch ridge fit
-``weighted_lstsq(..., ridge=δ / N_T)`` (tests check it). Neither calls LAPACK: the
+With a sliding window the square-root form refactors the window from ``δ I`` and its pairs every
+``N_T`` steps, and at any step where a downdate would lose more than half its digits
+(``1 - ‖F⁻ᵀψ‖² <= √eps``), so rounding never accumulates past one window (about twice the cost
+per step; on the real FASTER log in float32 the downdates alone lost positive definiteness
+after ~100 steps). With ``β = 1`` and a window of ``N_T`` pairs either form equals the batch
+ridge fit ``weighted_lstsq(..., ridge=δ / N_T)`` (tests check it). Neither calls LAPACK: the
 triangular solves and rotations are ``fori_loop`` s over the ``N`` rows.
 """
 
@@ -150,7 +154,8 @@ def sqrt_rls_downdate(state: SqrtRLSState, psi, y, weight=1.0):
 
     Returns:
       ``(state, ok)``: ``ok`` ``()`` bool is False where ``R - w ψ ψᵀ`` is not positive
-      definite to working precision (``‖F⁻ᵀ ψ‖ >= 1``); the state is then returned unchanged.
+      definite to working precision (``1 - ‖F⁻ᵀ ψ‖² <= √eps``: at or past that, the downdate
+      loses more than half the digits); the state is then returned unchanged.
     """
     F, Z = state
     N = F.shape[0]
@@ -158,7 +163,9 @@ def sqrt_rls_downdate(state: SqrtRLSState, psi, y, weight=1.0):
     y = y * jnp.sqrt(weight)
     a = _forward_solve(F, psi)
     norm2 = jnp.sum(a * a)
-    ok = norm2 < 1
+    # α² = 1 - ‖a‖² carries the relative rounding eps / α²: below √eps the downdate would keep
+    # fewer than half the digits (the leaving pair held nearly all of some direction of R).
+    ok = 1 - norm2 > jnp.sqrt(jnp.finfo(F.dtype).eps)
     alpha0 = jnp.sqrt(jnp.where(ok, 1 - norm2, 1))
 
     def rotate(step, carry):                 # rows i = N-1 .. 0: carry a_i into α, then rotate row i of F
@@ -239,9 +246,11 @@ def recursive_online_predictions(dictionary, X, U, window: int | None = None, *,
 
     Returns:
       ``(T + 1, n)`` predictions aligned as :func:`koopjax.online.online_predictions`
-      (NaN for ``t + 1 <= N_T``, or ``t + 1 <= 1`` without a window, and NaN from a step at
-      which a square-root downdate found the window's Gram not positive definite). Pure
-      (``lax.scan``; the checks run on the host on static arguments and shapes).
+      (NaN for ``t + 1 <= N_T``, or ``t + 1 <= 1`` without a window). Where a square-root
+      downdate finds the window's Gram minus the leaving pair not positive definite at working
+      precision (a small ``δ`` in float32 against the window's scale), that step refactors the
+      window from ``δ I`` and its pairs instead (``O(N_T N²)``, the same answer as the batch
+      ridge fit). Pure (``lax.scan``; the checks run on the host on static arguments and shapes).
 
     Raises:
       ShapeError: ``X`` or ``U`` of the wrong shape. ConfigError / DataError: an argument out
@@ -258,10 +267,19 @@ def recursive_online_predictions(dictionary, X, U, window: int | None = None, *,
     lift = lambda x, u: dictionary.lift(x, u)
     sqrt_form = form == "sqrt"
     init = sqrt_rls_init if sqrt_form else rls_init
-    start = (init(dictionary.dim, dictionary.state_dim, delta, X.dtype), jnp.asarray(True))
+    start = init(dictionary.dim, dictionary.state_dim, delta, X.dtype)
 
-    def _step(carry, t):
-        state, healthy = carry
+    def _refactor_window(j):
+        """``F``, ``Z`` of ``δ I`` plus the window's pairs ``j - N_T + 1 .. j``, from scratch (``O(N_T N²)``)."""
+        def add(i, st):
+            jj = j - cap + 1 + i
+            ok = (jj >= cap) & pairs.valid[jj]
+            return sqrt_rls_update(st, lift(pairs.X[jj], pairs.U[jj]), dictionary.normalize_state(pairs.X_next[jj]),
+                                   1.0, ok.astype(X.dtype))
+
+        return jax.lax.fori_loop(0, cap, add, sqrt_rls_init(dictionary.dim, dictionary.state_dim, delta, X.dtype))
+
+    def _step(state, t):
         j = t - 1 + cap  # newest pair t - 1
         psi = lift(pairs.X[j], pairs.U[j])
         y = dictionary.normalize_state(pairs.X_next[j])
@@ -276,14 +294,18 @@ def recursive_online_predictions(dictionary, X, U, window: int | None = None, *,
             if sqrt_form:
                 state, ok = jax.lax.cond(w_old > 0, lambda s: sqrt_rls_downdate(s, psi_o, y_o),
                                          lambda s: (s, jnp.asarray(True)), state)
-                healthy = healthy & ok
+                # The downdate found R - ψψᵀ not positive definite at working precision (δ below
+                # what the dtype resolves against the window's scale): refactor the window instead.
+                # Every N_T steps the window is refactored anyway, so rounding from updates and
+                # downdates never accumulates over more than one window (twice the cost per step).
+                state = jax.lax.cond(ok & (t % cap != 0), lambda s: s, lambda s: _refactor_window(j), state)
             else:
                 state = jax.lax.cond(w_old > 0, lambda s: rls_downdate(s, psi_o, y_o), lambda s: s, state)
         x_t, u_t = X[t], U[t]
-        ok = (t >= cap) & jnp.all(jnp.isfinite(x_t)) & jnp.all(jnp.isfinite(u_t)) & healthy
+        ok = (t >= cap) & jnp.all(jnp.isfinite(x_t)) & jnp.all(jnp.isfinite(u_t))
         z = lift(jnp.where(jnp.isfinite(x_t), x_t, 0.0), jnp.where(jnp.isfinite(u_t), u_t, 0.0))
         x_hat = dictionary.denormalize_state((sqrt_rls_predict if sqrt_form else rls_predict)(state, z))
-        return (state, healthy), jnp.where(ok, x_hat, jnp.nan)
+        return state, jnp.where(ok, x_hat, jnp.nan)
 
     # t = 0 has no pair yet; the scan starts at t = 1 with pair 0.
     _, P = jax.lax.scan(_step, start, jnp.arange(1, T))

@@ -147,3 +147,37 @@ def test_bad_shapes_and_empty_data_are_refused(trajectory):
         kj.recursive_online_predictions(d, X[:, :8], U, 5)
     with pytest.raises(DataError, match="no finite"):
         kj.recursive_online_predictions(d, np.full_like(X, np.nan), U, 5)
+
+
+FASTER_SLICE = __import__("pathlib").Path(__file__).resolve().parents[1] / "data" / "faster_slice.csv"
+
+
+@pytest.mark.parametrize("n_t", [5, 20])
+def test_square_root_form_in_float32_on_real_data_stays_at_the_float64_answer(n_t):
+    """The real FASTER log (128 Hz, an 18-term order-2 dictionary, δ = 1e-6): in float32 the
+    downdates once lost positive definiteness at step ~100 and every later row was NaN; a
+    refactor on such a step and every N_T steps keeps the float32 predictions at the float64
+    ridge oracle (NumPy solve per window on float64 lifts)."""
+    A = np.genfromtxt(FASTER_SLICE, delimiter=",", skip_header=1)
+    X, U = A[:, [3, 4]], A[:-1, [2]]
+    pad = lambda lo, hi: (lo - 0.1 * (hi - lo), hi + 0.1 * (hi - lo))  # noqa: E731
+    d = kj.acd_dictionary(("R", "R"), order=2, input_dim=1).with_bounds(pad(X.min(0), X.max(0)),
+                                                                         pad(U.min(0), U.max(0)))
+    S = np.asarray(kj.recursive_online_predictions(d, X.astype(np.float32), U.astype(np.float32), n_t,
+                                                   delta=1e-6))
+    jax.config.update("jax_enable_x64", True)
+    try:
+        d64 = jax.tree_util.tree_map(lambda a: jnp.asarray(a, jnp.float64), d)
+        Psi = np.asarray(jax.vmap(d64.lift)(jnp.asarray(X[:-1]), jnp.asarray(U)))
+        Y = np.asarray(d64.normalize_state(jnp.asarray(X[1:])))
+        ref = np.full(X.shape, np.nan)
+        for t in range(n_t, len(U)):
+            Pw, Yw = Psi[t - n_t:t], Y[t - n_t:t]
+            W = np.linalg.solve(Pw.T @ Pw + 1e-6 * np.eye(d.dim), Pw.T @ Yw)
+            ref[t + 1] = np.asarray(d64.denormalize_state(jnp.asarray(Psi[t] @ W)))
+    finally:
+        jax.config.update("jax_enable_x64", False)
+    assert np.isfinite(S[n_t + 1:]).all() and np.array_equal(np.isnan(S), np.isnan(ref))
+    mse = lambda P: np.mean((P[n_t + 1:] - X[n_t + 1:]) ** 2, 0)  # noqa: E731
+    np.testing.assert_allclose(mse(S), mse(ref), rtol=0.05)
+    assert mse(S).mean() < np.mean((X[n_t + 1:] - X[n_t:-1]) ** 2)   # and beats persistence, pooled
