@@ -56,6 +56,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--periodic", default=None,
                         help="comma-separated state names (dataset names) that are angles in radians")
     parser.add_argument("--units", default=None, help="column=unit pairs, e.g. y=N,d=mm,u=V (default s, mm, duty)")
+    parser.add_argument("--retime", action="store_true",
+                        help="rebuild each trial's time as t0 + k * sample time (a fixed-rate log whose stamps "
+                             "are rounded, repeated or jittery; sample time: --sample-time, else the log's span "
+                             "over its steps); the largest shift is printed and stored")
     parser.add_argument("--overwrite", action="store_true", help="replace an existing dataset in --out")
 
 
@@ -75,12 +79,16 @@ def run(args) -> int:
                       state_names=_names(args.state_names), input_names=_names(args.input_names),
                       sample_time=args.sample_time, fmt=args.format, trials=args.trials,
                       trial_column=args.trial_column, periodic=_names(args.periodic) or (),
-                      units=_units(args.units))
+                      units=_units(args.units), retime=args.retime)
     root = write_dataset(args.out, ds, overwrite=args.overwrite)
     summary = validate_dataset(root)
     missing = sum(summary.missing.values())
     print(f"koopjax import: {summary.num_trials} trial(s), {sum(summary.rows.values())} rows, "
           f"{missing} missing state cells; states {list(ds.state_names)}, inputs {list(ds.input_names)}; "
           f"sample time {ds.sample_time * 1e3:.4g} ms ({1 / ds.sample_time:.4g} Hz)")
+    if args.retime:
+        shift = max(tr.metadata.get("retimed_max_shift_s", 0.0) for tr in ds.trials)
+        print(f"koopjax import: time rebuilt from the sample index (--retime); the log's stamps lie within "
+              f"{shift * 1e3:.3g} ms of it")
     print(f"koopjax import: dataset written to {root}")
     return 0

@@ -409,7 +409,7 @@ def _columns(fields: Mapping, names: Sequence[str], rename: Sequence[str] | None
 
 def trial_from_fields(fields: Mapping, where: str, name: str, *, time: str, states: Sequence[str],
                       inputs: Sequence[str], state_names=None, input_names=None,
-                      metadata: dict | None = None) -> tuple[Trial, tuple, tuple]:
+                      metadata: dict | None = None, retime: bool = False) -> tuple[Trial, tuple, tuple]:
     """One :class:`Trial` from a mapping of field name -> samples.
 
     Args:
@@ -417,6 +417,7 @@ def trial_from_fields(fields: Mapping, where: str, name: str, *, time: str, stat
       where: how errors name the trial (``"file a.mat, trials 'train', element 3"``).
       name: the trial's name in the dataset.
       time, states, inputs, state_names, input_names, metadata: see :func:`import_files`.
+      retime: the time field need only start finite (:func:`import_files` rebuilds it).
 
     Returns:
       ``(trial, state_names, input_names)``.
@@ -435,10 +436,18 @@ def trial_from_fields(fields: Mapping, where: str, name: str, *, time: str, stat
     u_names, U = _columns(fields, inputs, input_names, "input", where, t.shape[0])
     if t.shape[0] < 2:
         raise DatasetFormatError(f"{where}: time field {time!r} has {t.shape[0]} sample(s); expected at least 2")
-    if not np.all(np.isfinite(t)) or np.any(np.diff(t) <= 0):
+    if retime:
+        if not np.isfinite(t[0]):
+            raise DatasetFormatError(f"{where}: time field {time!r} starts with {float(t[0])}; retime needs a "
+                                     "finite first time stamp")
+    elif not np.all(np.isfinite(t)) or np.any(np.diff(t) <= 0):
         bad = int(np.argmax(~np.isfinite(t[1:]) | (np.diff(t) <= 0))) + 1
-        raise DatasetFormatError(f"{where}: time field {time!r} must be finite and strictly increasing "
-                                 f"(sample {bad}: {t[bad - 1]!r} -> {t[bad]!r})")
+        repeats = int(np.sum(np.diff(t) == 0))
+        hint = (f" ({repeats} repeated time stamps in all: a clock rounded to too few digits)" if repeats > 1 else "")
+        raise DatasetFormatError(f"{where}: time field {time!r} must be finite and strictly increasing; sample "
+                                 f"{bad} (0-based, data row {bad + 1}) goes from {float(t[bad - 1]):.10g} to "
+                                 f"{float(t[bad]):.10g}{hint}. If the log was sampled at a fixed rate, rebuild "
+                                 "its time from the sample index: --retime (koopjax import), retime=True (import_files)")
     meta = {"source": where}
     meta.update(metadata or {})
     return Trial(_safe(name), t, X, U, meta), tuple(s_names), tuple(u_names)
@@ -475,7 +484,7 @@ def _trials_of(path: pathlib.Path, fmt: str, *, time: str, states, inputs, trial
 def import_trials(path, *, time: str, states: Sequence[str], inputs: Sequence[str],
                   state_names: Sequence[str] | None = None, input_names: Sequence[str] | None = None,
                   trials: str | None = None, trial_column: str | None = None, fmt: str | None = None,
-                  metadata: dict | None = None) -> tuple[list[Trial], tuple, tuple]:
+                  metadata: dict | None = None, retime: bool = False) -> tuple[list[Trial], tuple, tuple]:
     """Reads every trial of one file (or bag).
 
     Args:
@@ -488,6 +497,7 @@ def import_trials(path, *, time: str, states: Sequence[str], inputs: Sequence[st
       trial_column: the trial-id column of a CSV or Parquet table.
       fmt: force a format (:data:`FORMATS`) instead of the suffix.
       metadata: per-trial metadata (``source`` defaults to where the trial came from).
+      retime: skip the increasing-time check (:func:`import_files` rebuilds the time).
 
     Returns:
       ``(trials, state_names, input_names)``.
@@ -503,7 +513,8 @@ def import_trials(path, *, time: str, states: Sequence[str], inputs: Sequence[st
     for name, where, fields in _trials_of(path, fmt, time=time, states=states, inputs=inputs, trials=trials,
                                           trial_column=trial_column):
         trial, s, u = trial_from_fields(fields, where, name, time=time, states=states, inputs=inputs,
-                                        state_names=state_names, input_names=input_names, metadata=metadata)
+                                        state_names=state_names, input_names=input_names, metadata=metadata,
+                                        retime=retime)
         if names is None:
             names = (s, u)
         elif (s, u) != names:
@@ -559,7 +570,7 @@ def regular_step(steps) -> float:
 def import_files(paths: Sequence, *, time: str, states: Sequence[str], inputs: Sequence[str],
                  state_names=None, input_names=None, sample_time: float | None = None, fmt: str | None = None,
                  units: dict | None = None, metadata: dict | None = None, trials: str | None = None,
-                 trial_column: str | None = None, periodic: Sequence[str] = ()) -> Dataset:
+                 trial_column: str | None = None, periodic: Sequence[str] = (), retime: bool = False) -> Dataset:
     """Reads files (each one or several trials, see :func:`import_trials`) into one dataset.
 
     Args:
@@ -571,6 +582,10 @@ def import_files(paths: Sequence, *, time: str, states: Sequence[str], inputs: S
       metadata: dataset-wide metadata.
       periodic: names (dataset names) of the states that are angles in radians, stored as
         ``metadata["periodic_states"]``.
+      retime: rebuild every trial's time as ``t_0 + k · sample_time`` (a log sampled at a fixed
+        rate whose stamps are rounded, repeated or jittery); without ``sample_time`` it is the
+        trials' time span over their steps. The stamps' largest deviation from the rebuilt
+        time is stored per trial as ``metadata["retimed_max_shift_s"]``.
 
     Raises:
       DatasetFormatError: see :func:`import_trials`; files whose columns differ; unknown
@@ -581,7 +596,8 @@ def import_files(paths: Sequence, *, time: str, states: Sequence[str], inputs: S
     all_trials, names = [], None
     for p in paths:
         found, s, u = import_trials(p, time=time, states=states, inputs=inputs, state_names=state_names,
-                                    input_names=input_names, fmt=fmt, trials=trials, trial_column=trial_column)
+                                    input_names=input_names, fmt=fmt, trials=trials, trial_column=trial_column,
+                                    retime=retime)
         if names is None:
             names = (s, u)
         elif (s, u) != names:
@@ -591,8 +607,22 @@ def import_files(paths: Sequence, *, time: str, states: Sequence[str], inputs: S
             if any(tr.name == trial.name for tr in all_trials):
                 trial = trial._replace(name=f"{trial.name}_{len(all_trials)}")
             all_trials.append(trial)
-    if sample_time is None:
+    if sample_time is None and retime:
+        # a fixed-rate log: its span over its steps (exact up to the stamps' rounding over the length)
+        spans = [(float(tr.t[-1] - tr.t[0]), len(tr.t) - 1) for tr in all_trials if np.isfinite(tr.t[-1])]
+        sample_time = sum(a for a, _ in spans) / max(sum(k for _, k in spans), 1) if spans else float("nan")
+    elif sample_time is None:
         sample_time = regular_step(np.concatenate([np.diff(tr.t) for tr in all_trials]))
+    if retime:
+        if not (np.isfinite(sample_time) and sample_time > 0):
+            raise DatasetFormatError(f"retime needs a sample time > 0; got {sample_time} (pass --sample-time)")
+        rebuilt = []
+        for tr in all_trials:
+            t = tr.t[0] + sample_time * np.arange(len(tr.t))
+            with np.errstate(invalid="ignore"):
+                shift = float(np.nanmax(np.abs(tr.t - t)))
+            rebuilt.append(tr._replace(t=t, metadata={**tr.metadata, "retimed_max_shift_s": shift}))
+        all_trials = rebuilt
     bad = sorted(set(periodic) - set(names[0]))
     if bad:
         raise DatasetFormatError(f"periodic states {bad} are not state columns (states: {list(names[0])})")

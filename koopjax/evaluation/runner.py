@@ -166,8 +166,8 @@ def prepare(config, data_dir=None, train_dir=None) -> Prepared:
         check_windows(data, n_t)
     if config.selection.enabled and len(data.names) < 2:
         raise DataError(f"model selection needs at least 2 evaluation trials (train and held-out); {data_dir} "
-                        f"holds {len(data.names)}: set --config.selection.enabled=false, or split the log into "
-                        "trials (koopjax import --trials)")
+                        f"holds {len(data.names)}: set --config.selection.enabled=false, or import the log as several "
+                        "trials (koopjax import --trial-column, or one file per trial)")
     return Prepared(config, designs, data, train, data_dir, train_dir, skipped)
 
 

@@ -394,3 +394,30 @@ def test_import_refuses_an_existing_dataset_before_reading_and_names_the_flag(tm
     assert main(args) == 1
     assert "pass --overwrite" in capsys.readouterr().err
     assert (tmp_path / "ds" / "dataset.json").read_text() == before
+
+
+def test_rounded_repeated_stamps_are_refused_with_the_fix_and_retime_rebuilds_them(tmp_path, rng, capsys):
+    """A 128 Hz log stamped to 5 significant digits (as the FASTER log is): past 100 s the stamps
+    step 0.01 s or repeat. The import names the sample, counts the repeats and names --retime;
+    --retime rebuilds t0 + k * dt with dt = span / steps (the log's own rate, 7.8125 ms here)."""
+    n, dt = 1500, 1 / 128
+    t = 95.0 + dt * np.arange(n)
+    stamps = np.array([float(f"{v:.5g}") for v in t])
+    X, u = rng.normal(size=(n, 2)), rng.normal(size=n)
+    path = tmp_path / "log.csv"
+    np.savetxt(path, np.column_stack([stamps, X, u]), delimiter=",", header="t,y,d,u", comments="", fmt="%.10g")
+    first_repeat = int(np.flatnonzero(np.diff(stamps) == 0)[0]) + 1
+    with pytest.raises(DatasetFormatError, match=rf"sample {first_repeat} \(0-based, data row {first_repeat + 1}\) "
+                                                 r"goes from 100\.0\d to 100\.0\d \(\d+ repeated time stamps.*--retime"):
+        import_files([path], time="t", states=["y", "d"], inputs=["u"])
+    ds = import_files([path], time="t", states=["y", "d"], inputs=["u"], retime=True)
+    assert ds.sample_time == pytest.approx(dt, abs=5e-3 / (n - 1))       # the end stamps' rounding over the steps
+    # within the stamps' rounding (5 ms), twice: once at each end of the span that sets dt
+    np.testing.assert_allclose(ds.trials[0].t, t, atol=1e-2)
+    assert ds.trials[0].metadata["retimed_max_shift_s"] <= 1e-2
+    np.testing.assert_allclose(ds.trials[0].X, X, rtol=1e-9)          # the samples themselves untouched
+    rc = main(["import", str(path), "--out", str(tmp_path / "ds"), "--time", "t", "--states", "y,d", "--inputs", "u",
+               "--retime", "--sample-time", str(dt)])
+    out = capsys.readouterr().out
+    assert rc == 0 and "time rebuilt from the sample index" in out and "7.812 ms" in out
+    assert read_dataset(tmp_path / "ds").trials[0].t[-1] == pytest.approx(t[-1])
