@@ -361,6 +361,25 @@ def _fit_group(stacked, window, *, fit):
     return jax.vmap(lambda p: fit(p, window))(stacked)
 
 
+def _offline_ranks(stacked, designs) -> dict:
+    """``{design label: {"rank", "pairs", "features"}}`` of offline EDMD fits, and one RankWarning per
+    fit that truncated directions its data have (as ``fit_edmd`` warns; the tables would not show it)."""
+    from koopjax.estimators.edmd import EDMDParams, warn_rank_loss
+    from koopjax.estimators.linalg import choose_route
+
+    if not isinstance(stacked, EDMDParams):
+        return {}
+    model = stacked.model
+    ranks = {}
+    for g, design in enumerate(designs):
+        rank, count = int(model.rank[g]), int(model.count[g])
+        features = int(model.readout.shape[-2])
+        ranks[design.label] = {"rank": rank, "pairs": count, "features": features}
+        warn_rank_loss(f"offline fit of {design.label} (config keys {design.method}.rcond, .solver, .ridge)", rank, count, features, float(design.ridge),
+                       np.asarray(model.discarded_energy[g]), choose_route(count, features, design.solver))
+    return ranks
+
+
 # ----------------------------------------------------------------------------- orchestration
 
 
@@ -532,6 +551,7 @@ def _run_groups(groups, built, designs, data, mode, dtype, capacity, window, lan
     for members in groups:
         first = built[members[0]]
         t0 = time.perf_counter()
+        offline_ranks = None
         if first.route == "kernel":
             stacked = _stack([built[i].arrays for i in members])
             run = partial(_kernel_group, capacity=capacity, solver=first.key[2], lanes=lanes, inner=inner)
@@ -543,6 +563,7 @@ def _run_groups(groups, built, designs, data, mode, dtype, capacity, window, lan
             stacked = _stack([built[i].static.init(init_window) for i in members])
             if mode == "offline" and first.design.method not in ADAPTIVE_METHODS:
                 stacked = _fit_group(stacked, window, fit=est.fit)  # adaptive designs start at their prior
+                offline_ranks = _offline_ranks(stacked, [designs[i] for i in members])
             run = partial(_estimator_group, fit=est.fit, predict=est.predict, capacity=capacity,
                           route=first.route, horizon=horizon, refit=mode == "online", lanes=lanes, inner=inner)
         stacked = S.replicate(stacked, mesh)
@@ -564,6 +585,8 @@ def _run_groups(groups, built, designs, data, mode, dtype, capacity, window, lan
                 progress_fn(done, total, first.design.label)
         records.append({"designs": [designs[i].label for i in members], "route": first.route,
                         "items": len(items), "seconds": time.perf_counter() - t0})
+        if offline_ranks:
+            records[-1]["offline_rank"] = offline_ranks
         for i in members:
             bad = int(out["unresolved"][i].sum())
             if bad:

@@ -17,7 +17,7 @@ import pytest
 from koopjax.cli.main import main
 from koopjax.config import load_config
 from koopjax.data.dataset import Dataset, Trial, default_units, read_dataset, write_dataset
-from koopjax.errors import DataError, DatasetFormatError
+from koopjax.errors import DataError, DatasetFormatError, RankWarning
 from koopjax.evaluation.generic import prepare_generic, split_dataset
 from koopjax.evaluation.runner import evaluate
 
@@ -240,3 +240,21 @@ def test_online_only_adaptive_rows_fit_their_prior_on_the_given_training_set(tmp
     rows = _rows(tmp_path / "o", "online")
     prior = [r for (method, _), r in rows.items() if method == "ACD-EDMD prior"]
     assert len(prior) == 1 and np.all(np.isfinite(_mse(prior[0], ("x1", "x2"))))
+
+
+def test_an_offline_fit_that_truncates_rank_says_so_and_records_it(tmp_path, capsys):
+    """FASTER, order-2 dictionary, float32: the offline fit keeps fewer directions than its 300
+    pairs resolve; the evaluation warns (naming the config keys) and records the rank in the
+    JSON's groups, where the tables alone would not show it."""
+    data = tmp_path / "faster"
+    assert main(["import", str(FASTER), "--out", str(data), "--time", "t", "--states", "y,d", "--inputs", "u"]) == 0
+    out = tmp_path / "eval"
+    with pytest.warns(RankWarning, match=r"offline fit of ACD-EDMD acd\^2 \(config keys acd_edmd.rcond"):
+        rc = main(["evaluate", "--data", str(data), "--out", str(out), "--quiet", "--config.mode=offline",
+                   "--config.methods=acd_edmd,persistence", "--config.acd_edmd.order=2"])
+    assert rc == 0, capsys.readouterr().err
+    groups = json.loads((out / "generic_offline.json").read_text())["meta"]["groups"]
+    ranks = [g["offline_rank"] for g in groups if "offline_rank" in g]
+    assert len(ranks) == 1
+    fit = ranks[0]["ACD-EDMD acd^2"]
+    assert fit["features"] == 18 and fit["pairs"] == 299 and fit["rank"] < 18
