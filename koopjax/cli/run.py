@@ -94,7 +94,10 @@ def run(args) -> int:
 
     from koopjax.cli.progress import is_terminal
     from koopjax.config import load_config
-    from koopjax.hardware.runloop import RunAborted, run_trial
+    from koopjax.errors import ConfigError
+    from koopjax.evaluation.report import write_json
+    from koopjax.hardware.runloop import RunAborted, SignalShield, run_trial
+    from koopjax.provenance import provenance
 
     config = load_config(args.config, args.overrides)
     kind = args.plant or config.plant
@@ -108,8 +111,20 @@ def run(args) -> int:
 
         # before the controller is built: the runtime must be set before JAX starts
         print(f"koopjax run: {low_latency(runtime.get('cpu', None), strict=False).note}", flush=True)
+    prompt = kind == "hardware" and config.trials > 1 and bool(config.get("prompt_between_trials", True))
+    if prompt and not is_terminal(sys.stdin):
+        raise ConfigError("koopjax run: several hardware trials wait for the operator between trials (Enter), "
+                          "but stdin is not a terminal: run it interactively, or pass "
+                          "--config.prompt_between_trials=false to run them back to back")
     # the controller is built (and, in run_trial, compiled) before any device is touched
-    controller = build_controller(config, len(STATE_NAMES), len(INPUT_NAMES))
+    try:
+        controller = build_controller(config, len(STATE_NAMES), len(INPUT_NAMES))
+    except KeyboardInterrupt:
+        print("\nkoopjax run: interrupted while the controller was built; no device was opened")
+        return 130
+    out.mkdir(parents=True, exist_ok=True)
+    write_json(out / "run.json", {"plant": kind, "config_file": str(args.config), "overrides": list(args.overrides),
+                                  "config": config.to_dict(), "provenance": provenance()})
     print(f"koopjax run: plant={kind}, writing to {out}", flush=True)
     plant, cleanup = _open_plant(kind, config)
     code = 0
@@ -119,6 +134,9 @@ def run(args) -> int:
         cr = "\r" if interactive else ""
         for i in range(config.trials):
             trial = f"{config.trial_prefix}_{i:02d}"
+            if prompt and i > 0:
+                input(f"  {trial}: place the object (id {config.object_id}) for the next trial, then press "
+                      "Enter (Ctrl-C stops) ")
 
             def progress(k, obs):
                 if interactive:  # one rewritten line; a log gets the trial's summary only
@@ -128,10 +146,15 @@ def run(args) -> int:
                 res = run_trial(plant, controller, steps=config.steps, log_dir=out, trial=trial,
                                 object_id=config.object_id, plate=config.plate, seed=config.seed + i,
                                 lift=config.lift, hold_s=hold_s, progress=progress,
-                                metadata={"plant": kind, "controller": config.controller.name})
+                                metadata={"plant": kind, "controller": config.controller.name,
+                                          "method": config.controller.get("method", None)})
             except RunAborted as err:
                 print(f"\nkoopjax run: {err}")
                 code = 1
+                break
+            except KeyboardInterrupt:   # during the controller's warm-up: nothing was armed yet
+                print(f"\nkoopjax run: interrupted before {trial} armed any board; pumps were not started")
+                code = 130
                 break
             grasp = ""
             if res.outcome is not None:
@@ -144,9 +167,12 @@ def run(args) -> int:
                 print(f"  {trial}: the controller's input was clamped into the duty box at {res.clamped_steps} "
                       "of the steps (u_controller beside duty in the shell log)")
     finally:
-        try:
-            plant.close()
-        finally:
-            cleanup()
+        with SignalShield() as shield:   # a Ctrl-C now would skip closing the ports, the mocap and the arm
+            try:
+                plant.close()
+            finally:
+                cleanup()
+        if shield.held:
+            print(f"koopjax run: {' and '.join(shield.held)} held off while the rig was closed")
     print(f"koopjax run: dataset in {out}")
     return code

@@ -24,6 +24,7 @@ def get_config():
     c.seed = 0
     c.lift = True
     c.hold_s = 3.0                # seconds the object must stay held after the lift
+    c.prompt_between_trials = True  # hardware, trials > 1: wait for Enter while the operator re-places the object
     c.sample_time = 0.5           # seconds (2 Hz)
 
     # JAX runtime of the control process (koopjax.runtime.low_latency): pinned to one core,

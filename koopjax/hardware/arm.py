@@ -2,8 +2,9 @@
 
 Not jittable: moves a robot (or pretends to).
 
-The rig only needs four moves (``DESIGN.md`` §3): ``home``, ``pre_grasp`` (plate lowered around
-the object), ``lift`` (straight up by a given height) and ``sleep`` (folded, torque safe).
+The rig needs five moves (``DESIGN.md`` §3): ``home``, ``pre_grasp`` (plate lowered around the
+object), ``lift`` (straight up by a given height), ``lower`` (straight back down by a height: a
+lifted object is set down before the gripper vents) and ``sleep`` (folded, torque safe).
 :class:`InterbotixArm` imports Interbotix's Python API only when constructed, so koopjax
 installs and tests without ROS; :class:`SimulatedArm` stands in for it on the emulated rig.
 """
@@ -34,6 +35,8 @@ class Arm(Protocol):
     def pre_grasp(self) -> None: ...
 
     def lift(self, height_mm: float) -> None: ...
+
+    def lower(self, height_mm: float) -> None: ...
 
     def sleep(self) -> None: ...
 
@@ -88,6 +91,11 @@ class InterbotixArm:
         if ok is False:
             raise HardwareError(f"arm: the straight lift of {height_mm} mm is not reachable from here")
 
+    def lower(self, height_mm: float) -> None:
+        ok = self._bot.arm.set_ee_cartesian_trajectory(z=-height_mm / 1000.0, moving_time=self.moving_time)
+        if ok is False:
+            raise HardwareError(f"arm: the straight move {height_mm} mm down is not reachable from here")
+
     def sleep(self) -> None:
         self._bot.arm.go_to_sleep_pose(moving_time=self.moving_time)
 
@@ -108,7 +116,8 @@ class SimulatedArm:
         emulated rig's clock; the wall clock by default).
 
     Attributes:
-      phase: ``"sleep"``, ``"home"``, ``"pre_grasp"`` or ``"lifted"``.
+      phase: ``"sleep"``, ``"home"``, ``"pre_grasp"``, ``"lifted"`` or ``"lowered"`` (back at the
+        grasp height after a lift, the object set down).
       lift_mm: height above the pre-grasp pose, mm.
       moves: the history of phases.
     """
@@ -146,6 +155,26 @@ class SimulatedArm:
     def lift(self, height_mm: float) -> None:
         self._move("lifted", self._lift_target(height_mm))
 
+    def _lower_target(self, height_mm: float) -> float:
+        if self.phase != "lifted":
+            raise HardwareError(f"arm: lower requested from phase {self.phase!r}; only a lifted arm lowers")
+        return max(0.0, self.lift_mm - float(height_mm))
+
+    def lower(self, height_mm: float) -> None:
+        self._move("lowered", self._lower_target(height_mm))
+
+    def _start(self, phase: str, target: float) -> Callable[[], bool]:
+        arrival = self.clock.now() + self.moving_time
+        done = [False]
+
+        def finished() -> bool:
+            if not done[0] and self.clock.now() >= arrival:
+                done[0] = True
+                self._arrive(phase, target)
+            return done[0]
+
+        return finished
+
     def start_lift(self, height_mm: float) -> Callable[[], bool]:
         """Starts a lift without blocking; the caller keeps time moving (it runs the sample clock).
 
@@ -157,17 +186,15 @@ class SimulatedArm:
         Raises:
           HardwareError: not at pre-grasp or already lifted.
         """
-        target = self._lift_target(height_mm)
-        arrival = self.clock.now() + self.moving_time
-        done = [False]
+        return self._start("lifted", self._lift_target(height_mm))
 
-        def finished() -> bool:
-            if not done[0] and self.clock.now() >= arrival:
-                done[0] = True
-                self._arrive("lifted", target)
-            return done[0]
+    def start_lower(self, height_mm: float) -> Callable[[], bool]:
+        """:meth:`lower` without blocking, as :meth:`start_lift`.
 
-        return finished
+        Raises:
+          HardwareError: the arm is not lifted.
+        """
+        return self._start("lowered", self._lower_target(height_mm))
 
     def sleep(self) -> None:
         self._move("sleep", 0.0)

@@ -218,22 +218,25 @@ class RigPlant:
         return obs
 
     def lift_test(self, duty, hold_s: float = 3.0, record=None) -> GraspOutcome:
-        """Lifts by ``lift_mm`` while holding ``duty`` (boards fed every period), then holds.
+        """Lifts by ``lift_mm`` while holding ``duty`` (boards fed every period), holds, then lowers.
 
         Success: one settling period after the move, the object's tracked height has risen
         with the arm (within ``lift_tolerance_mm``) and stays there for every sample of the hold.
         Without an object rigid body in the tracker the outcome cannot be judged and ``success``
-        is False with that reason.
+        is False with that reason. Whatever the outcome, the arm then moves back down by
+        ``lift_mm`` with the boards still fed, so a held object is set on the table, not dropped
+        when the caller vents (a fault during the test leaves that to the caller's safe stop:
+        the pumps stop first and a held object falls).
 
-        An arm with ``start_lift`` (the simulated one) moves in this plant's clock and the
-        plant steps until it reports the move done; any other arm's blocking ``lift`` runs in
-        a thread while the plant keeps stepping.
+        An arm with ``start_lift`` / ``start_lower`` (the simulated one) moves in this plant's
+        clock and the plant steps until it reports the move done; any other arm's blocking
+        ``lift`` / ``lower`` runs in a thread while the plant keeps stepping.
 
         Args:
-          duty: ``(m,)`` duties held through the lift and the hold, fractions.
+          duty: ``(m,)`` duties held through the lift, the hold and the lowering, fractions.
           hold_s: hold time after the move, seconds.
           record: optional ``record(phase, observation)`` called with every sample taken
-            (``phase``: ``"lift"``, ``"settle"`` or ``"hold"``), e.g. to log it as it comes.
+            (``phase``: ``"lift"``, ``"settle"``, ``"hold"`` or ``"lower"``), e.g. to log it as it comes.
         """
         def step(phase):
             obs = self.step(duty)
@@ -242,49 +245,65 @@ class RigPlant:
             return obs
 
         h0 = self.tracker.object_height(self.mocap.latest())
-        start_lift = getattr(self.arm, "start_lift", None)
-        if start_lift is not None:
-            finished = start_lift(self.lift_mm)  # raises HardwareError when the arm cannot lift
-            while not finished():
-                step("lift")
-        else:
-            self._lift_in_thread(lambda: step("lift"))
-        if not np.isfinite(h0):
-            return GraspOutcome(False, float("nan"), 0.0, "object not tracked (no object rigid body "
-                                                           "configured or visible): judge by eye")
+        self._move_arm("lift", self.lift_mm, lambda: step("lift"))  # raises HardwareError when it cannot lift
+        outcome = self._judge_hold(h0, hold_s, step)
+        self._move_arm("lower", self.lift_mm, lambda: step("lower"))
+        return outcome
+
+    def _judge_hold(self, h0: float, hold_s: float, step) -> GraspOutcome:
+        """The outcome of the hold after a lift from object height ``h0`` (mm; NaN: not tracked)."""
         step("settle")  # one period for the object to settle (and the mocap to show the move)
         held, lifted = 0.0, float("nan")
         need = self.lift_mm - self.lift_tolerance_mm
+        if not np.isfinite(h0):  # hold anyway, so the operator can judge it
+            while held < hold_s:
+                step("hold")
+                held += self.sample_time
+            return GraspOutcome(False, float("nan"), held, "object not tracked (no object rigid body "
+                                                            "configured or visible): judge by eye")
         while True:
             obs = step("hold")
             lifted = obs.info["object_height_mm"] - h0
-            if not np.isfinite(lifted) or lifted < need:
+            if not np.isfinite(lifted):   # lost by the cameras, not necessarily by the fingers
+                return GraspOutcome(False, float("nan"), held, f"object rigid body lost after {held:.1f} s of "
+                                                                "hold: judge by eye")
+            if lifted < need:
                 reason = "slipped during lift" if held == 0.0 else f"slipped after {held:.1f} s of hold"
                 return GraspOutcome(False, float(lifted), held, reason)
             if held >= hold_s:
                 return GraspOutcome(True, float(lifted), held, "held")
             held += self.sample_time
 
-    def _lift_in_thread(self, step) -> None:
-        """A blocking ``arm.lift`` in a thread, ``step()`` (the boards fed) every period until it returns."""
+    def _move_arm(self, move: str, height_mm: float, step) -> None:
+        """``arm.lift`` or ``arm.lower`` by ``height_mm`` with ``step()`` (the boards fed) every period.
+
+        An arm with ``start_<move>`` (the simulated one) moves in this plant's clock; any other
+        arm's blocking move runs in a thread while this one keeps stepping.
+        """
+        start = getattr(self.arm, f"start_{move}", None)
+        if start is not None:
+            finished = start(height_mm)
+            while not finished():
+                step()
+            return
         done = threading.Event()
         failure: list[BaseException] = []
 
-        def move():
+        def run():
             try:
-                self.arm.lift(self.lift_mm)
+                getattr(self.arm, move)(height_mm)
             except BaseException as err:  # noqa: BLE001 - reported below
                 failure.append(err)
             finally:
                 done.set()
 
-        mover = threading.Thread(target=move, name="arm-lift", daemon=True)
+        mover = threading.Thread(target=run, name=f"arm-{move}", daemon=True)
         mover.start()
         while not done.is_set():  # keep the pumps commanded (and the watchdog fed) during the move
             step()
         mover.join()
         if failure:
-            raise HardwareError(f"arm: lift failed ({failure[0]})") from failure[0]
+            raise HardwareError(f"arm: {move} failed ({failure[0]})") from failure[0]
 
     def safe_stop(self) -> list[str]:
         """Pumps off and vent on every board; never raises. Returns unconfirmed-stop messages."""

@@ -22,6 +22,8 @@ Order of events in :func:`run_trial`:
    ``plant.safe_stop()`` (pumps off, vent; a further SIGINT/SIGTERM is held off until it
    returns), the logs are closed, and a fault is re-raised as :class:`RunAborted` naming the
    step, the cause and where the log is (and a ``{"fault": ...}`` record ends the shell log).
+   A board whose STOP was not confirmed is logged (``{"unconfirmed_stops": [...]}``) and
+   raises :class:`RunAborted` even after a trial that ran normally.
 
 The shell log's records: control steps carry ``"k"``; lift samples ``"lift"``; then at most
 one ``"lift_outcome"``, the driver's counters (``"driver"``: per board commands, retries,
@@ -180,8 +182,8 @@ class _Signals:
             signal.signal(sig, old)
 
 
-class _Shield(_Signals):
-    """SIGINT/SIGTERM are held off (counted, not raised) while the pumps are being stopped.
+class SignalShield(_Signals):
+    """SIGINT/SIGTERM are held off (counted in ``held``, not raised) while the pumps are being stopped.
 
     A second Ctrl-C during :meth:`safe_stop` would otherwise interrupt it half-way: one board
     stopped, the other still pumping until its watchdog, and no fault record in the log.
@@ -314,7 +316,7 @@ def run_trial(plant, controller, *, steps: int, log_dir, trial: str, key=None, m
     except Exception as err:  # noqa: BLE001 - every fault ends in the safe state
         fault = f"{type(err).__name__} at {phase}: {err}"
     finally:
-        with _Shield() as shield:
+        with SignalShield() as shield:
             try:
                 unconfirmed = plant.safe_stop() or []
             except Exception as err:  # noqa: BLE001 - a plant's safe_stop should never raise; report it
@@ -331,6 +333,8 @@ def run_trial(plant, controller, *, steps: int, log_dir, trial: str, key=None, m
                         shell.write(json.dumps({"driver": _jsonable(stats()), "clamped_steps": clamped}) + "\n")
                     except Exception:  # noqa: BLE001 - the counters must not hide the fault below
                         pass
+                if unconfirmed:
+                    shell.write(json.dumps({"unconfirmed_stops": [str(m) for m in unconfirmed]}) + "\n")
                 if fault is not None:
                     shell.write(json.dumps({"fault": fault}) + "\n")
                 shell.close()
@@ -344,6 +348,10 @@ def run_trial(plant, controller, *, steps: int, log_dir, trial: str, key=None, m
         stopped = "pumps stopped and vented" if not unconfirmed else "STOP NOT CONFIRMED on: " + "; ".join(unconfirmed)
         raise RunAborted(f"run stopped: {fault}. {stopped}; {rows} samples logged in "
                          f"{log_dir / (trial + '.csv')}", result)
+    if unconfirmed:   # the trial ran, but a board may still be pumping until its watchdog stops it
+        raise RunAborted(f"trial {trial} ended, but STOP NOT CONFIRMED on: {'; '.join(unconfirmed)}. Check that "
+                         f"board before going on (its firmware watchdog stops the pumps); {rows} samples logged "
+                         f"in {log_dir / (trial + '.csv')}", result)
     return result
 
 

@@ -402,6 +402,14 @@ class GripperSim:
         self.last_lift_trace = np.array(trace)
         return GraspOutcome(True, lifted_mm, float(hold_s), "held")
 
+    def lower_arm(self, height_mm: float) -> None:
+        """Lowers the arm by ``height_mm`` at the arm speed, the boards holding their duty (after a
+        lift test: the object is set back on the table before the gripper vents)."""
+        self._require_reset()
+        self.arm_phase = "lower"
+        self._move_arm(self._arm_target - float(height_mm) / 1000.0, self.params.arm.speed_mm_s)
+        self.arm_phase = "grasp"
+
     def safe_stop(self) -> None:
         """Pumps off and vent both boards (idempotent)."""
         if self.data is not None and not self.stopped:

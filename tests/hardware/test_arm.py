@@ -31,7 +31,7 @@ def test_interbotix_calls_and_units(monkeypatch):
             return None, True
 
         def set_ee_cartesian_trajectory(self, z, moving_time):
-            calls.append(("lift", z))
+            calls.append(("cartesian z", z))
             return True
 
     class FakeBot:
@@ -49,10 +49,11 @@ def test_interbotix_calls_and_units(monkeypatch):
     arm.home()
     arm.pre_grasp()
     arm.lift(80.0)
+    arm.lower(80.0)
     arm.sleep()
     arm.close()
     assert calls == [("init", "rx150", "arm", None), ("home", 1.5), ("pose", 0.25, 0.0, 0.12, 1.2),
-                     ("lift", pytest.approx(0.08)), ("sleep", 1.5)]
+                     ("cartesian z", pytest.approx(0.08)), ("cartesian z", pytest.approx(-0.08)), ("sleep", 1.5)]
 
 
 def test_simulated_arm_phases_and_listener():
@@ -62,7 +63,11 @@ def test_simulated_arm_phases_and_listener():
         arm.lift(10.0)
     arm.home()
     arm.pre_grasp()
+    with pytest.raises(HardwareError, match="only a lifted arm lowers"):
+        arm.lower(10.0)
     arm.lift(50.0)
     arm.lift(30.0)
+    arm.lower(80.0)
     arm.sleep()
-    assert seen == [("home", 0.0), ("pre_grasp", 0.0), ("lifted", 50.0), ("lifted", 80.0), ("sleep", 0.0)]
+    assert seen == [("home", 0.0), ("pre_grasp", 0.0), ("lifted", 50.0), ("lifted", 80.0), ("lowered", 0.0),
+                    ("sleep", 0.0)]

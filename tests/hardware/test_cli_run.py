@@ -4,6 +4,8 @@ The emulated rig runs on its simulated clock here (``emulator.clock=simulated``)
 does not depend on machine load; ``test_realtime.py`` runs the same command on the wall clock.
 """
 
+import json
+
 import pytest
 
 from hw_fakes import REPLY_TIMEOUT
@@ -25,6 +27,10 @@ def test_run_writes_a_dataset_and_reports(plant, tmp_path, capsys):
     trial = read_dataset(run_dir).trial("trial_00")
     assert trial.num_samples == 5 and trial.metadata["plant"] == plant
     assert "4 steps" in out and "deadline misses" in out and "lift:" in out
+    # the run folder says what produced it: the resolved config, the command and the code
+    run = json.loads((run_dir / "run.json").read_text())
+    assert run["plant"] == plant and run["config"]["steps"] == 4 and "--config.steps=4" in run["overrides"]
+    assert set(run["provenance"]) >= {"koopjax", "commit", "jax", "numpy"}
 
 
 def test_run_rejects_unknown_controller(tmp_path, capsys):
@@ -66,3 +72,13 @@ def test_ports_given_as_a_bare_list_are_refused_with_the_tuple_syntax():
     config = load_config("rig", ["--config.hardware.ports=A,B"])
     with pytest.raises(ConfigError, match=r"hardware.ports must be a tuple.*--config.hardware.ports=\("):
         build_rig_plant(config)
+
+
+def test_several_hardware_trials_without_a_terminal_are_refused_before_any_device_opens(tmp_path, capsys):
+    """Between hardware trials the operator re-places the object (Enter); with stdin not a
+    terminal (pytest's) that prompt could never be answered."""
+    code = main(["run", "--plant", "hardware", "--config", "configs/rig.py", "--config.trials=2",
+                 "--config.hardware.ports=('/nonexistent/kjpa1', '/nonexistent/kjpa2')", f"--config.out_dir={tmp_path}"])
+    err = capsys.readouterr().err
+    assert code == 1 and "stdin is not a terminal" in err and "prompt_between_trials=false" in err
+    assert "serial port" not in err and not list(tmp_path.glob("run_*"))

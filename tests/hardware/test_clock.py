@@ -87,6 +87,11 @@ def test_simulated_arm_lift_takes_its_time_on_the_clock():
     assert not finished() and arm.phase == "pre_grasp"
     clock.sleep(0.1)
     assert finished() and finished() and seen[-1] == ("lifted", 50.0, 2.0) and len(seen) == 2
+    down = arm.start_lower(50.0)
+    clock.sleep(0.5)
+    assert not down() and arm.phase == "lifted"
+    clock.sleep(0.5)
+    assert down() and seen[-1] == ("lowered", 0.0, 3.0)
 
 
 def test_a_late_command_finds_the_watchdog_already_expired():

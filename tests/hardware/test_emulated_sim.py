@@ -47,6 +47,12 @@ def test_grasp_and_lift_a_simulated_object_over_the_wire(sim_rig, tmp_path):
     assert rig.physics.outcome is not None
     assert res.outcome.success and rig.physics.outcome.success, (res.outcome, rig.physics.outcome)
     # ... and the lift measured through the mocap stream is the simulator's true rise
-    z_now = sim.object_position_mm()[2]
-    assert res.outcome.lifted_mm == pytest.approx(z_now - rig.physics.object_z_before_lift_mm, abs=2.0)
+    true_rise = rig.physics.object_z_before_lower_mm - rig.physics.object_z_before_lift_mm
+    assert res.outcome.lifted_mm == pytest.approx(true_rise, abs=2.0)
+    # then the arm came back down to the grasp height with the boards fed: the object ends within
+    # the grasp's slack of where it stood (measured 11 mm: it slid up in the fingers during the
+    # lift) instead of falling the whole lift when the gripper vents
+    assert rig.arm.phase == "lowered" and rig.arm.lift_mm == 0.0
+    assert sim.object_position_mm()[2] - rig.physics.object_z_before_lift_mm < 15.0 < true_rise
+    assert rig.arm.moves[-2:] == ["lifted", "lowered"]
     assert rig.all_safe

@@ -368,3 +368,13 @@ def test_a_wrong_tip_or_plate_id_is_refused_before_any_pump_starts(rig, plant):
     plant.tracker = TipTracker(good, plate_body_id=PLATE_BODY_ID, object_body_id=77)
     with pytest.warns(RuntimeWarning, match="object rigid body id 77"):
         plant.reset()                                   # the lift is then judged by eye; the run may go on
+
+
+def test_an_unconfirmed_stop_after_a_normal_trial_is_logged_and_raised(rig, plant, tmp_path, monkeypatch):
+    real = plant.safe_stop
+    monkeypatch.setattr(plant, "safe_stop", lambda: real() + ["board 2 (finger 2): STOP not confirmed"])
+    with pytest.raises(RunAborted, match=r"trial t0 ended, but STOP NOT CONFIRMED on: board 2") as info:
+        run_trial(plant, constant_controller(), steps=3, log_dir=tmp_path, trial="t0")
+    assert info.value.result.fault is None and info.value.result.rows == 4
+    records = [json.loads(line) for line in (tmp_path / "shell" / "t0.jsonl").read_text().splitlines()]
+    assert records[-1] == {"unconfirmed_stops": ["board 2 (finger 2): STOP not confirmed"]}

@@ -101,7 +101,7 @@ class SimPhysics:
         self.lift_mm = float(sim.params.arm.lift_mm)
         self._noise = np.random.default_rng(np.random.SeedSequence([int(seed), 7]))
         self.outcome = None
-        self.object_z_before_lift_mm = float("nan")
+        self.object_z_before_lift_mm = self.object_z_before_lower_mm = float("nan")
         self._duty = np.full(2, sim.params.duty_range[0])
         self.arm_moved("pre_grasp", 0.0)
 
@@ -134,6 +134,10 @@ class SimPhysics:
             if self.sim.object_id is not None:
                 self.object_z_before_lift_mm = float(self.sim.object_position_mm()[2])
             self.outcome = self.sim.lift_test(self._duty, hold_s=0.0)
+        elif phase == "lowered":
+            if self.sim.object_id is not None:   # the true height the hold ended at, for tests
+                self.object_z_before_lower_mm = float(self.sim.object_position_mm()[2])
+            self.sim.lower_arm(self.lift_mm - lift_mm)
 
 
 def _make_boards(firmware: str, transport: str, boot_delay: float, firmware_dir: str | None, now) -> list:
