@@ -203,11 +203,16 @@ class ProgrammableAirBoard:
         """
         deadline = time.monotonic() + self.reply_timeout
         garbled = None
+        late = 0
         while True:
             line = self._readline(deadline)
             if line is None:
                 self.stats["timeouts"] += 1
-                what = f"only garbage ({garbled!r})" if garbled else "nothing"
+                if late:
+                    what = (f"only {late} late repl{'y' if late == 1 else 'ies'} to earlier commands: the board "
+                            f"answers slower than reply_timeout")
+                else:
+                    what = f"only garbage ({garbled!r})" if garbled else "nothing"
                 raise _NoReply(f"{self.name}: no reply to {verb} within {self.reply_timeout:.3f} s "
                                f"(received {what}) on {self.url}")
             try:
@@ -224,6 +229,7 @@ class ProgrammableAirBoard:
                 continue
             if reply.seq != seq:
                 self.stats["stale"] += 1
+                late += 1
                 continue
             if reply.kind == "ERR":
                 code = reply.fields[0] if reply.fields else "?"

@@ -143,6 +143,25 @@ def test_stale_replies_are_dropped():
         emu.close()
 
 
+def test_a_timeout_after_only_late_replies_says_the_board_is_slow():
+    """Replies that belong to earlier commands are not "nothing": a board slower than
+    ``reply_timeout`` shows up as late replies, and the message says so."""
+    emu = _emulator(1)
+    try:
+        b = _board(emu, 1)
+        sent = emu._replies
+        b.send("PING"), b.send("PING")    # answered, but read only while waiting for the next one
+        assert wait_until(lambda: emu._replies >= sent + 2)
+        emu.mute = True
+        seq = b.send("READ")
+        with pytest.raises(HardwareError, match=r"received only 2 late replies to earlier commands: the board "
+                                                r"answers slower than reply_timeout"):
+            b.receive(seq, "READ")
+        b.close()
+    finally:
+        emu.close()
+
+
 @pytest.fixture(scope="module")
 def bank_pair():
     e1, e2 = _emulator(1), _emulator(2)  # standing clocks: a slow example cannot trip a watchdog
