@@ -55,9 +55,16 @@ def run(args) -> int:
         initialize_distributed(args.coordinator, args.num_processes, args.process_id)
         if jax.process_index() != 0:  # every process computes its share; process 0 alone writes --out
             args.out = tempfile.mkdtemp(prefix=f"koopjax-evaluate-p{jax.process_index()}-")
+    import pathlib
+
     from koopjax.config import load_config
+    from koopjax.errors import DatasetFormatError
     from koopjax.evaluation.runner import evaluate, prepare
 
+    for flag, value in (("--data", args.data), ("--train", args.train)):
+        if value and not pathlib.Path(value).is_dir():
+            raise DatasetFormatError(f"{flag} {value}: no such dataset directory (a dataset is a directory with "
+                                     "dataset.json, as koopjax import or koopjax simulate write it)")
     config = load_config(args.config or "generic", args.overrides)
     generic = bool(config.get("generic", False))  # the generic config or a copy of it
     if generic:  # the generic evaluation: dataset-dependent keys filled from the data

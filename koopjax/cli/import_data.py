@@ -67,6 +67,8 @@ def run(args) -> int:
     """Not jittable: reads and writes files."""
     import pathlib
 
+    import numpy as np
+
     from koopjax.data.dataset import INDEX_FILE, validate_dataset, write_dataset
     from koopjax.errors import DatasetFormatError
     from koopjax.evaluation.importers import import_files
@@ -83,8 +85,10 @@ def run(args) -> int:
     root = write_dataset(args.out, ds, overwrite=args.overwrite)
     summary = validate_dataset(root)
     missing = sum(summary.missing.values())
+    missing_u = sum(int(np.isnan(tr.U).sum()) for tr in ds.trials)
     print(f"koopjax import: {summary.num_trials} trial(s), {sum(summary.rows.values())} rows, "
-          f"{missing} missing state cells; states {list(ds.state_names)}, inputs {list(ds.input_names)}; "
+          f"{missing} missing state cells, {missing_u} missing input cells (their pairs are skipped); "
+          f"states {list(ds.state_names)}, inputs {list(ds.input_names)}; "
           f"sample time {ds.sample_time * 1e3:.4g} ms ({1 / ds.sample_time:.4g} Hz)")
     if args.retime:
         shift = max(tr.metadata.get("retimed_max_shift_s", 0.0) for tr in ds.trials)

@@ -27,7 +27,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from koopjax.errors import ShapeError
+from koopjax.errors import DataError, ShapeError
 
 Factor = tuple[int, str, int]          # (variable index in [x, u], kind, order)
 Term = tuple[tuple[Factor, ...], int]  # (sorted factors, rbf centre index or -1)
@@ -342,9 +342,9 @@ class Dictionary:
                                  f"(the dictionary's {what}_dim); got shapes {np.shape(bounds[0])} and "
                                  f"{np.shape(bounds[1])}") from None
             if not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi))):
-                raise ValueError(f"with_bounds: {what} bounds must be finite; got {lo}, {hi}")
+                raise DataError(f"with_bounds: {what} bounds must be finite; got {lo}, {hi}")
             if np.any(hi <= lo):
-                raise ValueError(f"with_bounds: {what} bounds need hi > lo everywhere; got {lo}, {hi}")
+                raise DataError(f"with_bounds: {what} bounds need hi > lo everywhere; got {lo}, {hi}")
             shift[sl] = 0.5 * (hi + lo)
             scale[sl] = 0.5 * (hi - lo)
         params = dict(self.params, shift=jnp.asarray(shift), scale=jnp.asarray(scale))

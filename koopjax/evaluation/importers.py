@@ -593,6 +593,10 @@ def import_files(paths: Sequence, *, time: str, states: Sequence[str], inputs: S
     """
     if not paths:
         raise DatasetFormatError("no input files given")
+    both = sorted(set(states) & set(inputs))
+    if both:
+        raise DatasetFormatError(f"column(s) {both} are given as both states and inputs; a column is one or the "
+                                 "other (--states, --inputs)")
     all_trials, names = [], None
     for p in paths:
         found, s, u = import_trials(p, time=time, states=states, inputs=inputs, state_names=state_names,

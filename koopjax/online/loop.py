@@ -229,7 +229,11 @@ def _check_inputs(X, U, window, capacity):
     Xb, Ub = (X, U) if batched else (X[None], U[None])
     if U.ndim != X.ndim or Ub.ndim != 3 or Ub.shape[0] != Xb.shape[0] or Ub.shape[1] != Xb.shape[1] - 1:
         want = f"({Xb.shape[0]}, {Xb.shape[1] - 1}, m)" if batched else f"({Xb.shape[1] - 1}, m)"
-        raise ShapeError(f"U in {where} must have shape {want} (one row less than X per trial); got {np.shape(U)}")
+        hint = ""
+        if Ub.ndim == 3 and Ub.shape[1] == Xb.shape[2] - 1:
+            hint = f"; X has shape {np.shape(X)}, rows are samples: is X transposed?"
+        raise ShapeError(f"U in {where} must have shape {want} (one row less than X per trial); got {np.shape(U)}"
+                         + hint)
     T = Ub.shape[1]
     scalar = np.ndim(window) == 0
     n_ts = np.atleast_1d(np.asarray(window))

@@ -32,6 +32,7 @@ triangular solves and rotations are ``fori_loop`` s over the ``N`` rows.
 
 from __future__ import annotations
 
+import warnings
 from typing import NamedTuple
 
 import jax
@@ -224,6 +225,10 @@ def _check_recursive(dictionary, X, U, window, forgetting, delta, form):
                           f"weight it entered); got {forgetting}. Use window=None for forgetting")
     if not (np.isfinite(delta) and delta > 0):
         raise ConfigError(f"{where}: delta (the initial ridge) must be finite and > 0; got {delta}")
+    if form == "covariance" and window is not None and jnp.result_type(getattr(X, "dtype", float)) == jnp.float32:
+        warnings.warn(f"{where}: form='covariance' with a sliding window in float32: its downdates amplify "
+                      "rounding by the Gram's condition number (experiments/bench_recursive.py: errors up to "
+                      "1e27 mm); use form='sqrt' (the default), or float64", RuntimeWarning, stacklevel=3)
     if not isinstance(X, jax.core.Tracer) and not isinstance(U, jax.core.Tracer):
         Xh, Uh = np.asarray(X, float), np.asarray(U, float)
         if not np.any(np.all(np.isfinite(Xh[:-1]), -1) & np.all(np.isfinite(Uh), -1) & np.all(np.isfinite(Xh[1:]), -1)):

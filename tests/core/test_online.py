@@ -139,6 +139,8 @@ def test_online_rejects_bad_input(trajectory):
         kj.online_predictions(d, np.full_like(X, np.nan), U, 3)
     with pytest.raises(ShapeError, match="expects 9 states"):
         kj.online_predictions(d, X[:, :6], U, 3)
+    with pytest.raises(ShapeError, match=r"rows are samples: is X transposed\?"):
+        kj.online_predictions(d, X.T, U, 3)
 
 
 @pytest.mark.parametrize("with_prior", [False, True])

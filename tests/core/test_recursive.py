@@ -73,7 +73,8 @@ def test_square_root_form_keeps_float32_at_the_float64_answer(n_t, bound_mm):
     ref = _float64_batch(d, X, U, n_t, 1e-6)
     X32, U32 = X.astype(np.float32), U.astype(np.float32)
     S = np.asarray(kj.recursive_online_predictions(d, X32, U32, n_t, delta=1e-6))
-    C = np.asarray(kj.recursive_online_predictions(d, X32, U32, n_t, delta=1e-6, form="covariance"))
+    with pytest.warns(RuntimeWarning, match="form='covariance' with a sliding window in float32"):
+        C = np.asarray(kj.recursive_online_predictions(d, X32, U32, n_t, delta=1e-6, form="covariance"))
     assert S.dtype == np.float32 and np.array_equal(np.isnan(S), np.isnan(ref))
     assert np.nanmax(np.abs(S - ref)) < bound_mm
     assert not np.nanmax(np.abs(C - ref)) < 100 * bound_mm           # what the square-root form is for

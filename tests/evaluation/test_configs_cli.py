@@ -161,3 +161,10 @@ def test_progress_redraws_one_line_on_a_terminal_and_prints_tenths_in_a_log():
     quiet = _Log()
     Progress("trials", stream=quiet, enabled=False)("grasp", 20, 20)
     assert quiet.getvalue() == ""
+
+
+def test_a_missing_dataset_directory_names_its_flag(tmp_path, capsys):
+    for flag in ("--data", "--train"):
+        args = ["evaluate", "--data", str(tmp_path), "--out", str(tmp_path / "o"), flag, str(tmp_path / "nope")]
+        assert main(args) == 1
+        assert f"{flag} {tmp_path / 'nope'}: no such dataset directory" in capsys.readouterr().err

@@ -421,3 +421,21 @@ def test_rounded_repeated_stamps_are_refused_with_the_fix_and_retime_rebuilds_th
     out = capsys.readouterr().out
     assert rc == 0 and "time rebuilt from the sample index" in out and "7.812 ms" in out
     assert read_dataset(tmp_path / "ds").trials[0].t[-1] == pytest.approx(t[-1])
+
+
+def test_a_column_given_as_state_and_input_is_refused_by_name(tmp_path):
+    path = tmp_path / "log.csv"
+    np.savetxt(path, np.column_stack([np.arange(5) * 0.1, np.ones((5, 2))]), delimiter=",", header="t,a,b",
+               comments="")
+    with pytest.raises(DatasetFormatError, match=r"column\(s\) \['a'\] are given as both states and inputs"):
+        import_files([path], time="t", states=["a"], inputs=["a", "b"])
+
+
+def test_import_counts_missing_input_cells(tmp_path, capsys):
+    path = tmp_path / "log.csv"
+    rows = np.column_stack([np.arange(6) * 0.1, np.arange(6.0), np.arange(6.0)])
+    rows[2, 2] = np.nan
+    np.savetxt(path, rows, delimiter=",", header="t,x,u", comments="")
+    assert main(["import", str(path), "--out", str(tmp_path / "ds"), "--time", "t", "--states", "x",
+                 "--inputs", "u"]) == 0
+    assert "0 missing state cells, 1 missing input cells" in capsys.readouterr().out
