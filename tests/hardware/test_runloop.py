@@ -339,6 +339,30 @@ def test_pty_transport_runs_a_trial(fingers, tmp_path):
         rig.close()
 
 
+def test_a_pty_board_unplugged_mid_trial_is_a_lost_link_and_its_watchdog_stops_it(fingers, tmp_path):
+    from koopjax.hardware.emulators.rig import EmulatedRig
+
+    rig = EmulatedRig(fingers, transport="pty", time_scale=10.0, natnet_rate=100.0, clock=SimulatedClock())
+    try:
+        plant = rig.make_plant(watchdog_ms=400, reply_timeout=REPLY_TIMEOUT)
+
+        def progress(k, obs):
+            if k == 3:
+                rig.boards[1].unplug()
+
+        err = _abort(plant, constant_controller(), tmp_path, progress=progress)
+        assert "board 2" in str(err) and ("lost" in str(err) or "no reply" in str(err))
+        assert _rows(tmp_path).num_samples == err.result.rows == 5
+        rig.clock.sleep(0.5)
+        assert wait_until(lambda: rig.boards[1].core.watchdog_trips == 1)
+        assert rig.all_safe
+        with pytest.raises(HardwareError, match="cannot be plugged back in"):
+            rig.boards[1].replug()
+        plant.close()
+    finally:
+        rig.close()
+
+
 def test_ticker_counts_misses_and_reanchors():
     now = [0.0]
     slept = []

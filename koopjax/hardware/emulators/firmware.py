@@ -232,7 +232,12 @@ class FirmwareEmulator:
 
     # -- faults -----------------------------------------------------------------------------
     def unplug(self) -> None:
-        """Cuts the link: the connection closes and opening the port fails until :meth:`replug`."""
+        """Cuts the link: the connection closes and opening the port fails until :meth:`replug`.
+
+        On the pty transport the pty's master side is closed, so the host's reads and writes
+        fail with EIO, as when a USB serial device disappears; the board keeps running (its
+        watchdog still stops the pumps). A pty cannot be plugged back in.
+        """
         self._unplugged = True
         if self._conn is not None:
             try:
@@ -241,9 +246,21 @@ class FirmwareEmulator:
                 pass
         if self.transport == "socket":
             self._listener.close()  # the device is gone: connecting is refused
+        elif self._master is not None:
+            master, self._master = self._master, None
+            os.close(master)
 
     def replug(self) -> None:
-        """Plugs the board back in (same port)."""
+        """Plugs the board back in (same port; socket transport only).
+
+        Raises:
+          HardwareError: on the pty transport, whose device path is gone with its master.
+        """
+        if self.transport == "pty":
+            from koopjax.errors import HardwareError
+
+            raise HardwareError("a pty emulator cannot be plugged back in (its device path is gone); use "
+                                "transport='socket' to rehearse a reconnect")
         if self.transport == "socket":
             port = int(self.url.rsplit(":", 1)[1])
             self._listener = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
@@ -261,10 +278,13 @@ class FirmwareEmulator:
             self._listener.close()
         else:
             for fd in (self._master, self._slave):
+                if fd is None:   # already closed by unplug (its number may belong to another file now)
+                    continue
                 try:
                     os.close(fd)
                 except OSError:
                     pass
+            self._master = self._slave = None
 
     # -- serving ----------------------------------------------------------------------------
     def _send(self, write, line: bytes) -> None:
@@ -314,9 +334,13 @@ class FirmwareEmulator:
             ready = lambda t: bool(select.select([fd], [], [], t)[0])  # noqa: E731
             self._boot(lambda b: os.write(fd, b))
             while not self._stop.is_set():
+                if self._unplugged:   # the link is gone; the board runs on, its watchdog included
+                    self.core.tick()
+                    time.sleep(0.005)
+                    continue
                 try:
                     self._pump(ready, lambda: os.read(fd, 4096), lambda b: os.write(fd, b))
-                except OSError:
+                except (OSError, ValueError):
                     time.sleep(0.005)
             return
         self._listener.settimeout(0.02)
