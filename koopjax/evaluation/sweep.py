@@ -527,10 +527,22 @@ def run_sweep(designs: Sequence[Design], data: TrialBatch, *, mode: str = "onlin
         _run_groups(groups, built, designs, data, mode, dtype, capacity, window, lanes, inner, mesh, K, B,
                     chunk_size, horizon, (Xd, Ud, lengths, n_ts, score_from), out, records, finished,
                     progress_fn, total)
+        # Kernel-route designs whose ridge the precision does not resolve in some window (their
+        # Cholesky dropped samples): recomputed on the per-window LAPACK route, as
+        # online_predictions(method="auto") does.
+        redo = [i for i in range(D) if built[i].route == "kernel" and out["unresolved"][i].any()]
+        if redo:
+            for i in redo:
+                built[i] = build_design(designs[i], n, m, state_bounds=state_bounds, input_bounds=input_bounds,
+                                        dtype=dtype, kernel=False, prior_window=prior_window, kernel_capacity=None)
+            again = [[i for i in g if i in redo] for g in group_designs(built)]
+            _run_groups([g for g in again if g], built, designs, data, mode, dtype, capacity, window, lanes, inner,
+                        mesh, K, B, chunk_size, horizon, (Xd, Ud, lengths, n_ts, score_from), out, records,
+                        finished, progress_fn, len(redo) * K * B)
     except BaseException as err:  # noqa: BLE001 - re-raised, with the finished part attached
         if not finished:
             raise
-        keep = sorted(finished)
+        keep = sorted(set(finished))
         part = SweepResult(mode, [designs[i] for i in keep], n_t, data.names, data.state_names, out["sse"][keep],
                            out["count"][keep], out["skipped"][keep], out["P"][keep],
                            out["rollout_sse"][keep] if "rollout_sse" in out else None,
@@ -587,13 +599,13 @@ def _run_groups(groups, built, designs, data, mode, dtype, capacity, window, lan
                         "items": len(items), "seconds": time.perf_counter() - t0})
         if offline_ranks:
             records[-1]["offline_rank"] = offline_ranks
-        for i in members:
+        for i in members if first.route == "kernel" else ():
             bad = int(out["unresolved"][i].sum())
             if bad:
                 records[-1].setdefault("unresolved_windows", {})[designs[i].label] = bad
                 warnings.warn(f"sweep: {designs[i].label}: its ridge is below what {np.dtype(dtype).name} resolves "
-                              f"in {bad} window fits (the kernel route's Cholesky dropped samples there, so those "
-                              "fits follow rounding); compare it only with a larger ridge or in float64",
+                              f"in {bad} window fits (the kernel route's Cholesky dropped samples there); "
+                              "recomputed on the per-window LAPACK route. Raise the ridge, or compute in float64",
                               RankWarning, stacklevel=2)
         finished.extend(members)
 

@@ -200,3 +200,26 @@ def test_exact_designs_take_the_lapack_free_kernel_route_with_the_per_window_ans
     scale = np.nanmax(np.abs(lapack.predictions))
     np.testing.assert_allclose(kernel.predictions, lapack.predictions, rtol=0, atol=1e-3 * scale, equal_nan=True)
     assert np.nanmax(np.abs(kernel.predictions[1] - kernel.predictions[0])) > 1e-3 * scale   # rcond reaches it
+
+
+def test_a_kernel_design_below_float32_resolution_is_recomputed_on_the_lapack_route(tmp_path):
+    """The real FASTER slice, order-2 ACD, ridge 1e-8, N_T = 20, float32: the kernel route's
+    Cholesky drops unresolved samples; the sweep warns and scores that design on the per-window
+    LAPACK route, so it equals the sweep run without the kernel route."""
+    import pathlib
+
+    from koopjax.data.dataset import read_dataset
+    from koopjax.errors import RankWarning
+    from koopjax.cli.main import main
+
+    faster = pathlib.Path(__file__).resolve().parents[1] / "data" / "faster_slice.csv"
+    assert main(["import", str(faster), "--out", str(tmp_path / "f"), "--time", "t", "--states", "y,d",
+                 "--inputs", "u"]) == 0
+    data = stack_trials(read_dataset(tmp_path / "f"))
+    design = [Design("acd_edmd", "acd", order=2, ridge=1e-8, spaces="R R")]
+    with pytest.warns(RankWarning, match="recomputed on the per-window LAPACK route"):
+        res = run_sweep(design, data, n_t=(20,))
+    ref = run_sweep(design, data, n_t=(20,), kernel=False)
+    assert [g["route"] for g in res.groups] == ["kernel", "vmap"] and [g["route"] for g in ref.groups] == ["vmap"]
+    np.testing.assert_array_equal(res.sse, ref.sse)
+    np.testing.assert_array_equal(res.count, ref.count)
