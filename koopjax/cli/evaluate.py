@@ -85,12 +85,12 @@ def run(args) -> int:
         except NotAnEvaluationConfig as e:
             raise NotAnEvaluationConfig(f"--config {args.config}: {e}") from None
     out = evaluate(prepared, args.out, progress=not args.quiet)
-    from koopjax.evaluation.metrics import MIN_COVERAGE, coverage, ranked_rows
+    from koopjax.evaluation.metrics import MIN_COVERAGE, coverage, ranked_rows, score
 
     for mode in ("offline", "online"):
         if mode in out:
             rows = out[mode]
-            ranked = ranked_rows(rows)
+            ranked = ranked_rows(rows, scale=out.get("scale"))
             kept = {id(r) for r in ranked}
             left_out = [(r, c) for r, c in zip(rows, coverage(rows)) if id(r) not in kept]
             if left_out:
@@ -100,9 +100,12 @@ def run(args) -> int:
                       + (" ..." if len(left_out) > 6 else ""))
             best = ranked[0] if ranked else None
             if best is not None:
+                relative = ("" if out.get("scale") is None else
+                            f"; ranked by MSE / persistence MSE per column, mean {score(best, out['scale']):.3g}, "
+                            "as the columns' units differ")
                 print(f"koopjax evaluate: {mode}: {len(out[mode])} rows; best {best.design} "
                       f"(N_T {best.n_t or 'offline'}) MSE {best.overall:.4g} (pooled {best.pooled_overall:.4g}) "
-                      f"{out['units']}")
+                      f"{out['units']}{relative}")
     if out["selection"] is not None:
         s = out["selection"]
         print(f"koopjax evaluate: selected {s.chosen.design}, N_T {s.chosen.n_t} on {len(s.train_trials)} "

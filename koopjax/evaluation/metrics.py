@@ -190,21 +190,43 @@ def coverage(rows: Sequence[SummaryRow]) -> list[float]:
     return [r.rows / most[r.n_t] if most[r.n_t] else 0.0 for r in rows]
 
 
-def ranked_rows(rows: Sequence[SummaryRow], min_coverage: float = MIN_COVERAGE) -> list[SummaryRow]:
-    """The rows that may be ranked: a finite overall MSE on at least ``min_coverage`` of the samples
-    (:func:`coverage`), best first."""
-    keep = [r for r, c in zip(rows, coverage(rows)) if np.isfinite(r.overall) and c >= min_coverage]
-    return sorted(keep, key=lambda r: r.overall)
+def persistence_scale(X, state_names: Sequence[str], units: dict | None) -> np.ndarray | None:
+    """Per-column persistence MSE ``mean (x_{t+1} - x_t)²`` of ``X (B, L, n)`` (NaN-padded trials), the
+    ranking scale of columns with different units; None when every column shares one unit (then
+    the plain mean over columns ranks, as in the paper's tables)."""
+    if common_unit(state_names, units) is not None:
+        return None
+    X = np.asarray(X, float)
+    with np.errstate(invalid="ignore"):
+        scale = np.nanmean((X[:, 1:] - X[:, :-1]).reshape(-1, X.shape[-1]) ** 2, axis=0)
+    return np.where(np.isfinite(scale) & (scale > 0), scale, np.nan)
 
 
-def best_row(rows: Sequence[SummaryRow], min_coverage: float = MIN_COVERAGE) -> SummaryRow:
-    """The row with the smallest overall MSE among :func:`ranked_rows` (NaN rows, and rows that
+def score(row: SummaryRow, scale=None) -> float:
+    """The ranking score of ``row``: its overall MSE, or with ``scale (n,)`` the mean over columns of
+    ``MSE / scale`` (``× persistence`` with :func:`persistence_scale`: unit-free)."""
+    if scale is None:
+        return row.overall
+    with np.errstate(invalid="ignore", divide="ignore"):
+        rel = np.asarray(row.mean, float) / np.asarray(scale, float)
+    return float(np.nanmean(rel)) if np.isfinite(rel).any() else float("nan")
+
+
+def ranked_rows(rows: Sequence[SummaryRow], min_coverage: float = MIN_COVERAGE, scale=None) -> list[SummaryRow]:
+    """The rows that may be ranked: a finite score (:func:`score`) on at least ``min_coverage`` of the
+    samples (:func:`coverage`), best first."""
+    keep = [r for r, c in zip(rows, coverage(rows)) if np.isfinite(score(r, scale)) and c >= min_coverage]
+    return sorted(keep, key=lambda r: score(r, scale))
+
+
+def best_row(rows: Sequence[SummaryRow], min_coverage: float = MIN_COVERAGE, scale=None) -> SummaryRow:
+    """The row with the smallest :func:`score` among :func:`ranked_rows` (NaN rows, and rows that
     predicted on fewer than ``min_coverage`` of the samples, never win).
 
     Raises:
       ValueError: no row qualifies (the message counts the rows left out and why).
     """
-    finite = ranked_rows(rows, min_coverage)
+    finite = ranked_rows(rows, min_coverage, scale)
     if not finite:
         n_nan = sum(not np.isfinite(r.overall) for r in rows)
         raise ValueError(f"no row can be ranked: {n_nan} of {len(rows)} have no finite MSE and the others "

@@ -229,7 +229,9 @@ def evaluate(prepared: Prepared, out_dir, *, progress: bool = True) -> dict:
                   dtype=dtype, chunk_size=int(c.chunk_size) or None, kernel=bool(c.kernel),
                   inner_batch=int(c.inner_batch))
     modes = ["offline", "online"] if c.mode == "both" else [c.mode]
-    out = {"results": {}, "paths": [], "selection": None, "partial": False, "units": unit}
+    # columns of different units are ranked relative to persistence (unit-free), not by a raw sum
+    scale = M.persistence_scale(data.X, data.state_names, units)
+    out = {"results": {}, "paths": [], "selection": None, "partial": False, "units": unit, "scale": scale}
     t0 = time.perf_counter()
     md = [f"# {c.name}\n", f"evaluation data: `{prepared.data_dir}` ({len(data.names)} trials)"]
     if prepared.train is not None:
@@ -294,12 +296,18 @@ def _write_mode(out, md, prepared, out_dir, mode, result, units, unit, *, figure
             "n_t": list(result.n_t), "train_pairs": result.train,
             "units": dict(units) if units is not None else None, "normalisation": result.normalisation,
             "partial": bool(result.partial), "groups": result.groups,
+            "ranking_scale": (None if out.get("scale") is None else
+                              {n: float(v) for n, v in zip(result.state_names, out["scale"])}),
             "devices": [str(d) for d in jax.devices()]}
     paths = R.write_tables(out_dir, f"{c.name}_{mode}", rows, result.state_names,
                            label=f"{c.name}, {mode}" + (" (PARTIAL)" if result.partial else ""), meta=meta,
                            units=units)
     out["paths"] += list(paths.values())
     md.append(R.markdown_table(rows, result.state_names, label=f"{mode} mode", units=units) + "\n")
+    if out.get("scale") is not None:
+        md.append("The columns' units differ, so rows are ranked (best, selection) by the mean over columns "
+                  "of MSE / persistence MSE (persistence: " + ", ".join(
+                      f"{n} {v:.3g}" for n, v in zip(result.state_names, out["scale"])) + ").\n\n")
     if figures and mode == "online":
         fig = R.error_bar_figure(rows, result.state_names, out_dir / f"{c.name}_online_errorbars.png", units=units)
         out["paths"].append(fig)
@@ -309,7 +317,7 @@ def _write_mode(out, md, prepared, out_dir, mode, result, units, unit, *, figure
 def _write_selection(out, md, prepared, out_dir, result, unit) -> None:
     c = prepared.config
     sel = select_design(result, held_out=c.selection.held_out, seed=int(c.selection.seed),
-                        methods=_names(c.selection.methods) or None)
+                        methods=_names(c.selection.methods) or None, scale=out["scale"])
     out["selection"] = sel
     p = R.write_json(out_dir / f"{c.name}_selection.json", {
         "train_trials": sel.train_trials, "held_out_trials": sel.test_trials,

@@ -56,7 +56,8 @@ def split_trials(names: Sequence[str], held_out: int | float = 0.25, seed: int =
     return sorted(order[k:].tolist()), sorted(order[:k].tolist())
 
 
-def select_design(result, held_out: int | float = 0.25, seed: int = 0, methods: Sequence[str] | None = None) -> Selection:
+def select_design(result, held_out: int | float = 0.25, seed: int = 0, methods: Sequence[str] | None = None,
+                  scale=None) -> Selection:
     """Chooses the best (design, ``N_T``) on training trials and scores it on held-out ones.
 
     Args:
@@ -64,10 +65,12 @@ def select_design(result, held_out: int | float = 0.25, seed: int = 0, methods: 
       held_out: held-out trials, a count or a fraction.
       seed: seed of the split.
       methods: restrict the choice to these paper method names (e.g. ``["ACD-EDMD"]``).
+      scale: per-column ranking scale (:func:`~koopjax.evaluation.metrics.persistence_scale`)
+        for columns of different units; None ranks by the overall MSE.
     """
     train, test = split_trials(result.trials, held_out, seed)
     rows = summarize(result, train)
-    ranking = ranked_rows(rows)  # coverage is judged against every row, before the method filter
+    ranking = ranked_rows(rows, scale=scale)  # coverage is judged against every row, before the method filter
     if methods:
         ranking = [r for r in ranking if r.method in methods]
     if not ranking:

@@ -8,7 +8,8 @@ import pytest
 
 from koopjax.errors import ConfigError
 from koopjax.evaluation.designs import Design
-from koopjax.evaluation.metrics import (best_row, coverage, finger_groups, mean_std, mse_units, ranked_rows,
+from koopjax.evaluation.metrics import (best_row, coverage, finger_groups, mean_std, mse_units, persistence_scale,
+                                      ranked_rows, score,
                                       squared_unit, summarize, trial_mse)
 from koopjax.evaluation.report import error_bar_figure, markdown_table, write_tables
 from koopjax.evaluation.selection import select_design, split_trials
@@ -151,3 +152,26 @@ def test_a_row_that_predicted_few_samples_is_not_ranked(rng):
     res.sse[:] = np.nan
     with pytest.raises(ValueError, match="no row can be ranked"):
         best_row(summarize(res))
+
+
+def test_columns_of_different_units_are_ranked_relative_to_persistence(rng):
+    """Design 0 wins on the raw mean (dominated by the large-unit columns); relative to each
+    column's persistence MSE, design 1 is the better model, and it is ranked first."""
+    res = fake_result(rng, D=2, K=2, B=4)
+    res.count[:] = 10
+    scale = np.array([1e-4] * 4 + [1.0] * 5)                 # e.g. a force (unitless) and mm²
+    res.sse[0] = 10 * np.array([1e-4] * 4 + [1.0] * 5)       # at persistence everywhere: score 1
+    res.sse[1] = 10 * np.array([1e-6] * 4 + [1.1] * 5)       # 100x better on the small columns
+    rows = summarize(res)
+    assert best_row(rows).design_index == 0                  # raw mean over columns
+    assert best_row(rows, scale=scale).design_index == 1
+    assert score(rows[0], scale) == pytest.approx(1.0)
+    assert score(rows[2], scale) == pytest.approx((4 * 0.01 + 5 * 1.1) / 9)   # rows: designs outer, N_T inner
+    X = np.cumsum(rng.normal(size=(3, 50, 2)), axis=1)
+    X[1, 40:] = np.nan                                        # a shorter trial, NaN-padded
+    units = {"a": "1", "b": "mm"}
+    ref = np.nanmean(np.concatenate([np.diff(x, axis=0) for x in X]) ** 2, axis=0)
+    np.testing.assert_allclose(persistence_scale(X, ("a", "b"), units), ref)
+    assert persistence_scale(X, ("a", "b"), {"a": "mm", "b": "mm"}) is None
+    sel = select_design(res, held_out=1, seed=0, scale=scale)
+    assert sel.chosen.design_index == 1
