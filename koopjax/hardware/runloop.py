@@ -27,8 +27,12 @@ Order of events in :func:`run_trial`:
 
 The shell log's records: control steps carry ``"k"``; lift samples ``"lift"``; then at most
 one ``"lift_outcome"``, the driver's counters (``"driver"``: per board commands, retries,
-garbage, stale replies, timeouts; and ``"clamped_steps"``) on a plant that has them, and at most
-one ``"fault"``.
+garbage, stale replies, timeouts; ``"clamped_steps"``; ``"controller_traces"``, 1 unless the
+step recompiled) on a plant that has them, at most one ``"unconfirmed_stops"`` and at most
+one ``"fault"``. Step and lift records carry ``"t"`` (the sample's time since the trial's
+start, s: the end of that step's period; its ``"pressures"`` are the boards' replies to the
+step's command, read at the start of the period) and ``"wall_s"`` (Unix time when the record
+was written, to line the log up with other recordings).
 """
 
 from __future__ import annotations
@@ -281,7 +285,8 @@ def run_trial(plant, controller, *, steps: int, log_dir, trial: str, key=None, m
                 misses += missed
                 io_s = getattr(plant, "io_time", 0.0)
                 shell_ms.append((log_s + io_s) * 1e3)
-                record = {"k": k, "t": obs.t, "u_controller": u_raw.tolist(), "duty": _jsonable(obs.duty),
+                record = {"k": k, "t": obs.t, "wall_s": time.time(), "u_controller": u_raw.tolist(),
+                          "duty": _jsonable(obs.duty),
                           "pressures": _jsonable(obs.pressures), "deadline_missed": missed,
                           "controller_ms": ctrl_ms[-1], "shell_ms": shell_ms[-1],
                           "info": _jsonable(info), "plant": _jsonable({a: b for a, b in obs.info.items()
@@ -300,7 +305,8 @@ def run_trial(plant, controller, *, steps: int, log_dir, trial: str, key=None, m
                     raise SafetyError("the lift test holds the last input: run at least one step first")
                 if "record" in inspect.signature(plant.lift_test).parameters:
                     def record(lift_phase, sample):  # every lift and hold sample, flushed as it comes
-                        shell.write(json.dumps({"lift": lift_phase, "t": sample.t, "tips": _jsonable(sample.tips),
+                        shell.write(json.dumps({"lift": lift_phase, "t": sample.t, "wall_s": time.time(),
+                                                "tips": _jsonable(sample.tips),
                                                 "duty": _jsonable(sample.duty),
                                                 "pressures": _jsonable(sample.pressures),
                                                 "plant": _jsonable(sample.info)}) + "\n")
@@ -330,7 +336,8 @@ def run_trial(plant, controller, *, steps: int, log_dir, trial: str, key=None, m
                 stats = getattr(plant, "driver_stats", None)
                 if stats is not None:
                     try:
-                        shell.write(json.dumps({"driver": _jsonable(stats()), "clamped_steps": clamped}) + "\n")
+                        shell.write(json.dumps({"driver": _jsonable(stats()), "clamped_steps": clamped,
+                                                "controller_traces": warm.traces()}) + "\n")
                     except Exception:  # noqa: BLE001 - the counters must not hide the fault below
                         pass
                 if unconfirmed:

@@ -8,6 +8,7 @@ The rig runs on a simulated clock (``conftest.py``): a slow controller is one th
 
 import json
 import signal
+import time
 
 import jax
 import jax.numpy as jnp
@@ -57,7 +58,9 @@ def test_normal_trial_logs_every_step_and_ends_safe(rig, plant, tmp_path, finger
     assert arm_lines and res.warmup_s > 0
     records = [json.loads(line) for line in (tmp_path / "shell" / "t0.jsonl").read_text().splitlines()]
     assert [r["k"] for r in records if "k" in r] == list(range(STEPS)) and len(records) == STEPS + 1
-    assert records[-1]["clamped_steps"] == 0 and "driver" in records[-1]
+    assert records[-1]["clamped_steps"] == 0 and "driver" in records[-1] and records[-1]["controller_traces"] == 1
+    walls = [r["wall_s"] for r in records if "k" in r]
+    assert np.all(np.diff(walls) >= 0) and abs(walls[-1] - time.time()) < 60
 
 
 def test_warmup_happens_before_any_pump(rig, plant, tmp_path):
