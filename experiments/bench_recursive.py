@@ -21,6 +21,7 @@ import argparse
 import os
 import platform
 import time
+import warnings
 
 import jax
 import jax.numpy as jnp
@@ -72,6 +73,8 @@ def main():
               f"{'us/step: sqrt':>13} | {'covariance':>10} | {'batch':>8}")
     print(header)
     print("-" * len(header))
+    # the covariance form in float32 is measured on purpose: its warning says what this table shows
+    warnings.filterwarnings("ignore", message=".*form='covariance' with a sliding window in float32")
     for n_t, delta in ((5, 1e-3), (10, 1e-6), (10, 1e-3), (40, 1e-6)):
         ref = oracle(d, X, U, n_t, delta)
         routes = {

@@ -375,8 +375,9 @@ def _offline_ranks(stacked, designs) -> dict:
         rank, count = int(model.rank[g]), int(model.count[g])
         features = int(model.readout.shape[-2])
         ranks[design.label] = {"rank": rank, "pairs": count, "features": features}
-        warn_rank_loss(f"offline fit of {design.label} (config keys {design.method}.rcond, .solver, .ridge)", rank, count, features, float(design.ridge),
-                       np.asarray(model.discarded_energy[g]), choose_route(count, features, design.solver))
+        warn_rank_loss(f"offline fit of {design.label} (config keys {design.method}.rcond, .solver, .ridge)",
+                       rank, count, features, float(design.ridge), np.asarray(model.discarded_energy[g]),
+                       choose_route(count, features, design.solver))
     return ranks
 
 

@@ -125,18 +125,19 @@ def _windows_sliced(Psi, Y, v, n_t, C: int) -> _Windows:
 
 
 def _inverse_pivot(d, tol):
-    """``1 / sqrt(d)`` for a resolved pivot, 0 for one at or below ``tol`` (the slot is dropped).
+    """``(1 / sqrt(d), dropped)``: the inverse of a resolved pivot, 0 for one at or below ``tol``.
 
     The pivot ``d_j`` is the squared distance of window sample ``j`` (plus its ridge) from the
     span of the earlier ones. At or below ``tol = C · eps · max_a S_aa`` over the window's
-    valid slots (the rounding of the
-    pivot's own computation: a larger, pseudo-inverse-like cut-off measurably lost accuracy on
-    windows that were fine, FASTER log, float32) that sample adds nothing
-    the precision can resolve (the Gram plus ``M λ I`` is singular in floating point, as with a
-    ridge below float32's resolution): its coefficient is set to zero, as the pseudo-inverse
-    would discard that direction, instead of a NaN (``d < 0``) or a blow-up (``d ≈ 0``).
+    valid slots (the rounding of the pivot's own computation; a larger, pseudo-inverse-like
+    cut-off measurably lost accuracy on windows that were fine, FASTER log, float32) that
+    sample adds nothing the precision can resolve (the Gram plus ``M λ I`` is singular in
+    floating point, as with a ridge below float32's resolution): its coefficient is set to
+    zero, as the pseudo-inverse would discard that direction, instead of a NaN (``d < 0``) or
+    a blow-up (``d ≈ 0``). ``dropped`` is the int32 flag of that case.
     """
-    return jnp.where(d > tol, jax.lax.rsqrt(jnp.where(d > tol, d, 1.0)), 0.0)
+    kept = d > tol
+    return jnp.where(kept, jax.lax.rsqrt(jnp.where(kept, d, 1.0)), 0.0), (~kept).astype(jnp.int32)
 
 
 def _cholesky_solve(S, r, tol):
@@ -153,8 +154,8 @@ def _cholesky_solve(S, r, tol):
         d = S[j][j]
         for k in range(j):
             d = d - L[j][k] * L[j][k]
-        dropped = dropped + (d <= tol)
-        inv_diag[j] = _inverse_pivot(d, tol)
+        inv_diag[j], drop_j = _inverse_pivot(d, tol)
+        dropped = dropped + drop_j
         for i in range(j + 1, C):
             s = S[i][j]
             for k in range(j):
@@ -188,10 +189,9 @@ def _cholesky_solve_looped(S, r, tol):
         row = jax.lax.dynamic_index_in_dim(L, j, 0, keepdims=False)                        # L[j, :]
         col = jax.lax.dynamic_index_in_dim(S, j, 1, keepdims=False) - jnp.sum(L * row[None], axis=1)
         d = jax.lax.dynamic_index_in_dim(col, j, 0)                                        # (1, T)
-        inv_j = _inverse_pivot(d, tol[None])
+        inv_j, drop_j = _inverse_pivot(d, tol[None])
         L = jax.lax.dynamic_update_index_in_dim(L, jnp.where(below > j, col * inv_j, 0), j, 1)
-        return (L, jax.lax.dynamic_update_index_in_dim(inv, inv_j, j, 0),
-                dropped + (d[0] <= tol).astype(jnp.int32))
+        return L, jax.lax.dynamic_update_index_in_dim(inv, inv_j, j, 0), dropped + drop_j[0]
 
     L, inv, dropped = jax.lax.fori_loop(
         0, C, _column, (jnp.zeros_like(S), jnp.zeros_like(r), jnp.zeros(r.shape[1:], jnp.int32)))

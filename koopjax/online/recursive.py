@@ -289,22 +289,28 @@ def recursive_online_predictions(dictionary, X, U, window: int | None = None, *,
         psi = lift(pairs.X[j], pairs.U[j])
         y = dictionary.normalize_state(pairs.X_next[j])
         weight = pairs.valid[j].astype(X.dtype)
-        state = (sqrt_rls_update if sqrt_form else rls_update)(state, psi, y, forgetting, weight)
-        if window is not None:
+        if window is None:
+            state = (sqrt_rls_update if sqrt_form else rls_update)(state, psi, y, forgetting, weight)
+        else:
             k = j - cap  # pair t - 1 - N_T leaves the window
             w_old = jnp.where(k >= cap, pairs.valid[jnp.maximum(k, 0)], False).astype(X.dtype)
             k = jnp.maximum(k, 0)
             psi_o = lift(pairs.X[k], pairs.U[k])
             y_o = dictionary.normalize_state(pairs.X_next[k])
             if sqrt_form:
-                state, ok = jax.lax.cond(w_old > 0, lambda s: sqrt_rls_downdate(s, psi_o, y_o),
-                                         lambda s: (s, jnp.asarray(True)), state)
-                # The downdate found R - ψψᵀ not positive definite at working precision (δ below
-                # what the dtype resolves against the window's scale): refactor the window instead.
-                # Every N_T steps the window is refactored anyway, so rounding from updates and
-                # downdates never accumulates over more than one window (twice the cost per step).
-                state = jax.lax.cond(ok & (t % cap != 0), lambda s: s, lambda s: _refactor_window(j), state)
+                def _slide(s):
+                    s = sqrt_rls_update(s, psi, y, forgetting, weight)
+                    s, ok = jax.lax.cond(w_old > 0, lambda s: sqrt_rls_downdate(s, psi_o, y_o),
+                                         lambda s: (s, jnp.asarray(True)), s)
+                    # R - ψψᵀ not positive definite at working precision (δ below what the dtype
+                    # resolves against the window's scale): refactor the window instead.
+                    return jax.lax.cond(ok, lambda s: s, lambda s: _refactor_window(j), s)
+
+                # Every N_T steps the window is refactored instead of slid, so rounding from updates
+                # and downdates never accumulates over more than one window (twice the cost per step).
+                state = jax.lax.cond(t % cap == 0, lambda s: _refactor_window(j), _slide, state)
             else:
+                state = rls_update(state, psi, y, forgetting, weight)
                 state = jax.lax.cond(w_old > 0, lambda s: rls_downdate(s, psi_o, y_o), lambda s: s, state)
         x_t, u_t = X[t], U[t]
         ok = (t >= cap) & jnp.all(jnp.isfinite(x_t)) & jnp.all(jnp.isfinite(u_t))
