@@ -11,6 +11,10 @@ controller step:
   synthetic plant (the batch case), total time / steps;
 * ``refit only`` and ``MPC only`` from Python, to see where the time goes;
 
+``adaptive+unc`` is ``adaptive`` with the MPC's cost on model uncertainty on
+(``adaptive.mpc.uncertainty_weight = 1``, :mod:`koopjax.control.uncertainty`; off in the grasp
+config), to show what that term costs;
+
 and, as floors, a trivial jitted call's dispatch time and the 500 ms sample period.
 
 Usage::
@@ -81,10 +85,10 @@ def offline_prior(d, steps=400, seed=0, structure=None):
 
 def build(name, iterations, horizon, n_t):
     d = gripper_dictionary().with_bounds((-110, 110), (0.2, 0.35))
-    initial_params, mpc_kw = None, {}
+    initial_params, mpc_kw, unc = None, {}, None
     if name == "ACD-EDMD":
         est = edmd_estimator(d, rcond=1e-6, ridge=1e-6)
-    elif name == "adaptive":
+    elif name in ("adaptive", "adaptive+unc"):
         # adaptive_acd_edmd as the grasp config sets it: the refit anchored to an offline model
         # and the MPC with the config's adaptive.mpc constraints.
         from koopjax.config import load_config
@@ -95,6 +99,11 @@ def build(name, iterations, horizon, n_t):
         initial_params = offline_prior(d, structure=structure)
         est = edmd_estimator(d, rcond=1e-6, ridge=float(a.ridge), prior=initial_params.model, structure=structure)
         mpc_kw = dict(trust_radius=float(a.mpc.trust_radius) or None, rate_limit=float(a.mpc.rate_limit) or None)
+        if name == "adaptive+unc":
+            from koopjax.control.uncertainty import leverage, leverage_uncertainty
+
+            unc = leverage_uncertainty(float(a.ridge), n_t)
+            mpc_kw.update(uncertainty=leverage, uncertainty_weight=1.0)
     elif name == "SINDy":
         from koopjax.models.sindy import sindy_estimator
 
@@ -108,8 +117,9 @@ def build(name, iterations, horizon, n_t):
     z = -100.0 + 25.0 * (1 - np.exp(-np.arange(steps) / 8.0))
     ref = np.zeros((steps, N), np.float32)
     ref[:, 2::3] = z[:, None]
-    ctrl = online_mpc_controller(est, mpc, ref, state_dim=N, n_t=n_t, initial_steps=n_t, initial_params=initial_params)
-    return est, mpc, ctrl
+    ctrl = online_mpc_controller(est, mpc, ref, state_dim=N, n_t=n_t, initial_steps=n_t, initial_params=initial_params,
+                                 uncertainty=unc)
+    return est, mpc, ctrl, unc
 
 
 def main():
@@ -134,8 +144,8 @@ def main():
     x1 = jnp.ones(N)
     dispatch = median_call_ms(lambda: trivial(x1), args.calls)
     rows = []
-    for name in ("ACD-EDMD", "adaptive", "SINDy"):
-        est, mpc, ctrl = build(name, args.iterations, args.horizon, args.n_t)
+    for name in ("ACD-EDMD", "adaptive", "adaptive+unc", "SINDy"):
+        est, mpc, ctrl, unc = build(name, args.iterations, args.horizon, args.n_t)
         step = jax.jit(ctrl.step)
         # A state in the MPC phase with a full window: run the loop for a while first.
         s = ctrl.init(jax.random.PRNGKey(0))
@@ -150,19 +160,20 @@ def main():
         solve = jax.jit(mpc.solve)
         r = s.reference[1:1 + args.horizon]
         U0 = shift_plan(s.plan)  # outside the timed call: an eager op would add its own dispatch
-        py_mpc = median_call_ms(lambda: solve(s.params, x, r, s.u_last, U0).U, args.calls)
+        aux = None if unc is None else jax.jit(unc.aux)(s.params, window)
+        py_mpc = median_call_ms(lambda: solve(s.params, x, r, s.u_last, U0, aux).U, args.calls)
         loop = jax.jit(lambda key, x0: run_closed_loop(ctrl, synthetic_plant, key, x0, args.steps))
         x0 = jnp.full(N, -100.0).at[::3].set(40.0)
         scan_total = median_call_ms(lambda: loop(jax.random.PRNGKey(1), x0)[1], max(5, args.calls // 50))
         rows.append((name, py_step, scan_total / args.steps, py_fit, py_mpc))
-    header = (f"{'model':>9} | {'python call':>11} | {'in scan':>9} | {'refit only':>10} | {'MPC only':>9} | "
+    header = (f"{'model':>12} | {'python call':>11} | {'in scan':>9} | {'refit only':>10} | {'MPC only':>9} | "
               f"{'trivial jit call':>16} | {'sample period':>13}")
     print()
     print("per controller step, milliseconds (target < 1 ms per call)")
     print(header)
     print("-" * len(header))
     for name, py_step, in_scan, py_fit, py_mpc in rows:
-        print(f"{name:>9} | {py_step:11.3f} | {in_scan:9.3f} | {py_fit:10.3f} | {py_mpc:9.3f} | "
+        print(f"{name:>12} | {py_step:11.3f} | {in_scan:9.3f} | {py_fit:10.3f} | {py_mpc:9.3f} | "
               f"{dispatch:16.4f} | {SAMPLE_PERIOD_MS:13.1f}")
 
 

@@ -61,6 +61,8 @@ def get_config() -> ml_collections.ConfigDict:
     m.rate_limit = 0.0                 # 0 = off; else max |u_t - u_{t-1}|, fraction of the box per sample
     m.contact_lag_mm = 0.0             # 0 = off; else a tip trailing its reference by more than this is in
     m.indentation_mm = 0.0             # contact, and its targets are capped this far past the contact point
+    m.uncertainty_weight = 0.0         # 0 = off; else w * the window fit's leverage psi^T (Psi^T Psi + ridge N_T I)^-1 psi
+                                       # summed along the plan (koopjax/control/uncertainty.py)
     c.mpc = m
 
     # adaptive_acd_edmd: the online refit anchored to the offline model (fitted as
@@ -80,7 +82,7 @@ def get_config() -> ml_collections.ConfigDict:
                                        # reference with the old offline fit, behind at this one: README)
     a.mpc = ml_collections.ConfigDict(dict(   # any key of `mpc`; these override it for this method
         n_t=5, horizon=3, iterations=40, rate_weight=0.1, effort_weight=0.0, effort_duty=None,
-        trust_radius=0.0, rate_limit=0.0, contact_lag_mm=0.0, indentation_mm=0.0,
+        trust_radius=0.0, rate_limit=0.0, contact_lag_mm=0.0, indentation_mm=0.0, uncertainty_weight=0.0,
         # Closes at a fixed duty for 3 steps instead of 5 random inputs (the offline prior needs no
         # excitation): +7 of 540 on the training seeds, +13 of 360 on seeds 13-18 (README).
         initial_steps=3, initial_duty=0.30))

@@ -175,6 +175,7 @@ def online_mpc_controller(
     admissible: Callable | None = None,
     contact_lag: float | None = None,
     indentation: float | None = None,
+    uncertainty: Any = None,
     dtype=jnp.float32,
 ) -> Controller:
     """Builds the Alg. 1 controller: online refit of ``estimator`` + shooting ``mpc``.
@@ -209,6 +210,9 @@ def online_mpc_controller(
         against a rigid object never reaches the cap, so the MPC keeps pressing; a tip
         sinking into a soft one stops at the cap instead of squeezing it out of the grasp.
       indentation: the cap, state units (mm for tips).
+      uncertainty: a :class:`~koopjax.control.uncertainty.ModelUncertainty` whose ``aux`` is
+        computed at every step from the refreshed parameters and the fitting window and
+        handed to the MPC's uncertainty term; required exactly when ``mpc`` has one.
       dtype: float dtype of the buffer and the model.
 
     Returns:
@@ -236,8 +240,12 @@ def online_mpc_controller(
     if limited and not (float(contact_lag) > 0 and float(indentation) >= 0):
         raise ValueError(f"online_mpc_controller: need contact_lag > 0 and indentation >= 0; "
                          f"got {contact_lag} and {indentation}")
+    if mpc.uncertain != (uncertainty is not None):
+        raise ValueError("online_mpc_controller: an MPC with an uncertainty term needs `uncertainty` (its aux), "
+                         "and only such an MPC takes one")
     u_lo = mpc.u_min.astype(dtype)
     u_hi = mpc.u_max.astype(dtype)
+
     def _in_box(name, value):
         if np.shape(value) not in ((), (m,)):
             raise ValueError(f"online_mpc_controller: {name} must be a scalar or ({m},); got shape {np.shape(value)}")
@@ -309,7 +317,8 @@ def online_mpc_controller(
             trails = observed & ~initial & (direction * (r_now - x_safe) > contact_lag)
             contact = jnp.where(jnp.isnan(contact) & trails, x_safe, contact)
             r_safe = contact_limited_reference(r_safe, contact, direction, indentation)
-        sol = mpc.solve(params, x_safe, r_safe, state.u_last, shift_plan(state.plan))
+        aux = None if uncertainty is None else uncertainty.aux(params, window)
+        sol = mpc.solve(params, x_safe, r_safe, state.u_last, shift_plan(state.plan), aux)
         model_ok = sol.finite
 
         use_mpc = ~initial & observed & reference_ok & model_ok & admitted

@@ -35,6 +35,7 @@ from koopjax.control.controller import cast_floating, online_mpc_controller
 from koopjax.control.interface import Controller
 from koopjax.control.mpc import shooting_mpc
 from koopjax.control.references import tracking_weights, waypoint_reference
+from koopjax.control.uncertainty import leverage, leverage_uncertainty
 from koopjax.errors import ConfigError
 from koopjax.plants.params import PLATES
 
@@ -377,6 +378,31 @@ def estimator_for(config, method: str, prior_model=None, offline_prior=None):
     raise ConfigError(f"config: unknown controller method {method!r}; choose from {', '.join(CONTROLLER_METHODS)}")
 
 
+def _model_uncertainty(config, method: str, m, where: str):
+    """The leverage cost of ``method``'s window fit when ``<where>.uncertainty_weight > 0``, else None.
+
+    Raises:
+      ConfigError: a negative weight, or a weight on a method whose model is not a ridge
+        window fit (``online_acd_edmd`` with ``edmd.ridge > 0``, ``adaptive_acd_edmd`` with
+        ``adaptive.estimator`` ``prior`` or ``recursive``).
+    """
+    w = float(m.get("uncertainty_weight", 0.0) or 0.0)
+    if not (np.isfinite(w) and w >= 0):
+        raise ConfigError(f"config: {where}.uncertainty_weight must be >= 0 (0: off); got {w}")
+    if w == 0:
+        return None
+    if method == "adaptive_acd_edmd":
+        estimator, ridge = adaptive_settings(config)
+        ok = estimator in ("prior", "recursive")
+    else:
+        ridge, ok = float(config.edmd.ridge), method == "online_acd_edmd" and float(config.edmd.ridge) > 0
+    if not ok:
+        raise ConfigError(f"config: {where}.uncertainty_weight is the leverage of a ridge window fit: it takes "
+                          f"online_acd_edmd with edmd.ridge > 0 or adaptive_acd_edmd with adaptive.estimator "
+                          f"prior / recursive; {method} here is not one (set it to 0)")
+    return leverage_uncertainty(ridge, int(m.n_t))
+
+
 def controller_from_config(config, method: str, reference, *, initial_params=None,
                            offline_prior=None) -> Controller:
     """The Alg. 1 controller of ``method`` with the MPC of ``config.mpc``.
@@ -400,17 +426,20 @@ def controller_from_config(config, method: str, reference, *, initial_params=Non
     m, r = mpc_block(config, method), reference_block(config, method)   # tracked, weight_mm: every plate's
     est = estimator_for(config, method, None if initial_params is None else initial_params.model, offline_prior)
     q = tracking_weights(STATE_DIM, r.tracked, 1.0 / float(r.weight_mm) ** 2)
+    w_unc = float(m.get("uncertainty_weight", 0.0) or 0.0)
     mpc = shooting_mpc(est.predict, horizon=int(m.horizon), input_dim=INPUT_DIM, u_min=m.u_min, u_max=m.u_max,
                        state_weights=q, terminal_weight=m.terminal_weight, effort_weight=m.effort_weight,
                        effort_reference=_effort_reference(m, where),
                        rate_weight=m.rate_weight, iterations=int(m.iterations), learning_rate=m.learning_rate,
                        trust_radius=_fraction_or_none(m, "trust_radius", where),
-                       rate_limit=_fraction_or_none(m, "rate_limit", where))
+                       rate_limit=_fraction_or_none(m, "rate_limit", where),
+                       uncertainty=leverage if w_unc > 0 else None, uncertainty_weight=w_unc)
     lag, depth = float(m.get("contact_lag_mm", 0.0) or 0.0), float(m.get("indentation_mm", 0.0) or 0.0)
     if lag < 0 or depth < 0 or (lag == 0) != (depth == 0):
         raise ConfigError(f"config: {where}.contact_lag_mm and {where}.indentation_mm are both 0 (off) or both > 0; "
                           f"got {lag} and {depth}")
     kw = dict(state_dim=STATE_DIM, n_t=int(m.n_t), initial_steps=int(m.initial_steps),
+              uncertainty=_model_uncertainty(config, method, m, where),
               initial_input=_box_duty(m, "initial_duty", where, "random initial inputs"),
               dtype=config_dtype(config),
               admissible=admissibility_check(config, method, est.predict),

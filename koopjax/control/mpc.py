@@ -5,13 +5,17 @@ At every sample the controller solves (paper eq. 5)::
     min_{u_0..u_{H-1} in box}  J = sum_{i=1}^{H} (x_i - r_i)^T Q (x_i - r_i)
                                    + w_effort * sum_{i=0}^{H-1} |v_i - v_effort|^2
                                    + w_rate   * sum_{i=0}^{H-1} |v_i - v_{i-1}|^2
+                                   + w_unc    * sum_{i=0}^{H-1} h(x_i, u_i)
     s.t. x_{i+1} = predict(params, x_i, u_i),   x_0 = x_t,   v_{-1} = v(u_prev)
 
 where ``Q = diag(state_weights)`` and ``v = (u - u_min) / (u_max - u_min)`` is the input
 expressed as a fraction of the box. The optimiser works on ``v``: the box becomes the unit
 cube whatever the PWM range, so one learning rate suits every configuration and the
 projection is a clip to ``[0, 1]``. Effort and rate terms are measured in the same
-normalised units so their weights do not depend on the duty range either.
+normalised units so their weights do not depend on the duty range either. The last term is
+an optional cost on model uncertainty: ``h(aux, x, u)`` is supplied by the caller with the
+per-solve data it needs (``aux``, e.g. the fitting window's leverage,
+:mod:`koopjax.control.uncertainty`); it is off unless ``uncertainty`` is given.
 
 Two optional hard constraints keep a plan from swinging between the box limits when the
 model's input gain is poorly known (both off by default, which leaves the paper's MPC as it was):
@@ -75,17 +79,19 @@ class ShootingMPC(NamedTuple):
     """A shooting MPC as pure functions closed over its hyper-parameters.
 
     Attributes:
-      solve: ``solve(params, x0, reference, u_prev, U_init) -> MPCSolution`` with ``x0 (n,)``,
+      solve: ``solve(params, x0, reference, u_prev, U_init, aux=None) -> MPCSolution`` with ``x0 (n,)``,
         ``reference (horizon, n)`` the targets for ``x_1..x_H``, ``u_prev (m,)`` the input
         applied during the last period (for the rate term) and ``U_init (horizon, m)`` the
-        initial plan (clipped into the box first).
-      cost: ``cost(params, U, x0, reference, u_prev) -> ()`` the objective ``J`` above.
+        initial plan (clipped into the box first); ``aux`` is the uncertainty term's data
+        (required when the MPC has one, ignored otherwise).
+      cost: ``cost(params, U, x0, reference, u_prev, aux=None) -> ()`` the objective ``J`` above.
       rollout: ``rollout(params, x0, U) -> X (horizon + 1, n)``.
       horizon: the prediction horizon ``H_p`` (static).
       u_min: ``(m,)`` lower duty bound, fractions.
       u_max: ``(m,)`` upper duty bound, fractions.
       trust_radius: ``ρ``, fraction of the box, or ``None`` (off).
       rate_limit: ``δ``, fraction of the box per sample, or ``None`` (off).
+      uncertain: whether the cost has an uncertainty term (``solve`` then needs ``aux``).
     """
 
     solve: Callable[..., MPCSolution]
@@ -96,6 +102,7 @@ class ShootingMPC(NamedTuple):
     u_max: Array
     trust_radius: float | None = None
     rate_limit: float | None = None
+    uncertain: bool = False
 
 
 def shift_plan(U: Array) -> Array:
@@ -161,6 +168,8 @@ def shooting_mpc(
     optimizer: optax.GradientTransformation | None = None,
     trust_radius: float | None = None,
     rate_limit: float | None = None,
+    uncertainty: Callable[[Any, Array, Array], Array] | None = None,
+    uncertainty_weight: float = 0.0,
 ) -> ShootingMPC:
     """Builds a projected-gradient shooting MPC for a one-step model ``predict``.
 
@@ -184,6 +193,10 @@ def shooting_mpc(
         initial plan, fraction of the box; ``None`` for no trust region.
       rate_limit: ``δ`` in ``(0, 1]``, the largest change between consecutive inputs (the
         first against ``u_prev``), fraction of the box per sample; ``None`` for no limit.
+      uncertainty: ``h(aux, x (n,), u (m,)) -> ()``, the uncertainty of the one-step
+        prediction from ``(x, u)`` (e.g. :func:`koopjax.control.uncertainty.leverage`), summed
+        over the nominal rollout's ``(x_i, u_i)``, ``i < H``; ``None`` for no such term.
+      uncertainty_weight: ``w_unc >= 0``, its weight (in units of the tracking cost).
 
     Returns:
       A :class:`ShootingMPC`. Nothing is jitted here.
@@ -200,7 +213,7 @@ def shooting_mpc(
     if not (np.isfinite(float(learning_rate)) and float(learning_rate) > 0):
         raise ValueError(f"shooting_mpc: learning_rate must be finite and > 0, got {learning_rate}")
     for name, value in (("terminal_weight", terminal_weight), ("effort_weight", effort_weight),
-                        ("rate_weight", rate_weight)):
+                        ("rate_weight", rate_weight), ("uncertainty_weight", uncertainty_weight)):
         if not (np.isfinite(float(value)) and float(value) >= 0):
             raise ValueError(f"shooting_mpc: {name} must be finite and >= 0, got {value}")
     q = np.asarray(state_weights, float)
@@ -220,6 +233,9 @@ def shooting_mpc(
     # Tracking weight per horizon step: 1, ..., 1, terminal_weight.
     step_weights = jnp.ones((horizon,)).at[-1].set(terminal_weight)
     opt = optimizer if optimizer is not None else default_optimizer(learning_rate, iterations)
+    if uncertainty is not None and not callable(uncertainty):
+        raise ValueError(f"shooting_mpc: uncertainty must be callable h(aux, x, u) or None, got {uncertainty!r}")
+    uncertain = uncertainty is not None
 
     def to_v(U):
         return (U - u_lo.astype(U.dtype)) / span.astype(U.dtype)
@@ -235,19 +251,28 @@ def shooting_mpc(
         _, X = jax.lax.scan(_step, x0, U)
         return jnp.concatenate([x0[None], X], axis=0)
 
-    def _cost_v(params, V, x0, reference, u_prev):
-        X = rollout(params, x0, to_u(V))
+    def _cost_v(params, V, x0, reference, u_prev, aux):
+        U = to_u(V)
+        X = rollout(params, x0, U)
         q = jnp.broadcast_to(jnp.asarray(state_weights, X.dtype), X.shape[-1:])
         err = X[1:] - reference
         tracking = jnp.sum(step_weights.astype(X.dtype) * jnp.sum(q * err**2, axis=-1))
         effort = jnp.sum((V - v_effort.astype(V.dtype)) ** 2)
         V_before = jnp.concatenate([to_v(u_prev)[None], V[:-1]], axis=0)
         rate = jnp.sum((V - V_before) ** 2)
-        return tracking + effort_weight * effort + rate_weight * rate, X
+        J = tracking + effort_weight * effort + rate_weight * rate
+        if uncertain:
+            J = J + uncertainty_weight * jnp.sum(jax.vmap(uncertainty, in_axes=(None, 0, 0))(aux, X[:-1], U))
+        return J, X
 
-    def cost(params, U, x0, reference, u_prev):
+    def _need_aux(aux):
+        if uncertain and aux is None:
+            raise ValueError("shooting_mpc: this MPC has an uncertainty term; pass its aux to solve / cost")
+
+    def cost(params, U, x0, reference, u_prev, aux=None):
         """Objective ``J`` of plan ``U (horizon, m)``; see the module docstring."""
-        return _cost_v(params, to_v(U), x0, reference, u_prev)[0]
+        _need_aux(aux)
+        return _cost_v(params, to_v(U), x0, reference, u_prev, aux)[0]
 
     value_and_grad = jax.value_and_grad(_cost_v, argnums=1, has_aux=True)
 
@@ -266,8 +291,9 @@ def shooting_mpc(
         _, V = jax.lax.scan(_limit, v_prev, V)
         return jnp.clip(V, 0.0, 1.0)
 
-    def solve(params, x0, reference, u_prev, U_init):
+    def solve(params, x0, reference, u_prev, U_init, aux=None):
         """One fixed-iteration projected solve; see :class:`ShootingMPC`."""
+        _need_aux(aux)
         _check_solve_shapes(jnp.shape(x0), jnp.shape(reference), jnp.shape(u_prev), jnp.shape(U_init),
                             int(horizon), int(input_dim), q.shape)
         dtype = jnp.result_type(x0.dtype, U_init.dtype)
@@ -283,7 +309,7 @@ def shooting_mpc(
 
         def _step(carry, _):
             V, opt_state, best_V, best_cost = carry
-            (J, _), g = value_and_grad(params, V, x0, reference, u_prev)
+            (J, _), g = value_and_grad(params, V, x0, reference, u_prev, aux)
             better = J < best_cost  # False for NaN: a non-finite cost never wins
             best_V = jnp.where(better, V, best_V)
             best_cost = jnp.where(better, J, best_cost)
@@ -296,14 +322,14 @@ def shooting_mpc(
         carry0 = (V0, opt.init(V0), V0, inf)
         (V, _, best_V, best_cost), trace = jax.lax.scan(_step, carry0, None, length=iterations)
         # The last update's iterate has not been evaluated yet.
-        J_last, X_last = _cost_v(params, V, x0, reference, u_prev)
+        J_last, X_last = _cost_v(params, V, x0, reference, u_prev, aux)
         last_better = J_last < best_cost
         best_V = jnp.where(last_better, V, best_V)
-        J_best, X_best = _cost_v(params, best_V, x0, reference, u_prev)
+        J_best, X_best = _cost_v(params, best_V, x0, reference, u_prev, aux)
         trace = jnp.concatenate([trace, jnp.minimum(best_cost, jnp.where(last_better, J_last, best_cost))[None]])
         finite = jnp.isfinite(J_best) & jnp.all(jnp.isfinite(X_best))
         return MPCSolution(U=to_u(best_V), X=X_best, cost=J_best, cost_trace=trace, finite=finite)
 
     return ShootingMPC(solve=solve, cost=cost, rollout=rollout, horizon=int(horizon), u_min=u_lo, u_max=u_hi,
                        trust_radius=None if trust_radius is None else float(trust_radius),
-                       rate_limit=None if rate_limit is None else float(rate_limit))
+                       rate_limit=None if rate_limit is None else float(rate_limit), uncertain=uncertain)

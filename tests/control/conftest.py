@@ -40,3 +40,26 @@ def linear_estimator(ridge: float = 1e-6) -> Estimator:
 @pytest.fixture
 def make_linear_estimator():
     return linear_estimator
+
+
+def random_offline_params():
+    """A random but finite offline model on the grasp config's gripper dictionary, float32
+    (the anchor of ``adaptive_acd_edmd`` in tests that need no real fit)."""
+    import numpy as np
+
+    from koopjax.config import load_config
+    from koopjax.control.factory import gripper_model_dictionary
+    from koopjax.estimators.edmd import EDMDModel, EDMDParams
+
+    d = gripper_model_dictionary(load_config("grasp"))
+    rng = np.random.default_rng(0)
+    readout = jnp.asarray(0.05 * rng.normal(size=(d.dim, d.state_dim)), jnp.float32)
+    d = jax.tree_util.tree_map(lambda a: jnp.asarray(a, jnp.float32), d)
+    model = EDMDModel(d, readout, None, jnp.zeros((), jnp.int32), jnp.zeros((), jnp.int32),
+                      jnp.zeros((), jnp.float32), jnp.zeros((), jnp.float32))
+    return EDMDParams(model, readout)
+
+
+@pytest.fixture
+def make_offline_params():
+    return random_offline_params

@@ -61,20 +61,6 @@ def _grasp_config():
     return load_config("grasp")
 
 
-def _offline_params():
-    """A random but finite offline model on the gripper dictionary (the adaptive method's anchor)."""
-    from koopjax.control.factory import gripper_model_dictionary
-    from koopjax.estimators.edmd import EDMDModel, EDMDParams
-
-    d = gripper_model_dictionary(_grasp_config())
-    rng = np.random.default_rng(0)
-    readout = jnp.asarray(0.05 * rng.normal(size=(d.dim, d.state_dim)), jnp.float32)
-    d = jax.tree_util.tree_map(lambda a: jnp.asarray(a, jnp.float32), d)
-    model = EDMDModel(d, readout, None, jnp.zeros((), jnp.int32), jnp.zeros((), jnp.int32),
-                      jnp.zeros((), jnp.float32), jnp.zeros((), jnp.float32))
-    return EDMDParams(model, readout)
-
-
 def test_paper_methods_keep_the_unconstrained_mpc_and_adaptive_gets_its_block():
     from koopjax.control.factory import mpc_block
 
@@ -152,7 +138,7 @@ def test_reference_plates_entry_applies_on_its_plate_only():
     ("adaptive.mpc.initial_duty", 0.4, "adaptive.mpc.initial_duty"),          # outside the PWM box
     ("mpc.initial_duty", 0.1, "mpc.initial_duty"),
 ])
-def test_bad_controller_options_are_config_errors_naming_the_key(key, value, match):
+def test_bad_controller_options_are_config_errors_naming_the_key(key, value, match, make_offline_params):
     from koopjax.control.factory import controller_from_config
 
     c = _grasp_config()
@@ -164,10 +150,10 @@ def test_bad_controller_options_are_config_errors_naming_the_key(key, value, mat
     method = "adaptive_acd_edmd" if key.startswith("adaptive") else "online_acd_edmd"
     with pytest.raises(ConfigError, match=match.replace(".", r"\.")):
         controller_from_config(c, method, np.zeros((10, 9)),
-                               initial_params=_offline_params() if method == "adaptive_acd_edmd" else None)
+                               initial_params=make_offline_params() if method == "adaptive_acd_edmd" else None)
 
 
-def test_the_adaptive_method_closes_at_its_initial_duty_and_the_paper_s_rows_start_at_random():
+def test_the_adaptive_method_closes_at_its_initial_duty_and_the_paper_s_rows_start_at_random(make_offline_params):
     import jax
     import jax.numpy as jnp
 
@@ -179,7 +165,7 @@ def test_the_adaptive_method_closes_at_its_initial_duty_and_the_paper_s_rows_sta
     ref = np.full((21, 9), -95.0)
 
     def first_inputs(method):
-        ctrl = controller_from_config(c, method, ref, initial_params=_offline_params())
+        ctrl = controller_from_config(c, method, ref, initial_params=make_offline_params())
         s, out = ctrl.init(jax.random.PRNGKey(7)), []
         for _ in range(4):
             s, u, info = ctrl.step(s, jnp.full((9,), -100.0))
@@ -231,13 +217,13 @@ def test_a_partial_nested_block_changes_only_its_keys():
         merged_config(c)
 
 
-def test_unknown_adaptive_mpc_key_and_missing_prior_are_config_errors():
+def test_unknown_adaptive_mpc_key_and_missing_prior_are_config_errors(make_offline_params):
     from koopjax.control.factory import controller_from_config
 
     c = _grasp_config()
     c.adaptive.mpc.horizn = 4
     with pytest.raises(ConfigError, match="adaptive.mpc.horizn"):
-        controller_from_config(c, "adaptive_acd_edmd", np.zeros((10, 9)), initial_params=_offline_params())
+        controller_from_config(c, "adaptive_acd_edmd", np.zeros((10, 9)), initial_params=make_offline_params())
     with pytest.raises(ConfigError, match="initial_params"):
         controller_from_config(_grasp_config(), "adaptive_acd_edmd", np.zeros((10, 9)))
     c = _rig_controller_config()
@@ -288,7 +274,7 @@ def test_make_controller_fits_the_offline_model_on_logged_unloaded_sets(tmp_path
 
 
 @pytest.mark.parametrize("estimator", ["prior", "recursive"])
-def test_adaptive_refit_is_the_ridge_toward_its_anchor(x64, estimator):
+def test_adaptive_refit_is_the_ridge_toward_its_anchor(x64, estimator, make_offline_params):
     """One step's refit against a float64 NumPy solve of ``min |Psi K - Y|^2/M + lam |K - K0|^2``.
 
     ``K0`` is the offline model (``prior``) or the model of the step before (``recursive``).
@@ -303,7 +289,7 @@ def test_adaptive_refit_is_the_ridge_toward_its_anchor(x64, estimator):
     c.adaptive.structured = False  # the oracle below is the unconstrained solve (structured: tests/core/test_structure.py)
     c.adaptive.mpc.iterations = 3
     prior = jax.tree_util.tree_map(lambda a: jnp.asarray(a, jnp.float64) if jnp.issubdtype(a.dtype, jnp.floating)
-                                   else a, _offline_params())
+                                   else a, make_offline_params())
     ctrl = controller_from_config(c, "adaptive_acd_edmd", np.full((30, 9), -90.0), initial_params=prior)
     step = jax.jit(ctrl.step)
     s = ctrl.init(jax.random.PRNGKey(0))
