@@ -116,9 +116,14 @@ def run(args) -> int:
         raise ConfigError("koopjax run: several hardware trials wait for the operator between trials (Enter), "
                           "but stdin is not a terminal: run it interactively, or pass "
                           "--config.prompt_between_trials=false to run them back to back")
-    # the controller is built (and, in run_trial, compiled) before any device is touched
+    # the controller is built and compiled once, for every trial, before any device is touched
     try:
-        controller = build_controller(config, len(STATE_NAMES), len(INPUT_NAMES))
+        import jax
+
+        from koopjax.hardware.runloop import warm_up
+
+        controller = warm_up(build_controller(config, len(STATE_NAMES), len(INPUT_NAMES)),
+                             jax.random.PRNGKey(config.seed), len(STATE_NAMES))
     except KeyboardInterrupt:
         print("\nkoopjax run: interrupted while the controller was built; no device was opened")
         return 130
@@ -152,7 +157,7 @@ def run(args) -> int:
                 print(f"\nkoopjax run: {err}")
                 code = 1
                 break
-            except KeyboardInterrupt:   # during the controller's warm-up: nothing was armed yet
+            except KeyboardInterrupt:   # before run_trial armed the plant (its reset): nothing was armed yet
                 print(f"\nkoopjax run: interrupted before {trial} armed any board; pumps were not started")
                 code = 130
                 break

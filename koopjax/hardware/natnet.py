@@ -433,11 +433,25 @@ class NatNetClient:
     def latest(self, now: float | None = None) -> Frame:
         """The newest frame, after :meth:`poll`.
 
+        Before the first frame (just after :meth:`connect`, Motive may not have sent one yet) it
+        waits for one for up to ``stall_timeout`` seconds of wall-clock time.
+
         Raises:
-          SafetyError: no frame for longer than ``stall_timeout`` (a stalled stream).
+          SafetyError: no frame for longer than ``stall_timeout`` (a stalled stream), or no
+            frame at all within ``stall_timeout`` of the first call.
         """
         now = self.clock() if now is None else now
         self.poll(now)
+        if self._frame is None:
+            deadline = time.monotonic() + self.stall_timeout
+            while self._frame is None and time.monotonic() < deadline:
+                time.sleep(0.002)
+                self.poll()
+            if self._frame is None:
+                raise SafetyError(f"mocap stream: no NatNet frame from {self.server} since the connection "
+                                  f"(waited {self.stall_timeout} s); is Motive streaming frames (unicast, "
+                                  "Streaming enabled) to this machine?")
+            now = self.clock()
         age = now - self._last_rx
         if self._frame is None or age > self.stall_timeout:
             raise SafetyError(f"mocap stream stalled: no NatNet frame from {self.server} for {age:.3f} s "

@@ -7,6 +7,8 @@ Order of events in :func:`run_trial`:
 1. the controller step is jitted, traced and run twice on a dummy observation of the real
    shape and dtype (compile + warm-up) *before the plant is reset*, so no pump is enabled
    until the control step is ready (and a retrace later would show in ``RunResult.traces``);
+   a :class:`WarmController` passed in instead (``koopjax run`` warms up once for all its
+   trials) is reused as it is, from a fresh ``init(key)``;
 2. ``plant.reset()``; a :class:`~koopjax.data.dataset.TrialWriter` opens the trial;
 3. every sample: controller step -> ``u_k`` clamped by the plant (``plant.clamp_duty``, the
    duty that will actually be applied) -> the row ``(t_k, x_k, u_k)`` is written and flushed
@@ -102,13 +104,19 @@ class RunAborted(SafetyError):
 
 
 class WarmController(NamedTuple):
-    """A compiled controller ready to run: ``step`` jitted, ``state`` after the warm-up."""
+    """A compiled controller ready to run: ``step`` jitted, ``state`` after the warm-up.
+
+    Pass it to :func:`run_trial` in place of the controller to run several trials on one
+    compilation: each trial starts from ``init(key)`` of its own key, and ``traces`` keeps
+    counting across them (1 when nothing recompiled).
+    """
 
     step: Callable
     state: Any
     dtype: Any
     warmup_s: float
     traces: Callable[[], int]
+    init: Callable[[Any], Any]
 
 
 def warm_up(controller, key, state_dim: int, *, jit: bool = True) -> WarmController:
@@ -150,7 +158,8 @@ def warm_up(controller, key, state_dim: int, *, jit: bool = True) -> WarmControl
     if not np.all(np.isfinite(np.asarray(u))):
         raise SafetyError(f"controller returned a non-finite input {np.asarray(u)} on the warm-up "
                           "observation; fix the controller before running a plant")
-    return WarmController(step, controller.init(key), dtype, time.perf_counter() - t0, lambda: count[0])
+    return WarmController(step, controller.init(key), dtype, time.perf_counter() - t0, lambda: count[0],
+                          controller.init)
 
 
 def _jsonable(value):
@@ -209,7 +218,9 @@ def run_trial(plant, controller, *, steps: int, log_dir, trial: str, key=None, m
 
     Args:
       plant: any :class:`koopjax.plants.interface.Plant`.
-      controller: a :class:`koopjax.control.interface.Controller`.
+      controller: a :class:`koopjax.control.interface.Controller` (compiled and warmed up here),
+        or a :class:`WarmController` from :func:`warm_up` (already compiled: its step is reused,
+        from a fresh ``init(key)``, and the trial's ``controller_warmup_s`` is 0).
       steps: number of inputs to apply (the trial logs ``steps + 1`` samples).
       log_dir: dataset directory (created; may already hold other trials).
       trial: trial name (CSV stem).
@@ -236,7 +247,10 @@ def run_trial(plant, controller, *, steps: int, log_dir, trial: str, key=None, m
     log_dir = pathlib.Path(log_dir)
     key = jax.random.PRNGKey(seed) if key is None else key
     n = len(plant.state_names)
-    warm = warm_up(controller, key, n, jit=jit)
+    if isinstance(controller, WarmController):
+        warm = controller._replace(state=controller.init(key), warmup_s=0.0)
+    else:
+        warm = warm_up(controller, key, n, jit=jit)
     warmup_end = time.monotonic()
     state = warm.state
     writer = shell = None

@@ -82,3 +82,23 @@ def test_several_hardware_trials_without_a_terminal_are_refused_before_any_devic
     err = capsys.readouterr().err
     assert code == 1 and "stdin is not a terminal" in err and "prompt_between_trials=false" in err
     assert "serial port" not in err and not list(tmp_path.glob("run_*"))
+
+
+def test_several_trials_share_one_compilation_of_the_controller(tmp_path, capsys):
+    code = main(["run", "--plant", "emulated", "--config", "configs/emulated.py", "--config.steps=3",
+                 "--config.trials=2", "--config.emulator.time_scale=10", "--config.emulator.clock=simulated",
+                 f"--config.hardware.reply_timeout={REPLY_TIMEOUT}", f"--config.out_dir={tmp_path}",
+                 "--config.lift=false"])
+    out = capsys.readouterr().out
+    assert code == 0, out
+    run_dir = next(tmp_path.glob("run_*"))
+    ds = read_dataset(run_dir)
+    traces, warmups = [], []
+    for name in ("trial_00", "trial_01"):
+        records = [json.loads(line) for line in (run_dir / "shell" / f"{name}.jsonl").read_text().splitlines()]
+        traces.append([r["controller_traces"] for r in records if "controller_traces" in r])
+        warmups.append(ds.trial(name).metadata["controller_warmup_s"])
+    # One trace for the whole run (the counter spans the trials), and no warm-up in either trial:
+    # the step was compiled before the plant was opened.
+    assert traces == [[1], [1]], traces
+    assert warmups == [0.0, 0.0]

@@ -178,6 +178,27 @@ def test_wall_clock_stream_reaches_the_client():
         emu.close()
 
 
+def test_the_first_frame_is_waited_for_and_a_stream_that_never_starts_is_named():
+    import threading
+
+    emu = NatNetEmulator(rate_hz=200.0)
+    emu.stall()  # Motive answers CONNECT but has not sent a frame yet
+    client = N.NatNetClient(emu.address, stall_timeout=2.0)
+    try:
+        threading.Timer(0.1, emu.resume).start()
+        assert client.latest().frame_number >= 1  # before: raised "stalled" at once
+        emu.stall()
+    finally:
+        client.close()
+    silent = N.NatNetClient(emu.address, stall_timeout=0.2)
+    try:
+        with pytest.raises(SafetyError, match="no NatNet frame .* since the connection"):
+            silent.latest()
+    finally:
+        silent.close()
+        emu.close()
+
+
 def test_no_server_is_a_clear_error():
     import socket
 
