@@ -40,7 +40,7 @@ def run(args) -> int:
     import pathlib
     import sys
 
-    from koopjax.cli.progress import Progress
+    from koopjax.progress import Progress
     from koopjax.config import apply_overrides, load_config
     from koopjax.evaluation.grasping import method_names, run_grasp_experiment
 

@@ -92,7 +92,7 @@ def run(args) -> int:
     import pathlib
     import sys
 
-    from koopjax.cli.progress import is_terminal
+    from koopjax.progress import is_terminal
     from koopjax.config import load_config
     from koopjax.errors import ConfigError
     from koopjax.evaluation.report import write_json

@@ -56,7 +56,7 @@ def run(args) -> int:
 
     os.environ.setdefault("MUJOCO_GL", "egl")  # headless offscreen rendering where available
 
-    from koopjax.cli.progress import Progress
+    from koopjax.progress import Progress
     from koopjax.config import load_config
     from koopjax.plants.batch import run_trial
     from koopjax.plants.protocols import build_specs, run_protocol

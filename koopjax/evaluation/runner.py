@@ -172,17 +172,23 @@ def prepare(config, data_dir=None, train_dir=None) -> Prepared:
 
 
 def _progress(label: str, enabled: bool):
+    """A sweep's progress: a tqdm bar on a terminal, a line per tenth of the items in a log."""
     if not enabled:
         return None
-    try:
-        from tqdm import tqdm
-    except ImportError:  # pragma: no cover - tqdm is a dependency
-        tqdm = None
+    from koopjax.progress import Progress, is_terminal
+
+    tqdm = None
+    if is_terminal(sys.stderr):
+        try:
+            from tqdm import tqdm
+        except ImportError:  # pragma: no cover - tqdm is a dependency
+            pass
+    lines = Progress("items", stream=sys.stderr)
     state = {}
 
     def fn(done, total, group):
         if tqdm is None:
-            print(f"\r  {label}: {done}/{total}", end="", file=sys.stderr)
+            lines(label, done, total)
             return
         bar = state.get("bar")
         if bar is None:

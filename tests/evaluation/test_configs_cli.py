@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from koopjax.cli.main import main
-from koopjax.cli.progress import Progress
+from koopjax.progress import Progress
 
 CONFIGS = pathlib.Path(__file__).resolve().parents[2] / "koopjax" / "configs"
 TINY = ["--config.lstm.num_steps=3", "--config.n_t=2,3"]
@@ -161,6 +161,19 @@ def test_progress_redraws_one_line_on_a_terminal_and_prints_tenths_in_a_log():
     quiet = _Log()
     Progress("trials", stream=quiet, enabled=False)("grasp", 20, 20)
     assert quiet.getvalue() == ""
+
+
+def test_the_evaluation_sweep_s_progress_prints_tenths_in_a_log(monkeypatch):
+    from koopjax.evaluation.runner import _progress
+
+    log = _Log()
+    monkeypatch.setattr("sys.stderr", log)
+    fn = _progress("online", True)
+    for done in range(1, 41):
+        fn(done, 40, "acd_edmd/gripper")
+    assert "\r" not in log.getvalue()  # a tqdm bar here piled its redraws into one line
+    assert log.getvalue().splitlines() == [f"  online: {d}/40 items" for d in range(4, 41, 4)]
+    assert _progress("online", False) is None
 
 
 def test_a_missing_dataset_directory_names_its_flag(tmp_path, capsys):

@@ -1,4 +1,4 @@
-"""Progress lines of the CLI commands: one rewritten line on a terminal, sparse lines in a log.
+"""Progress lines of long jobs (CLI commands, evaluation sweeps): a rewritten line on a terminal, few in a log.
 
 On a terminal a counter is redrawn in place (``\\r``); written to a file or a pipe (a job's
 log, ``nohup``, CI) the same ``\\r`` updates pile up into one unreadable line, so there each
