@@ -26,8 +26,8 @@ ACCEPTS_OVERRIDES = True
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--data", default=None, help="dataset directory to evaluate on (else config.data)")
-    parser.add_argument("--train", default=None, help="training dataset of the offline mode (else config.train_data)")
+    parser.add_argument("--data", default=None, help="dataset directory to evaluate on, or a folder of them (koopjax run's out_dir; else config.data)")
+    parser.add_argument("--train", default=None, help="training dataset of the offline mode and the adaptive priors, or a folder of them (else config.train_data)")
     parser.add_argument("--config", default=None, help="an evaluation config: table1, errorbars, design_sweep, adaptive, "
                         "generic or a path (default: generic, the evaluation of any dataset)")
     parser.add_argument("--held-out", type=float, default=None,
@@ -64,7 +64,8 @@ def run(args) -> int:
     for flag, value in (("--data", args.data), ("--train", args.train)):
         if value and not pathlib.Path(value).is_dir():
             raise DatasetFormatError(f"{flag} {value}: no such dataset directory (a dataset is a directory with "
-                                     "dataset.json, as koopjax import or koopjax simulate write it)")
+                                     "dataset.json, as koopjax import or koopjax simulate write it, or a folder of "
+                                     "them, as koopjax run's out_dir)")
     config = load_config(args.config or "generic", args.overrides)
     generic = bool(config.get("generic", False))  # the generic config or a copy of it
     if generic:  # the generic evaluation: dataset-dependent keys filled from the data

@@ -50,29 +50,26 @@ def dataset_pairs(dataset, filter_window: int = 1) -> tuple:
 
 
 def read_unloaded_sets(path):
-    """The logged dataset at ``path``, or every dataset in its sub-directories merged (one per ``koopjax run``).
+    """The logged unloaded sets at ``path`` (a dataset, or a folder of ``koopjax run`` datasets, merged).
+
+    A trial whose metadata says it was loaded (``"loaded": true``: an object was in the
+    grasp, as in every grasp run) is refused: fitted into the prior, it would make the
+    "unloaded" model a mixture. Trials without that key (imported logs) are taken as they are.
 
     Raises:
-      DataError: no dataset there, or datasets with different columns or sample times.
+      DataError: no dataset there, datasets with different columns or sample times, or
+        loaded trials among the sets (named).
     """
-    import pathlib
+    from koopjax.data.dataset import read_datasets
 
-    from koopjax.data.dataset import Dataset, read_dataset
-
-    root = pathlib.Path(path)
-    if (root / "dataset.json").exists():
-        return read_dataset(root)
-    parts = sorted(d for d in root.glob("*") if (d / "dataset.json").exists()) if root.is_dir() else []
-    if not parts:
-        raise DataError(f"offline fit: no logged dataset at {root} (no dataset.json there or in its sub-directories)")
-    sets = [read_dataset(d) for d in parts]
-    first = sets[0]
-    for d, ds in zip(parts, sets):
-        if (ds.state_names, ds.input_names) != (first.state_names, first.input_names) or \
-                not np.isclose(ds.sample_time, first.sample_time):
-            raise DataError(f"offline fit: {d} has other columns or another sample time than {parts[0]}")
-    trials = [tr._replace(name=f"{d.name}/{tr.name}") for d, ds in zip(parts, sets) for tr in ds.trials]
-    return Dataset(trials, first.state_names, first.input_names, first.sample_time, first.units, first.metadata)
+    ds = read_datasets(path, where="offline fit")
+    loaded = [tr.name for tr in ds.trials if tr.metadata.get("loaded") is True]
+    if loaded:
+        shown = ", ".join(loaded[:5]) + (f" and {len(loaded) - 5} more" if len(loaded) > 5 else "")
+        raise DataError(f"offline fit: {path} holds {len(loaded)} loaded trial(s) (an object in the grasp): "
+                        f"{shown}. The prior is fitted on unloaded sets only: record the constant-duty sets "
+                        "(controller.name='hold', no object) into their own out_dir and point prior_data there")
+    return ds
 
 
 def fit_offline_model(config, pairs: tuple, dictionary, *, structure=None) -> OfflineFit:

@@ -51,7 +51,7 @@ from typing import NamedTuple, Sequence
 
 import numpy as np
 
-from koopjax.errors import DatasetFormatError
+from koopjax.errors import DataError, DatasetFormatError
 
 FORMAT_NAME = "koopjax-dataset"
 FORMAT_VERSION = 1
@@ -532,6 +532,36 @@ def read_dataset(path: str | os.PathLike) -> Dataset:
         trials.append(Trial(entry["name"], t, X, U, dict(entry["metadata"])))
     return Dataset(trials, state_names, input_names, float(index["sample_time"]), dict(index["units"]),
                    dict(index["metadata"]))
+
+
+def read_datasets(path: str | os.PathLike, *, where: str = "read_datasets") -> Dataset:
+    """The dataset at ``path``, or every dataset in its sub-directories merged.
+
+    ``koopjax run`` writes one dataset per run (``<out_dir>/run_<stamp>/``), so a folder of
+    runs is read as one dataset whose trials are named ``<run>/<trial>``.
+
+    Args:
+      path: a dataset directory, or a directory of dataset directories.
+      where: the caller's name, for the messages.
+
+    Raises:
+      DataError: no dataset there, or datasets with different columns or sample times.
+      DatasetFormatError: a defective dataset (file, line and field).
+    """
+    root = pathlib.Path(path)
+    if (root / "dataset.json").exists():
+        return read_dataset(root)
+    parts = sorted(d for d in root.glob("*") if (d / "dataset.json").exists()) if root.is_dir() else []
+    if not parts:
+        raise DataError(f"{where}: no logged dataset at {root} (no dataset.json there or in its sub-directories)")
+    sets = [read_dataset(d) for d in parts]
+    first = sets[0]
+    for d, ds in zip(parts, sets):
+        if (ds.state_names, ds.input_names) != (first.state_names, first.input_names) or \
+                not np.isclose(ds.sample_time, first.sample_time):
+            raise DataError(f"{where}: {d} has other columns or another sample time than {parts[0]}")
+    trials = [tr._replace(name=f"{d.name}/{tr.name}") for d, ds in zip(parts, sets) for tr in ds.trials]
+    return Dataset(trials, first.state_names, first.input_names, first.sample_time, first.units, first.metadata)
 
 
 def validate_dataset(path: str | os.PathLike) -> DatasetSummary:

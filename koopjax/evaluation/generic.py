@@ -27,7 +27,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from koopjax.data.dataset import Dataset, Trial, read_dataset, write_dataset
+from koopjax.data.dataset import Dataset, Trial, read_datasets, write_dataset
 from koopjax.errors import DataError, DatasetFormatError
 from koopjax.evaluation.importers import PERIODIC_KEY
 
@@ -135,7 +135,7 @@ def prepare_generic(config, data_dir, train_dir=None, *, out_dir, held_out: floa
     """
     from koopjax.evaluation.runner import prepare
 
-    data = read_dataset(data_dir)
+    data = read_datasets(data_dir, where="koopjax evaluate --data")
     periodic = list(data.metadata.get(PERIODIC_KEY, []) or [])
     unknown = sorted(set(periodic) - set(data.state_names))
     if unknown:
@@ -145,7 +145,7 @@ def prepare_generic(config, data_dir, train_dir=None, *, out_dir, held_out: floa
     inputs = _columns(data, config.inputs, data.input_names, "input", f"dataset {data_dir}")
     offline = config.mode in ("offline", "both")
     if train_dir:
-        train = read_dataset(train_dir)
+        train = read_datasets(train_dir, where="koopjax evaluate --train")
         split = SplitInfo("given", str(train_dir), str(data_dir), tuple(t.name for t in train.trials),
                           tuple(t.name for t in data.trials))
     elif offline:

@@ -132,7 +132,7 @@ def prepare(config, data_dir=None, train_dir=None) -> Prepared:
     Raises:
       ConfigError, DatasetFormatError, DataError: naming the culprit.
     """
-    from koopjax.data.dataset import read_dataset
+    from koopjax.data.dataset import read_datasets
 
     _check_keys(config)
     designs = designs_from_config(config)
@@ -140,7 +140,7 @@ def prepare(config, data_dir=None, train_dir=None) -> Prepared:
     data_dir = data_dir or config.data
     if not data_dir:
         raise ConfigError("no evaluation dataset: pass --data DIR (or set config.data)")
-    data_ds = select_columns(read_dataset(data_dir), _names(config.states), _names(config.inputs),
+    data_ds = select_columns(read_datasets(data_dir, where="koopjax evaluate --data"), _names(config.states), _names(config.inputs),
                              where=f"dataset {data_dir}")
     data = stack_trials(data_ds)
     train = None
@@ -150,7 +150,7 @@ def prepare(config, data_dir=None, train_dir=None) -> Prepared:
         if not train_dir:
             why = f"mode {config.mode!r} fits" if config.mode != "online" else "the adaptive methods fit their prior"
             raise ConfigError(f"{why} on a training dataset: pass --train DIR (or set config.train_data)")
-        train = stack_trials(select_columns(read_dataset(train_dir), data.state_names, data.input_names,
+        train = stack_trials(select_columns(read_datasets(train_dir, where="koopjax evaluate --train"), data.state_names, data.input_names,
                                             where=f"training dataset {train_dir}"))
     if config.mode in ("online", "both"):
         n_t = _names(config.n_t) if isinstance(config.n_t, str) else tuple(config.n_t)

@@ -398,6 +398,13 @@ def test_prior_data_may_be_a_directory_of_runs(tmp_path):
     assert [t.name for t in ds.trials] == ["run_0/trial_00", "run_1/trial_00"]
     with pytest.raises(DataError, match="no logged dataset"):
         read_unloaded_sets(tmp_path / "nothing")
+    # A grasp run logged into the same folder (an object in the grasp) is refused by name,
+    # not fitted into the "unloaded" prior.
+    write_dataset(tmp_path / "runs" / "run_2", Dataset([Trial("trial_00", 0.5 * np.arange(5), X, U,
+                                                              {"loaded": True, "object": 3})],
+                                                       STATE_NAMES, INPUT_NAMES, 0.5, {}, {}))
+    with pytest.raises(DataError, match=r"1 loaded trial\(s\) .*: run_2/trial_00\. The prior"):
+        read_unloaded_sets(tmp_path / "runs")
 
 
 def test_offline_fit_takes_its_own_tolerance_and_ridge():

@@ -176,6 +176,20 @@ def test_the_evaluation_sweep_s_progress_prints_tenths_in_a_log(monkeypatch):
     assert _progress("online", False) is None
 
 
+def test_a_folder_of_runs_is_evaluated_as_one_dataset(tiny_sim, tmp_path, capsys):
+    """koopjax run writes one dataset per run: --data / --train take the folder of them."""
+    import shutil
+
+    for k in (0, 1):
+        shutil.copytree(tiny_sim["online"], tmp_path / "runs" / f"run_{k}")
+    out = tmp_path / "o"
+    rc = main(["evaluate", "--config", "errorbars", "--data", str(tmp_path / "runs"), "--out", str(out), "--quiet",
+               "--config.methods=acd_edmd,persistence", "--config.n_t=3"])
+    assert rc == 0, capsys.readouterr().err
+    rows = json.loads((out / "errorbars_online.json").read_text())["rows"]
+    assert rows and all(r["trials"] == 6 for r in rows)  # 3 trials in each of the two runs
+
+
 def test_a_missing_dataset_directory_names_its_flag(tmp_path, capsys):
     for flag in ("--data", "--train"):
         args = ["evaluate", "--data", str(tmp_path), "--out", str(tmp_path / "o"), flag, str(tmp_path / "nope")]
