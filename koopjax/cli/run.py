@@ -129,7 +129,8 @@ def run(args) -> int:
         return 130
     out.mkdir(parents=True, exist_ok=True)
     write_json(out / "run.json", {"plant": kind, "config_file": str(args.config), "overrides": list(args.overrides),
-                                  "config": config.to_dict(), "provenance": provenance()})
+                                  "config": config.to_dict(), "provenance": provenance(),
+                                  "controller_compile_s": controller.warmup_s})
     print(f"koopjax run: plant={kind}, writing to {out}", flush=True)
     plant, cleanup = _open_plant(kind, config)
     code = 0
@@ -152,10 +153,13 @@ def run(args) -> int:
                                 object_id=config.object_id, plate=config.plate, seed=config.seed + i,
                                 lift=config.lift, hold_s=hold_s, progress=progress,
                                 metadata={"plant": kind, "controller": config.controller.name,
-                                          "method": config.controller.get("method", None)})
+                                          "method": (config.controller.get("method", None)
+                                                     if config.controller.name == "mpc" else None),
+                                          "controller_compile_s": controller.warmup_s})
             except RunAborted as err:
                 print(f"\nkoopjax run: {err}")
-                code = 1
+                fault = err.result.fault or ""
+                code = 130 if fault.startswith("interrupted") else 1   # as a Ctrl-C anywhere else
                 break
             except KeyboardInterrupt:   # before run_trial armed the plant (its reset): nothing was armed yet
                 print(f"\nkoopjax run: interrupted before {trial} armed any board; pumps were not started")

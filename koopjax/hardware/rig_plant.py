@@ -146,13 +146,15 @@ class RigPlant:
                 "arm": getattr(self.arm, "phase", "")}
         return Observation(t, tips, pressures, duty, info)
 
-    def _preflight(self, frames: int = 5) -> None:
+    def _preflight(self, frames: int = 5, *, with_object: bool = True) -> None:
         """Before any pump is armed: the stream must carry every configured tip and body.
 
         Waits for up to ``frames`` sample periods for a frame with everything in it (a marker
         may flicker); a plate or tip that never appears is a wrong id in the config, reported
         now instead of as an occlusion after the pumps have run for seconds. A configured
-        object body that is absent only warns: the lift is then judged by eye.
+        object body that is absent only warns: the lift is then judged by eye (and is not
+        looked for at all when ``with_object`` is False: a run without an object, such as the
+        unloaded constant-duty sets).
 
         Raises:
           HardwareError: a tip or the plate body is not in the stream.
@@ -160,6 +162,8 @@ class RigPlant:
         problems = []
         for attempt in range(frames):
             problems = self.tracker.missing(self.mocap.latest())
+            if not with_object:
+                problems = [p for p in problems if not p.startswith("object")]
             if not problems:
                 return
             self.clock.sleep(self.sample_time)
@@ -187,7 +191,7 @@ class RigPlant:
         """
         self.bank.safe_stop()
         self._armed = False
-        self._preflight()
+        self._preflight(with_object=object_id is not None)
         self.arm.pre_grasp()
         if self.settle_s:
             self.clock.sleep(self.settle_s)

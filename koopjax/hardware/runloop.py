@@ -31,7 +31,9 @@ The shell log's records: control steps carry ``"k"``; lift samples ``"lift"``; t
 one ``"lift_outcome"``, the driver's counters (``"driver"``: per board commands, retries,
 garbage, stale replies, timeouts; ``"clamped_steps"``; ``"controller_traces"``, 1 unless the
 step recompiled) on a plant that has them, at most one ``"unconfirmed_stops"`` and at most
-one ``"fault"``. Step and lift records carry ``"t"`` (the sample's time since the trial's
+one ``"fault"`` (with the phase it struck in, the rows logged and ``"wall_s"``; the shell log
+is opened before the plant's reset, so a pre-flight fault is recorded too). The driver's
+counters are those of this trial. Step and lift records carry ``"t"`` (the sample's time since the trial's
 start, s: the end of that step's period; its ``"pressures"`` are the boards' replies to the
 step's command, read at the start of the period) and ``"wall_s"`` (Unix time when the record
 was written, to line the log up with other recordings).
@@ -176,6 +178,23 @@ def _jsonable(value):
     return str(value)
 
 
+def _driver_counts(stats) -> dict | None:
+    """A copy of the plant's driver counters now (``None`` on a plant without them, or if they fail)."""
+    if stats is None:
+        return None
+    try:
+        return {board: dict(c) for board, c in stats().items()}
+    except Exception:  # noqa: BLE001 - counters are diagnostics: never a reason to stop
+        return None
+
+
+def _counts_since(now: dict | None, before: dict | None) -> dict | None:
+    """Per-board counters accumulated since ``before`` (the driver's counters span the whole run)."""
+    if now is None or before is None:
+        return now
+    return {board: {k: v - before.get(board, {}).get(k, 0) for k, v in c.items()} for board, c in now.items()}
+
+
 class _Signals:
     """SIGINT/SIGTERM -> KeyboardInterrupt while a trial runs (main thread only)."""
 
@@ -262,16 +281,20 @@ def run_trial(plant, controller, *, steps: int, log_dir, trial: str, key=None, m
     unconfirmed: list = []
     phase = "reset"
     u = np.full(len(plant.input_names), np.nan)
+    stats = getattr(plant, "driver_stats", None)
+    stats0 = None
     try:
         with _Signals():
+            # The shell log opens first, so a fault at the reset (the pre-flight) is on disk too.
+            (log_dir / "shell").mkdir(parents=True, exist_ok=True)
+            shell = open(log_dir / "shell" / f"{trial}.jsonl", "w", encoding="utf-8")
+            stats0 = _driver_counts(stats)
             obs = plant.reset(object_id=object_id, plate=plate, seed=seed)
             meta = {"object": object_id, "plate": plate, "loaded": object_id is not None,
                     "source": type(plant).__name__, "controller_warmup_s": warm.warmup_s, **(metadata or {})}
             writer = TrialWriter(log_dir, trial, state_names=plant.state_names, input_names=plant.input_names,
                                  sample_time=plant.sample_time, trial_metadata=meta,
                                  dataset_metadata={"source": "koopjax run"})
-            (log_dir / "shell").mkdir(exist_ok=True)
-            shell = open(log_dir / "shell" / f"{trial}.jsonl", "w", encoding="utf-8")
             for k in range(steps):
                 phase = f"step {k}"
                 t_c = time.perf_counter()
@@ -347,17 +370,17 @@ def run_trial(plant, controller, *, steps: int, log_dir, trial: str, key=None, m
             if writer is not None:
                 writer.close()
             if shell is not None:
-                stats = getattr(plant, "driver_stats", None)
                 if stats is not None:
                     try:
-                        shell.write(json.dumps({"driver": _jsonable(stats()), "clamped_steps": clamped,
-                                                "controller_traces": warm.traces()}) + "\n")
+                        shell.write(json.dumps({"driver": _jsonable(_counts_since(_driver_counts(stats), stats0)),
+                                                "clamped_steps": clamped, "controller_traces": warm.traces()}) + "\n")
                     except Exception:  # noqa: BLE001 - the counters must not hide the fault below
                         pass
                 if unconfirmed:
                     shell.write(json.dumps({"unconfirmed_stops": [str(m) for m in unconfirmed]}) + "\n")
                 if fault is not None:
-                    shell.write(json.dumps({"fault": fault}) + "\n")
+                    shell.write(json.dumps({"fault": fault, "phase": phase, "rows": rows, "wall_s": time.time()})
+                                + "\n")
                 shell.close()
 
     def _stats(v):
@@ -367,8 +390,10 @@ def run_trial(plant, controller, *, steps: int, log_dir, trial: str, key=None, m
                        _stats(ctrl_ms), _stats(shell_ms), outcome, fault, list(unconfirmed), clamped)
     if fault is not None:
         stopped = "pumps stopped and vented" if not unconfirmed else "STOP NOT CONFIRMED on: " + "; ".join(unconfirmed)
-        raise RunAborted(f"run stopped: {fault}. {stopped}; {rows} samples logged in "
-                         f"{log_dir / (trial + '.csv')}", result)
+        where = (f"{rows} samples logged in {log_dir / (trial + '.csv')}" if writer is not None else
+                 f"no sample was logged (the fault came before the first); the fault is in "
+                 f"{log_dir / 'shell' / (trial + '.jsonl')}")
+        raise RunAborted(f"run stopped: {fault}. {stopped}; {where}", result)
     if unconfirmed:   # the trial ran, but a board may still be pumping until its watchdog stops it
         raise RunAborted(f"trial {trial} ended, but STOP NOT CONFIRMED on: {'; '.join(unconfirmed)}. Check that "
                          f"board before going on (its firmware watchdog stops the pumps); {rows} samples logged "

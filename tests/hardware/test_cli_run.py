@@ -102,3 +102,30 @@ def test_several_trials_share_one_compilation_of_the_controller(tmp_path, capsys
     # the step was compiled before the plant was opened.
     assert traces == [[1], [1]], traces
     assert warmups == [0.0, 0.0]
+
+
+def test_a_ctrl_c_mid_trial_exits_130_like_one_anywhere_else(tmp_path, capsys, monkeypatch):
+    import koopjax.cli.run as run_cli
+
+    real_open = run_cli._open_plant
+
+    def open_plant(kind, config):
+        plant, cleanup = real_open(kind, config)
+        real_step, calls = plant.step, []
+
+        def step(u):
+            calls.append(1)
+            if len(calls) == 3:
+                raise KeyboardInterrupt("SIGINT")   # what the run loop's signal handler raises
+            return real_step(u)
+
+        plant.step = step
+        return plant, cleanup
+
+    monkeypatch.setattr(run_cli, "_open_plant", open_plant)
+    code = main(["run", "--plant", "emulated", "--config", "configs/emulated.py", "--config.steps=6",
+                 "--config.emulator.time_scale=10", "--config.emulator.clock=simulated",
+                 f"--config.hardware.reply_timeout={REPLY_TIMEOUT}", f"--config.out_dir={tmp_path}"])
+    out = capsys.readouterr().out
+    assert code == 130, out
+    assert "run stopped: interrupted (SIGINT) at step 2. pumps stopped and vented" in out

@@ -7,6 +7,7 @@ The rig runs on a simulated clock (``conftest.py``): a slow controller is one th
 """
 
 import json
+import warnings
 import signal
 import time
 
@@ -394,7 +395,40 @@ def test_a_wrong_tip_or_plate_id_is_refused_before_any_pump_starts(rig, plant):
         plant.reset()
     plant.tracker = TipTracker(good, plate_body_id=PLATE_BODY_ID, object_body_id=77)
     with pytest.warns(RuntimeWarning, match="object rigid body id 77"):
-        plant.reset()                                   # the lift is then judged by eye; the run may go on
+        plant.reset(object_id=3)                        # the lift is then judged by eye; the run may go on
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        plant.reset()                                   # no object (an unloaded set): nothing to look for
+
+
+def test_a_pre_flight_fault_is_in_the_shell_log_and_the_message_says_nothing_was_logged(rig, plant, tmp_path):
+    from koopjax.hardware.emulators.rig import OBJECT_BODY_ID, PLATE_BODY_ID
+    from koopjax.hardware.natnet import TipTracker
+
+    good = rig.tip_ids()
+    plant.tracker = TipTracker([good[0], 99999, good[2]], plate_body_id=PLATE_BODY_ID, object_body_id=OBJECT_BODY_ID)
+    with pytest.raises(RunAborted, match=r"no sample was logged \(the fault came before the first\); the fault is in "
+                                         r".*shell/t0\.jsonl") as info:
+        run_trial(plant, constant_controller(), steps=3, log_dir=tmp_path, trial="t0")
+    assert info.value.result.rows == 0 and not (tmp_path / "t0.csv").exists()
+    records = [json.loads(line) for line in (tmp_path / "shell" / "t0.jsonl").read_text().splitlines()]
+    fault = records[-1]
+    assert "labeled marker id 99999" in fault["fault"] and fault["phase"] == "reset" and fault["rows"] == 0
+    assert abs(fault["wall_s"] - time.time()) < 60
+
+
+def test_each_trial_s_driver_counters_are_its_own(plant, tmp_path):
+    for trial in ("t0", "t1"):
+        run_trial(plant, constant_controller(), steps=3, log_dir=tmp_path, trial=trial)
+    counts = []
+    for trial in ("t0", "t1"):
+        records = [json.loads(line) for line in (tmp_path / "shell" / f"{trial}.jsonl").read_text().splitlines()]
+        counts.append({b: c["commands"] for b, c in records[-1]["driver"].items()})
+    total = {b: c["commands"] for b, c in plant.driver_stats().items()}
+    # The boards' counters span both trials; each log holds its own share of them.
+    assert all(counts[0][b] > 0 and counts[1][b] > 0 for b in total)
+    assert all(counts[0][b] + counts[1][b] <= total[b] for b in total)
+    assert all(counts[1][b] < total[b] for b in total)
 
 
 def test_an_unconfirmed_stop_after_a_normal_trial_is_logged_and_raised(rig, plant, tmp_path, monkeypatch):
