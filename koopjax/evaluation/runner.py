@@ -140,8 +140,8 @@ def prepare(config, data_dir=None, train_dir=None) -> Prepared:
     data_dir = data_dir or config.data
     if not data_dir:
         raise ConfigError("no evaluation dataset: pass --data DIR (or set config.data)")
-    data_ds = select_columns(read_datasets(data_dir, where="koopjax evaluate --data"), _names(config.states), _names(config.inputs),
-                             where=f"dataset {data_dir}")
+    data_ds = select_columns(read_datasets(data_dir, where="koopjax evaluate --data"), _names(config.states),
+                             _names(config.inputs), where=f"dataset {data_dir}")
     data = stack_trials(data_ds)
     train = None
     adaptive = any(d.method in ADAPTIVE_METHODS for d in designs)
@@ -150,8 +150,8 @@ def prepare(config, data_dir=None, train_dir=None) -> Prepared:
         if not train_dir:
             why = f"mode {config.mode!r} fits" if config.mode != "online" else "the adaptive methods fit their prior"
             raise ConfigError(f"{why} on a training dataset: pass --train DIR (or set config.train_data)")
-        train = stack_trials(select_columns(read_datasets(train_dir, where="koopjax evaluate --train"), data.state_names, data.input_names,
-                                            where=f"training dataset {train_dir}"))
+        train = stack_trials(select_columns(read_datasets(train_dir, where="koopjax evaluate --train"),
+                                            data.state_names, data.input_names, where=f"training dataset {train_dir}"))
     if config.mode in ("online", "both"):
         n_t = _names(config.n_t) if isinstance(config.n_t, str) else tuple(config.n_t)
         try:
@@ -168,6 +168,10 @@ def prepare(config, data_dir=None, train_dir=None) -> Prepared:
         raise DataError(f"model selection needs at least 2 evaluation trials (train and held-out); {data_dir} "
                         f"holds {len(data.names)}: set --config.selection.enabled=false, or import the log as several "
                         "trials (koopjax import --trial-column, or one file per trial)")
+    if config.selection.enabled:  # the split itself, checked now rather than after the sweeps
+        from koopjax.evaluation.selection import split_trials
+
+        split_trials(data.names, config.selection.held_out, int(config.selection.seed))
     return Prepared(config, designs, data, train, data_dir, train_dir, skipped)
 
 

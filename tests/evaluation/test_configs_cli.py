@@ -71,6 +71,14 @@ def test_bad_input_names_the_culprit(override, message, tiny_sim, tmp_path, caps
     assert not (tmp_path / "o").exists()  # refused before any computation or output
 
 
+def test_a_selection_split_that_leaves_no_held_out_trial_is_refused_before_any_sweep(tiny_sim, tmp_path, capsys):
+    rc = main(["evaluate", "--config", "design_sweep", "--data", str(tiny_sim["online"]), "--out",
+               str(tmp_path / "o"), "--config.selection.held_out=0.1", "--config.n_t=3"])
+    assert rc == 1
+    assert "selection.held_out=0.1 leaves 3 training and 0 held-out trials of 3" in capsys.readouterr().err
+    assert not (tmp_path / "o").exists()
+
+
 def test_missing_columns_in_training_data(tiny_sim, tmp_path, capsys):
     from koopjax.data.dataset import read_dataset, write_dataset
     from koopjax.evaluation.sweep import select_columns
