@@ -50,6 +50,24 @@ def build_controller(config, state_dim: int, input_dim: int):
     raise ConfigError(f"controller.name {name!r}: choose 'hold' or 'mpc'")
 
 
+def _check_emulated(config) -> None:
+    """Refuses rig keys the emulated rig cannot honour (it samples and lifts as its simulator does).
+
+    Raises:
+      ConfigError: ``sample_time`` or ``arm.lift_mm`` differ from the simulator's.
+    """
+    from koopjax.errors import ConfigError
+    from koopjax.plants.params import SimParams
+
+    p = SimParams()
+    if "sample_time" in config and abs(float(config.sample_time) - p.sample_time_s) > 1e-9:
+        raise ConfigError(f"sample_time={config.sample_time}: the emulated rig samples at its simulator's period, "
+                          f"{p.sample_time_s} s (the key sets the real rig's); leave it at {p.sample_time_s} here")
+    if "arm" in config and abs(float(config.arm.get("lift_mm", p.arm.lift_mm)) - p.arm.lift_mm) > 1e-9:
+        raise ConfigError(f"arm.lift_mm={config.arm.lift_mm}: the emulated rig lifts by its simulator's "
+                          f"{p.arm.lift_mm} mm (the key sets the real arm's); leave it at {p.arm.lift_mm} here")
+
+
 def _open_plant(kind: str, config):
     """Returns ``(plant, cleanup)``."""
     if kind == "sim":
@@ -116,6 +134,8 @@ def run(args) -> int:
         raise ConfigError("koopjax run: several hardware trials wait for the operator between trials (Enter), "
                           "but stdin is not a terminal: run it interactively, or pass "
                           "--config.prompt_between_trials=false to run them back to back")
+    if kind == "emulated":
+        _check_emulated(config)
     # the controller is built and compiled once, for every trial, before any device is touched
     try:
         import jax

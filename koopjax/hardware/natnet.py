@@ -346,7 +346,11 @@ class NatNetClient:
         try:
             self._sock.sendto(encode_packet(message_id, text.encode("utf-8") + b"\0"), self.server)
         except OSError as err:
-            raise HardwareError(f"NatNet: cannot send to {self.server} ({err})") from err
+            local = self._sock.getsockname()[0]
+            hint = (f"; this client is bound to {local}, which cannot reach {self.server[0]}: set mocap.local_host to "
+                    "this machine's address on Motive's network" if local.startswith("127.")
+                    and not self.server[0].startswith("127.") and self.server[0] != "localhost" else "")
+            raise HardwareError(f"NatNet: cannot send to {self.server} ({err}){hint}") from err
 
     def connect(self, timeout: float) -> None:
         """CONNECT and wait for SERVERINFO; checks the bitstream version.

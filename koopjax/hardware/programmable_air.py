@@ -109,8 +109,9 @@ class ProgrammableAirBoard:
                                 f"speaks {P.PROTOCOL_VERSION}; re-flash firmware/koopjax_pa")
         if int(f[2]) != self.expected_id:
             raise HardwareError(f"wrong board identity: port {self.url} answered board id {f[2]}, expected "
-                                f"{self.expected_id} ({self.name}); swap the two port entries in the rig "
-                                "config, or set the id with SETID (firmware/README.md)")
+                                f"{self.expected_id} ({self.name}); if the boards are ids 1 and 2 on swapped "
+                                "ports, swap the two hardware.ports entries; if hardware.board_ids is wrong, "
+                                "fix it; or set the board's id with SETID (firmware/README.md)")
         self.firmware_version = f[3]
         self.command("LIMIT", *self.window_pm)
         self.command("WDOG", self.watchdog_ms)

@@ -358,6 +358,11 @@ def build_rig_plant(config) -> RigPlant:
     if len(hw.ports) != len(hw.board_ids) or len(hw.ports) != len(hw.input_map):
         raise ConfigError(f"hardware.ports, hardware.board_ids and hardware.input_map must have the same length "
                           f"(one entry per board); got {len(hw.ports)}, {len(hw.board_ids)} and {len(hw.input_map)}")
+    calibration = np.asarray(mc.calibration, dtype=float)
+    if calibration.size != 16:
+        raise ConfigError(f"mocap.calibration must be the 4x4 homogeneous transform from Motive's frame to the "
+                          f"plate frame (16 numbers, row by row); got {calibration.size} numbers")
+    calibration = calibration.reshape(4, 4)
     opened, client = [], None
     try:
         for url, bid, j in zip(hw.ports, hw.board_ids, hw.input_map):
@@ -368,7 +373,6 @@ def build_rig_plant(config) -> RigPlant:
         bank = PneumaticBank(opened, hw.input_map, hw.duty_min, hw.duty_max)
         client = NatNetClient((mc.server_host, mc.command_port), local=(mc.local_host, 0),
                               stall_timeout=mc.stall_timeout)
-        calibration = np.asarray(mc.calibration, dtype=float).reshape(4, 4)
         tracker = TipTracker(list(mc.tip_ids), plate_body_id=mc.plate_body_id, calibration=calibration,
                              length_scale=mc.length_scale, object_body_id=mc.object_body_id)
         if ac.backend == "interbotix":

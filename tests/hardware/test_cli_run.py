@@ -74,6 +74,17 @@ def test_ports_given_as_a_bare_list_are_refused_with_the_tuple_syntax():
         build_rig_plant(config)
 
 
+def test_a_calibration_that_is_not_4x4_is_refused_by_name_before_any_device_opens():
+    from koopjax.config import load_config
+    from koopjax.errors import ConfigError
+    from koopjax.hardware.rig_plant import build_rig_plant
+
+    config = load_config("rig")
+    config.mocap.calibration = tuple(float(v) for v in range(15))
+    with pytest.raises(ConfigError, match=r"mocap.calibration must be the 4x4 .* got 15 numbers"):
+        build_rig_plant(config)
+
+
 def test_several_hardware_trials_without_a_terminal_are_refused_before_any_device_opens(tmp_path, capsys):
     """Between hardware trials the operator re-places the object (Enter); with stdin not a
     terminal (pytest's) that prompt could never be answered."""
@@ -129,3 +140,12 @@ def test_a_ctrl_c_mid_trial_exits_130_like_one_anywhere_else(tmp_path, capsys, m
     out = capsys.readouterr().out
     assert code == 130, out
     assert "run stopped: interrupted (SIGINT) at step 2. pumps stopped and vented" in out
+
+
+@pytest.mark.parametrize("override, message", [("--config.sample_time=1.0", "sample_time=1.0: the emulated rig"),
+                                               ("--config.arm.lift_mm=60", "arm.lift_mm=60.0: the emulated rig")])
+def test_rig_keys_the_emulated_rig_cannot_honour_are_refused(override, message, tmp_path, capsys):
+    code = main(["run", "--plant", "emulated", "--config", "configs/emulated.py", "--config.steps=2",
+                 "--config.emulator.clock=simulated", f"--config.out_dir={tmp_path}", override])
+    assert code == 1 and message in capsys.readouterr().err
+    assert not list(tmp_path.glob("run_*"))  # refused before anything was written

@@ -199,6 +199,12 @@ def test_the_first_frame_is_waited_for_and_a_stream_that_never_starts_is_named()
         emu.close()
 
 
+def test_a_loopback_client_and_a_remote_motive_name_mocap_local_host():
+    # Motive on another machine, this client left bound to the loopback address (the default)
+    with pytest.raises(HardwareError, match="set mocap.local_host to this machine's address"):
+        N.NatNetClient(("10.255.255.1", 1510), local=("127.0.0.1", 0), connect_timeout=0.2)
+
+
 def test_no_server_is_a_clear_error():
     import socket
 
