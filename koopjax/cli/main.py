@@ -27,8 +27,8 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
 
 
 OVERRIDES_HELP = ("Any key of the config can be overridden after the options: --config.KEY=VALUE or "
-                  "--config.KEY VALUE, dotted for nested blocks (e.g. --config.steps=10, "
-                  "--config.mpc.horizon=4). An unknown key is refused before anything runs and the "
+                  "--config.KEY VALUE, dotted for nested blocks (e.g. --config.steps=10; --config.mpc.horizon=4 "
+                  "in the grasp config, --config.controller.mpc.horizon=4 in the rig configs). An unknown key is refused before anything runs and the "
                   "error lists the keys that exist.")
 
 

@@ -28,6 +28,8 @@ Not jittable: builds closures and reads config files; jit the returned ``step`` 
 
 from __future__ import annotations
 
+import warnings
+
 import jax.numpy as jnp
 import numpy as np
 
@@ -39,6 +41,9 @@ from koopjax.control.uncertainty import leverage, leverage_uncertainty
 from koopjax.errors import ConfigError
 from koopjax.plants.params import PLATES
 
+# Fewer offline pairs than this many per feature is too little for the prior (the simulator's
+# unloaded protocol gives 512 pairs for 29 features); make_controller warns.
+MIN_PRIOR_PAIRS_PER_FEATURE = 10
 CONTROLLER_METHODS = ("online_acd_edmd", "online_sindy", "offline_acd_edmd", "adaptive_acd_edmd")
 PRIOR_METHODS = ("offline_acd_edmd", "adaptive_acd_edmd")  # need a model fitted offline
 # "prior": anchored to the offline model at every step; "recursive": anchored to the last
@@ -520,7 +525,13 @@ def make_controller(controller_config=None, *, state_dim: int = STATE_DIM, input
         raise ConfigError(f"make_controller: prior_data has {len(ds.state_names)} states and {len(ds.input_names)} "
                           f"inputs; the gripper controller takes {STATE_DIM} and {INPUT_DIM}")
     pairs = offline.dataset_pairs(ds, int(config.offline.filter_window))
-    fit = offline.fit_offline_model(config, pairs, gripper_model_dictionary(config),
+    dictionary = gripper_model_dictionary(config)
+    if len(pairs[0]) < MIN_PRIOR_PAIRS_PER_FEATURE * dictionary.dim:
+        warnings.warn(f"make_controller: the offline model of {method} is fitted on {len(pairs[0])} pairs from "
+                      f"{len(ds.trials)} unloaded set(s) for {dictionary.dim} features; record at least "
+                      f"{MIN_PRIOR_PAIRS_PER_FEATURE * dictionary.dim} pairs (README, 'Running on the real rig', "
+                      "step 6: 16 duty pairs of 16 s each give 512)", RuntimeWarning, stacklevel=2)
+    fit = offline.fit_offline_model(config, pairs, dictionary,
                                     structure=model_structure(config, method))
     return controller_from_config(config, method, np.asarray(reference),
                                   initial_params=offline.initial_params(config, method, fit), offline_prior=fit.prior)

@@ -253,7 +253,9 @@ def test_make_controller_fits_the_offline_model_on_logged_unloaded_sets(tmp_path
     c = _rig_controller_config()
     c.method = method
     c.prior_data = str(path)
-    ctrl = make_controller(c)
+    with pytest.warns(RuntimeWarning, match=r"fitted on \d+ pairs from 3 unloaded set\(s\) for 29 features; "
+                                             r"record at least 290"):
+        ctrl = make_controller(c)   # 3 short sets: enough for the test, too few for a rig
     step = jax.jit(ctrl.step)
     s = ctrl.init(jax.random.PRNGKey(0))
     for k in range(6):
