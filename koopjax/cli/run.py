@@ -148,12 +148,13 @@ def run(args) -> int:
         print("\nkoopjax run: interrupted while the controller was built; no device was opened")
         return 130
     out.mkdir(parents=True, exist_ok=True)
-    write_json(out / "run.json", {"plant": kind, "config_file": str(args.config), "overrides": list(args.overrides),
-                                  "config": config.to_dict(), "provenance": provenance(),
-                                  "controller_compile_s": controller.warmup_s})
+    run_info = {"plant": kind, "config_file": str(args.config), "overrides": list(args.overrides),
+                "config": config.to_dict(), "provenance": provenance(), "controller_compile_s": controller.warmup_s}
+    write_json(out / "run.json", run_info)
     print(f"koopjax run: plant={kind}, writing to {out}", flush=True)
     plant, cleanup = _open_plant(kind, config)
     code = 0
+    outcomes: list = []   # one summary per trial, for run.json at the end
     try:
         hold_s = config.hold_s / (config.emulator.time_scale if kind == "emulated" else 1.0)
         interactive = is_terminal(sys.stdout)
@@ -178,6 +179,8 @@ def run(args) -> int:
                                           "controller_compile_s": controller.warmup_s})
             except RunAborted as err:
                 print(f"\nkoopjax run: {err}")
+                outcomes.append({"trial": trial, "rows": err.result.rows, "fault": err.result.fault,
+                                 "unconfirmed_stops": err.result.unconfirmed_stops})
                 fault = err.result.fault or ""
                 code = 130 if fault.startswith("interrupted") else 1   # as a Ctrl-C anywhere else
                 break
@@ -185,6 +188,8 @@ def run(args) -> int:
                 print(f"\nkoopjax run: interrupted before {trial} armed any board; pumps were not started")
                 code = 130
                 break
+            outcomes.append({"trial": trial, "rows": res.rows, "deadline_misses": res.deadline_misses,
+                             "lift": None if res.outcome is None else dict(res.outcome._asdict())})
             grasp = ""
             if res.outcome is not None:
                 o = res.outcome
@@ -203,5 +208,9 @@ def run(args) -> int:
                 cleanup()
         if shield.held:
             print(f"koopjax run: {' and '.join(shield.held)} held off while the rig was closed")
+        # run.json says how the run ended too (written at the start, before any device opened)
+        summary = dict(run_info, trials=outcomes, exit_code=code if sys.exc_info()[0] is None else None,
+                       ended_by=None if sys.exc_info()[0] is None else sys.exc_info()[0].__name__)
+        write_json(out / "run.json", summary)
     print(f"koopjax run: dataset in {out}")
     return code

@@ -31,6 +31,10 @@ def test_run_writes_a_dataset_and_reports(plant, tmp_path, capsys):
     run = json.loads((run_dir / "run.json").read_text())
     assert run["plant"] == plant and run["config"]["steps"] == 4 and "--config.steps=4" in run["overrides"]
     assert set(run["provenance"]) >= {"koopjax", "commit", "jax", "numpy"}
+    # ... and how it ended: the exit code and each trial's rows and lift outcome
+    assert run["exit_code"] == 0 and run["ended_by"] is None and run["controller_compile_s"] > 0
+    assert [t["trial"] for t in run["trials"]] == ["trial_00"] and run["trials"][0]["rows"] == 5
+    assert "success" in run["trials"][0]["lift"]
 
 
 def test_run_rejects_unknown_controller(tmp_path, capsys):
@@ -140,6 +144,9 @@ def test_a_ctrl_c_mid_trial_exits_130_like_one_anywhere_else(tmp_path, capsys, m
     out = capsys.readouterr().out
     assert code == 130, out
     assert "run stopped: interrupted (SIGINT) at step 2. pumps stopped and vented" in out
+    run = json.loads((next(tmp_path.glob("run_*")) / "run.json").read_text())
+    assert run["exit_code"] == 130 and run["trials"] == [
+        {"trial": "trial_00", "rows": 3, "fault": "interrupted (SIGINT) at step 2", "unconfirmed_stops": []}]
 
 
 @pytest.mark.parametrize("override, message", [("--config.sample_time=1.0", "sample_time=1.0: the emulated rig"),
