@@ -236,6 +236,13 @@ def adaptive_estimator(dictionary: Dictionary, prior: GaussianPrior, kind: str, 
     q = _check("process_noise", process_noise)
     rho = _check("forgetting", forgetting, 0.0, 1.0, strict=True)
     delta = _check("directional", directional, 0.0, 1.0)
+    if kind == "kalman" and rho < 1 and not jax.config.jax_enable_x64:
+        import warnings
+
+        warnings.warn(f"adaptive estimator: a Kalman tracker with forgetting {rho} < 1 in float32 winds its "
+                      "covariance up (P/ρ at every step) until the readout diverges: on the real FASTER log, "
+                      "ρ = 0.99 gave 26.6 mm² against float64's 1.2e-4, and ρ = 0.9 non-finite predictions. "
+                      "Keep ρ = 1 (track with process_noise), or compute in float64", RuntimeWarning, stacklevel=2)
     r = float(np.asarray(prior.noise)) if noise is None else _check("noise", noise, strict=True)
     r = max(r, 1e-12)
     if kind == "gated":

@@ -22,7 +22,16 @@ relative rule is scale-free, so the primal Gram ``G``, the dual Gram ``S = Ψ_w 
 weight 0 and zero padding contribute exact zero eigenvalues, which are never kept.
 
 With ``λ > 0`` the solve is Tikhonov on the whole spectrum (``1 / (μ_i + λ)``; nothing is
-truncated), and ``rank`` still reports the numerical rank of the *data* by the rule above.
+truncated), and ``rank`` still reports the numerical rank of the *data* by the rule above —
+except below the precision: eigenvalues under ``eps · μ_1`` (one ulp of the largest; ``eps²``
+on the SVD route, whose singular values resolve to ``eps · σ_1``) are rounding noise, and when
+``λ`` is not above that floor either (``λ = 1e-8`` in float32, say) those directions are
+dropped, as ``λ = 0`` drops them; kept, ``1 / (μ_i + λ)`` amplified the rounding by up to
+``1 / λ``. On the FASTER log (rows 1000–3000, float32, ``N_T = 3``, ``λ = 1e-8``) the
+per-window LAPACK route's predictions were 9.4e-3 mm² (d) off float64's, whose own MSE is
+1.5e-3; with the floor 1.0e-3. A ridge above the floor is Tikhonov everywhere (``λ ≥ 1e-4``
+there: identical), and float64 (floor ``2e-16 · μ_1``) is unchanged at any practical ridge.
+Float32 cannot resolve such a fit either way: compute it in float64 or raise the ridge.
 
 Routes (static, by shape under ``"auto"``)
 ------------------------------------------
@@ -134,14 +143,22 @@ def spectrum_report(mu, rcond):
     return keep, rank, discarded, condition
 
 
-def _filter(mu, keep, ridge):
-    """Spectral filter: ``1/μ`` on kept directions (λ = 0) or ``1/(μ + λ)`` everywhere (λ > 0)."""
+def _filter(mu, keep, ridge, floor_rcond):
+    """Spectral filter: ``1/μ`` on kept directions (λ = 0) or ``1/(μ + λ)`` (λ > 0).
+
+    With ``λ > 0``, a direction whose eigenvalue is below the precision floor
+    (``floor_rcond · max μ``, one ulp of the largest: rounding noise, its true value anywhere
+    in ``[0, floor]``) is dropped when ``λ`` is not above that floor either: there
+    ``1/(μ + λ)`` would amplify the rounding of both ``μ`` and the right-hand side by up to
+    ``1/λ``. A ridge above the floor keeps every direction (Tikhonov on the whole spectrum).
+    """
     mu = jnp.maximum(mu, 0.0)
     if isinstance(ridge, (int, float)) and ridge == 0:
         return jnp.where(keep, 1.0 / jnp.where(keep, mu, 1.0), 0.0)
     ridge = jnp.asarray(ridge, mu.dtype)
+    floor = jnp.asarray(floor_rcond, mu.dtype) * jnp.max(mu)
     denom = mu + ridge
-    tikhonov = 1.0 / jnp.where(denom > 0, denom, 1.0)
+    tikhonov = jnp.where((mu > floor) | (ridge > floor), 1.0 / jnp.where(denom > 0, denom, 1.0), 0.0)
     exact = jnp.where(keep, 1.0 / jnp.where(keep, mu, 1.0), 0.0)
     return jnp.where(ridge > 0, tikhonov, exact)
 
@@ -150,24 +167,25 @@ def _solve_one(Pw, Rw, W0, w, m_w, count, rcond, ridge, route):
     """One problem on pre-weighted data ``Pw = diag(√w) Ψ``, ``Rw = diag(√w)(Y - Ψ W_0)``."""
     M, N = Pw.shape
     dtype = Pw.dtype
+    floor = float(jnp.finfo(dtype).eps)   # one ulp of the largest eigenvalue: the ridge's precision floor (_filter)
     if route == "primal":
         G = Pw.T @ Pw / m_w
         mu, V = jnp.linalg.eigh(G)
         keep, rank, discarded, condition = spectrum_report(mu, rcond)
-        f = _filter(mu, keep, ridge)
+        f = _filter(mu, keep, ridge, floor)
         W = W0 + V @ (f[:, None] * (V.T @ (Pw.T @ Rw / m_w)))
     elif route == "svd":
         scale = jnp.sqrt(m_w)
         Uf, s, Vt = jnp.linalg.svd(Pw / scale, full_matrices=False)
         mu = s * s
         keep, rank, discarded, condition = spectrum_report(mu, rcond)
-        f = _filter(mu, keep, ridge) * s
+        f = _filter(mu, keep, ridge, floor * floor) * s   # sigma resolves to eps: mu to eps squared
         W = W0 + Vt.T @ (f[:, None] * (Uf.T @ (Rw / scale)))
     elif route == "dual":
         S = Pw @ Pw.T
         mu, V = jnp.linalg.eigh(S)
         keep, rank, discarded, condition = spectrum_report(mu, rcond)
-        f = _filter(mu, keep, m_w * ridge)
+        f = _filter(mu, keep, m_w * ridge, floor)
         W = W0 + Pw.T @ (V @ (f[:, None] * (V.T @ Rw)))
     elif route == "cholesky":  # needs ridge > 0; masked rows get a unit diagonal so S stays SPD.
         masked = (w <= 0).astype(dtype)

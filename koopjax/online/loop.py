@@ -322,10 +322,11 @@ def online_predictions(model, X, U, window: int | Sequence[int], *, capacity: in
             fallback = automatic and not isinstance(prior, str)
             total = Xb.shape[0] * len(n_ts) * Ub.shape[1]
             warnings.warn(
-                f"online_predictions: ridge={ridge:g} is below what {Xb.dtype} resolves in {unresolved} of "
-                f"{total} window fits (the kernel route's Cholesky of the window Gram dropped samples "
-                "there: their fits follow rounding, not the data); "
-                + ("recomputed on the per-window LAPACK route (method='vmap'). " if fallback else "")
+                f"online_predictions: ridge={ridge:g} is below what {jnp.asarray(P).dtype} resolves in "
+                f"{unresolved} of {total} window fits (the kernel route's Cholesky of the window Gram dropped "
+                "samples there: their fits follow rounding, not the data); "
+                + ("recomputed on the per-window LAPACK route (method='vmap'), which drops the directions "
+                   "below the precision there. " if fallback else "")
                 + "Raise the ridge, or compute in float64 (jax_enable_x64)", RankWarning, stacklevel=2)
             if fallback:
                 options = (None if rcond is None else float(rcond), float(ridge), "zero" if prior is None else "fixed",

@@ -225,10 +225,17 @@ def _check_recursive(dictionary, X, U, window, forgetting, delta, form):
                           f"weight it entered); got {forgetting}. Use window=None for forgetting")
     if not (np.isfinite(delta) and delta > 0):
         raise ConfigError(f"{where}: delta (the initial ridge) must be finite and > 0; got {delta}")
-    if form == "covariance" and window is not None and jnp.result_type(getattr(X, "dtype", float)) == jnp.float32:
-        warnings.warn(f"{where}: form='covariance' with a sliding window in float32: its downdates amplify "
-                      "rounding by the Gram's condition number (experiments/bench_recursive.py: errors up to "
-                      "1e27 mm); use form='sqrt' (the default), or float64", RuntimeWarning, stacklevel=3)
+    if form == "covariance" and (window is not None or forgetting < 1):
+        float32 = jnp.result_type(getattr(X, "dtype", float)) == jnp.float32
+        if window is not None and float32:
+            warnings.warn(f"{where}: form='covariance' with a sliding window in float32: its downdates amplify "
+                          "rounding by the Gram's condition number (experiments/bench_recursive.py: errors up to "
+                          "1e27 mm); use form='sqrt' (the default), or float64", RuntimeWarning, stacklevel=3)
+        elif window is None and float32:
+            warnings.warn(f"{where}: form='covariance' with forgetting {forgetting} < 1 in float32: P/forgetting "
+                          "winds the covariance up along directions the data stop exciting (on the real FASTER log, "
+                          "forgetting 0.99, delta 1e-6, float32: 637 of 998 predictions non-finite); use "
+                          "form='sqrt' (the default), or float64", RuntimeWarning, stacklevel=3)
     if not isinstance(X, jax.core.Tracer) and not isinstance(U, jax.core.Tracer):
         Xh, Uh = np.asarray(X, float), np.asarray(U, float)
         if not np.any(np.all(np.isfinite(Xh[:-1]), -1) & np.all(np.isfinite(Uh), -1) & np.all(np.isfinite(Xh[1:]), -1)):

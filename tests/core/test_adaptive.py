@@ -334,3 +334,13 @@ def test_evaluate_needs_a_training_dataset_for_the_prior(tmp_path):
     config = load_config("adaptive", [])
     with pytest.raises(ConfigError, match="--train"):
         prepare(config, str(tmp_path / "online"))
+
+
+def test_a_float32_kalman_tracker_with_forgetting_warns():
+    d = kj.gripper_dictionary().with_bounds((-110.0, 110.0), (0.2, 0.35))
+    rng = np.random.default_rng(0)
+    X = rng.normal(size=(40, 9)) + np.tile([0.0, 60.0, -100.0], 3)
+    U = rng.uniform(0.2, 0.35, size=(39, 2))
+    prior = kj.fit_prior(d, X[:-1], U, X[1:])
+    with pytest.warns(RuntimeWarning, match="forgetting 0.99 < 1 in float32 winds its covariance up"):
+        adaptive_estimator(d, prior, "kalman", ridge=3.0, process_noise=0.1, forgetting=0.99)

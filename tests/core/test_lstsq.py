@@ -328,3 +328,24 @@ def test_float32_rank_loss_on_faster_warns(x64):
     with pytest.warns(RankWarning):
         model = kj.fit_edmd(d32, *(jnp.asarray(a, jnp.float32) for a in (X[:-1], U, X[1:])))
     assert int(model.rank) < d.dim
+
+
+def test_a_ridge_below_float32_resolution_does_not_amplify_rounding():
+    """A stalled window (rows equal to 1e-4) in float32 with λ = 1e-8: the Gram's small
+    eigenvalues are rounding noise, and 1/(μ + λ) on them amplified it (before: predictions up to
+    0.26 off the float64 oracle on the dual route, 0.019 on the primal). Below the precision the
+    directions are dropped, as at λ = 0; predictions near the window stay within float32's reach."""
+    rng = np.random.default_rng(0)
+    N, M, lam = 6, 3, 1e-8
+    worst = {"dual": 0.0, "primal": 0.0}
+    for _ in range(200):
+        base = rng.normal(size=N)
+        Psi = base + 1e-4 * rng.normal(size=(M, N))
+        Y = Psi @ rng.normal(size=(N, 1)) + 1e-3 * rng.normal(size=(M, 1))
+        x = base + 1e-4 * rng.normal(size=N)
+        W64 = np.linalg.solve(Psi.T @ Psi / M + lam * np.eye(N), Psi.T @ Y / M)   # float64 Tikhonov oracle
+        for route in worst:
+            r = weighted_lstsq(jnp.asarray(Psi, jnp.float32), jnp.asarray(Y, jnp.float32), jnp.ones(M, jnp.float32),
+                               ridge=lam, solver=route)
+            worst[route] = max(worst[route], abs((x @ np.asarray(r.W, float))[0] - (x @ W64)[0]))
+    assert max(worst.values()) < 5e-3, worst

@@ -182,3 +182,11 @@ def test_square_root_form_in_float32_on_real_data_stays_at_the_float64_answer(n_
     mse = lambda P: np.mean((P[n_t + 1:] - X[n_t + 1:]) ** 2, 0)  # noqa: E731
     np.testing.assert_allclose(mse(S), mse(ref), rtol=0.05)
     assert mse(S).mean() < np.mean((X[n_t + 1:] - X[n_t:-1]) ** 2)   # and beats persistence, pooled
+
+
+def test_covariance_form_with_forgetting_in_float32_warns(trajectory):
+    X, U = trajectory
+    d = _dictionary()
+    X32, U32 = np.asarray(X, np.float32), np.asarray(U, np.float32)
+    with pytest.warns(RuntimeWarning, match="forgetting 0.99 < 1 in float32"):
+        kj.recursive_online_predictions(d, X32, U32, None, forgetting=0.99, delta=1e-6, form="covariance")
