@@ -283,7 +283,7 @@ def fit_edmd(dictionary: Dictionary, X, U, X_next, U_next=None, *, weights=None,
     prior_koopman = None if prior is None or U_next is None else prior.K
     model = _fit_jit(dictionary, window, options, prior_readout, U_next is not None, prior_koopman)
     warn_rank_loss("fit_edmd", model.rank, model.count, dictionary.dim, float(ridge), model.discarded_energy,
-                   choose_route(window.capacity, dictionary.dim, solver))
+                   choose_route(window.capacity, dictionary.dim, solver), rcond)
     return model
 
 
@@ -291,7 +291,8 @@ _fit_jit = jax.jit(lambda d, w, o, p, k, pk: fit_window(d, w, o, p, with_koopman
                    static_argnums=(2, 4))
 
 
-def warn_rank_loss(where: str, rank, count, feature_dim: int, ridge: float, discarded, route: str) -> None:
+def warn_rank_loss(where: str, rank, count, feature_dim: int, ridge: float, discarded, route: str,
+                   rcond: float | None = None) -> None:
     """Issues one :class:`~koopjax.errors.RankWarning` if a host-level fit truncated its data.
 
     Called on the host after a fit (never inside jitted code). It warns when ``ridge == 0``,
@@ -300,7 +301,8 @@ def warn_rank_loss(where: str, rank, count, feature_dim: int, ridge: float, disc
     ``feature_dim · eps`` for the Gram routes (``primal``, ``dual``), ``feature_dim · eps²``
     for ``svd`` (singular values round at ``eps · σ_1``) — so exactly collinear data (a
     repeated sample, a constant input) do not warn, while a direction the data has does.
-    With ``ridge > 0`` nothing is truncated (the Tikhonov term shrinks weak directions).
+    With ``ridge > 0`` nothing the precision resolves is truncated (the Tikhonov term shrinks
+    weak directions).
 
     Args:
       where: the caller's name, for the message.
@@ -309,6 +311,8 @@ def warn_rank_loss(where: str, rank, count, feature_dim: int, ridge: float, disc
       ridge: the fit's ridge.
       discarded: the fit's ``discarded_energy`` (its dtype sets ``eps``).
       route: the route the fit took (:func:`~koopjax.estimators.linalg.choose_route`).
+      rcond: the fit's tolerance (``None``: the default rule); an ``rcond`` already at what the
+        svd route resolves is not advised again.
     """
     discarded = np.asarray(discarded)
     eps = float(np.finfo(discarded.dtype).eps)
@@ -317,7 +321,10 @@ def warn_rank_loss(where: str, rank, count, feature_dim: int, ridge: float, disc
         return
     r, c = int(np.min(np.asarray(rank))), int(np.min(np.asarray(count)))
     svd_rcond = (10.0 * int(feature_dim) * eps) ** 2     # σ_i / σ_1 = 10 N eps, what an SVD of Ψ resolves
-    if route == "svd":
+    if route == "svd" and rcond is not None and float(rcond) <= 1.01 * svd_rcond:
+        advice = (f"rcond={float(rcond):.1e} is already what the svd route resolves in this precision, so the "
+                  "discarded directions are below its reach: compute in float64 (jax_enable_x64)")
+    elif route == "svd":
         advice = (f"rcond cuts the Gram's eigenvalues (σ² of the data); the svd route resolves them down to "
                   f"about {svd_rcond:.1e} of the largest: pass rcond={svd_rcond:.1e}")
     else:

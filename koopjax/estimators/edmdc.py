@@ -113,9 +113,9 @@ def fit_edmdc(dictionary: Dictionary, X, U, X_next, *, weights=None, rcond=None,
     m = jnp.shape(U)[1]
     route = choose_route(window.capacity, dictionary.dim + m, solver)   # one route for both solves
     warn_rank_loss("fit_edmdc ([A B] solve)", model.rank, model.count, dictionary.dim + m, float(ridge),
-                   model.discarded_energy, route)
+                   model.discarded_energy, route, rcond)
     warn_rank_loss("fit_edmdc (C solve)", model.readout_rank, model.count, dictionary.dim, float(ridge),
-                   model.readout_discarded_energy, route)
+                   model.readout_discarded_energy, route, rcond)
     return model
 
 

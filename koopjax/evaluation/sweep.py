@@ -377,7 +377,7 @@ def _offline_ranks(stacked, designs) -> dict:
         ranks[design.label] = {"rank": rank, "pairs": count, "features": features}
         warn_rank_loss(f"offline fit of {design.label} (config keys {design.method}.rcond, .solver, .ridge)",
                        rank, count, features, float(design.ridge), np.asarray(model.discarded_energy[g]),
-                       choose_route(count, features, design.solver))
+                       choose_route(count, features, design.solver), getattr(design, "rcond", None))
     return ranks
 
 

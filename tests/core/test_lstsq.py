@@ -349,3 +349,17 @@ def test_a_ridge_below_float32_resolution_does_not_amplify_rounding():
                                ridge=lam, solver=route)
             worst[route] = max(worst[route], abs((x @ np.asarray(r.W, float))[0] - (x @ W64)[0]))
     assert max(worst.values()) < 5e-3, worst
+
+
+def test_the_rank_warning_does_not_advise_the_rcond_already_in_use():
+    """Following the svd advice (rcond = (10 N eps)²) and still losing rank: the next warning says
+    the directions are beyond float32, instead of advising the same rcond again."""
+    from koopjax.estimators.edmd import warn_rank_loss
+
+    eps = float(np.finfo(np.float32).eps)
+    advised = (10.0 * 8 * eps) ** 2
+    args = ("fit_edmd", 5, 100, 8, 0.0, np.float32(1e-3), "svd")
+    with pytest.warns(RankWarning, match=f"pass rcond={advised:.1e}"):
+        warn_rank_loss(*args)
+    with pytest.warns(RankWarning, match="already what the svd route resolves .* compute in float64"):
+        warn_rank_loss(*args, advised)
