@@ -209,8 +209,9 @@ def run(args) -> int:
         if shield.held:
             print(f"koopjax run: {' and '.join(shield.held)} held off while the rig was closed")
         # run.json says how the run ended too (written at the start, before any device opened)
-        summary = dict(run_info, trials=outcomes, exit_code=code if sys.exc_info()[0] is None else None,
-                       ended_by=None if sys.exc_info()[0] is None else sys.exc_info()[0].__name__)
+        raised = sys.exc_info()[0]   # an exception on its way out (the exit code is then not ours)
+        summary = dict(run_info, trials=outcomes, exit_code=code if raised is None else None,
+                       ended_by=None if raised is None else raised.__name__)
         write_json(out / "run.json", summary)
     print(f"koopjax run: dataset in {out}")
     return code

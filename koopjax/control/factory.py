@@ -37,7 +37,7 @@ from koopjax.control.controller import cast_floating, online_mpc_controller
 from koopjax.control.interface import Controller
 from koopjax.control.mpc import shooting_mpc
 from koopjax.control.references import tracking_weights, waypoint_reference
-from koopjax.control.uncertainty import leverage, leverage_uncertainty
+from koopjax.control.uncertainty import leverage_uncertainty
 from koopjax.errors import ConfigError
 from koopjax.plants.params import PLATES
 
@@ -431,20 +431,21 @@ def controller_from_config(config, method: str, reference, *, initial_params=Non
     m, r = mpc_block(config, method), reference_block(config, method)   # tracked, weight_mm: every plate's
     est = estimator_for(config, method, None if initial_params is None else initial_params.model, offline_prior)
     q = tracking_weights(STATE_DIM, r.tracked, 1.0 / float(r.weight_mm) ** 2)
-    w_unc = float(m.get("uncertainty_weight", 0.0) or 0.0)
+    unc = _model_uncertainty(config, method, m, where)   # validates <where>.uncertainty_weight first
     mpc = shooting_mpc(est.predict, horizon=int(m.horizon), input_dim=INPUT_DIM, u_min=m.u_min, u_max=m.u_max,
                        state_weights=q, terminal_weight=m.terminal_weight, effort_weight=m.effort_weight,
                        effort_reference=_effort_reference(m, where),
                        rate_weight=m.rate_weight, iterations=int(m.iterations), learning_rate=m.learning_rate,
                        trust_radius=_fraction_or_none(m, "trust_radius", where),
                        rate_limit=_fraction_or_none(m, "rate_limit", where),
-                       uncertainty=leverage if w_unc > 0 else None, uncertainty_weight=w_unc)
+                       uncertainty=None if unc is None else unc.cost,
+                       uncertainty_weight=0.0 if unc is None else float(m.uncertainty_weight))
     lag, depth = float(m.get("contact_lag_mm", 0.0) or 0.0), float(m.get("indentation_mm", 0.0) or 0.0)
     if lag < 0 or depth < 0 or (lag == 0) != (depth == 0):
         raise ConfigError(f"config: {where}.contact_lag_mm and {where}.indentation_mm are both 0 (off) or both > 0; "
                           f"got {lag} and {depth}")
     kw = dict(state_dim=STATE_DIM, n_t=int(m.n_t), initial_steps=int(m.initial_steps),
-              uncertainty=_model_uncertainty(config, method, m, where),
+              uncertainty=unc,
               initial_input=_box_duty(m, "initial_duty", where, "random initial inputs"),
               dtype=config_dtype(config),
               admissible=admissibility_check(config, method, est.predict),

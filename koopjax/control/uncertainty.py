@@ -73,7 +73,7 @@ def window_leverage(dictionary, window: Window, ridge: float, n_t: int) -> Lever
     Returns:
       :class:`LeverageAux`. One Cholesky factorisation of an ``N × N`` SPD matrix.
     """
-    Psi = jax.vmap(dictionary.lift)(window.X, window.U)
+    Psi = dictionary.lift_batch(window.X, window.U)
     w = jnp.maximum(window.weights, 0.0)
     Psi = jnp.where(w[:, None] > 0, Psi, 0.0) * jnp.sqrt(w)[:, None]
     N = Psi.shape[1]
