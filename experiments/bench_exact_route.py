@@ -68,7 +68,7 @@ def window_grams(d, X, U, n_t, limit=2000):
 def floor_rate(d, Xb, Ub, n_t, repeats):
     """Window-fits/s of the exact route without its solve (``β = k``, rank 0): the route's floor."""
     solve = kernel_route.pinv_psd_solve_minor
-    kernel_route.pinv_psd_solve_minor = lambda S, k, rcond: (k, jnp.zeros(k.shape[1:], jnp.int32))
+    kernel_route.pinv_psd_solve_minor = lambda S, k, rcond, **_: (k, *(2 * (jnp.zeros(k.shape[1:], jnp.int32),)))
     try:
         f = jax.jit(jax.vmap(lambda x, u: kernel_online_predictions(d, x, u, n_t, capacity=n_t, ridge=0.0)))
         return Xb.shape[0] * Ub.shape[1] / best_time(lambda: f(Xb, Ub).block_until_ready(), repeats)

@@ -92,6 +92,7 @@ def get_config() -> ml_collections.ConfigDict:
     # the asymmetric plate board 1 feeds the two side-by-side fingers that face finger 2 alone:
     # its final duty 0.28 squeezes the plush orange out less (README).
     a.reference = ml_collections.ConfigDict(dict(
+        schedule_times_s=(0.0, 2.5, 6.0),
         schedule_duties=(0.22, 0.22, 0.29),
         plates=ml_collections.ConfigDict(dict(asymmetric=ml_collections.ConfigDict(dict(
             schedule_duties=((0.22, 0.22), (0.22, 0.22), (0.28, 0.29))))))))

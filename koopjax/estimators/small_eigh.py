@@ -63,6 +63,23 @@ FACTORED_MAX = 16
 SLICED_MAX = 6
 
 
+class PinvSolve(NamedTuple):
+    """A pseudo-inverse solve ``S† R`` of :func:`pinv_psd_solve_minor`.
+
+    Attributes:
+      x: shaped like ``R``.
+      rank: ``(*batch)`` int, eigenvalues kept (with a positive ``shift``, the data's rank by
+        ``rcond``).
+      resolved: ``(*batch)`` int, eigenvalues of ``S`` above its rounding level
+        ``C · eps · λ_max`` (a regularised ``S`` of ``c`` valid rows that resolves fewer than
+        ``c`` holds a ridge below the precision).
+    """
+
+    x: jax.Array
+    rank: jax.Array
+    resolved: jax.Array
+
+
 class EighResult(NamedTuple):
     """Eigen-decomposition ``A = V diag(λ) Vᵀ`` of a batch of symmetric matrices.
 
@@ -363,33 +380,52 @@ def one_sided_jacobi_minor(G, *, sweeps: int | None = None, tol: float | None = 
     return G, k, cos
 
 
-def _factored_solve(S, R, rcond, sweeps):
-    """``S† R`` and the rank by the factored route; ``S (C, C, B)``, ``R (C, k, B)``."""
+def _factored_solve(S, R, rcond, sweeps, shift):
+    """``S† R`` and the rank by the factored route; ``S (C, C, B)``, ``R (C, k, B)``, ``shift (B,)`` or None."""
     C = S.shape[0]
     G = one_sided_jacobi_minor(pivoted_cholesky_minor(S), sweeps=sweeps)[0]                           # (C, C', B)
     # Barriers after λ and after Gᵀ R: without them XLA CPU fused each stage into every consumer
     # (recomputing it once per row) and the last steps took 10x the time of the rotations.
     G, lam = jax.lax.optimization_barrier((G, dot_rows(G, G)))                # lam (C', B)
-    inv, rank = _inverse_eigenvalues(lam, rcond)
+    inv, rank, resolved = _inverse_eigenvalues(lam, rcond, C, shift)
     coef = sum(G[i][:, None] * R[i][None] for i in range(C)) * (inv * inv)[:, None]  # (C', k, B) = Gᵀ R / λ²
     G, coef = jax.lax.optimization_barrier((G, coef))   # else fused (recomputed) into every row of X
     X = jnp.stack([dot_rows(G[i][:, None], coef) for i in range(C)])          # (C, k, B)
-    return X, rank
+    return X, rank, resolved
 
 
-def _inverse_eigenvalues(lam, rcond):
-    """``1/λ`` on kept eigenvalues (``λ > rcond · max λ`` and ``λ > 0``), 0 elsewhere, and their count; axis 0.
+def _inverse_eigenvalues(lam, rcond, size, shift=None):
+    """``1/λ`` on kept eigenvalues, 0 elsewhere, the rank and the resolved count; axis 0.
+
+    Without ``shift``: kept when ``λ > rcond · max λ`` and ``λ > 0``; the rank counts them.
+    With ``shift`` (``(B,)``, the ridge already on the matrix's diagonal, so ``μ = λ - shift``
+    are the data's eigenvalues): for ``shift > 0`` the ridge rule of
+    :func:`koopjax.estimators.linalg.weighted_lstsq` — every ``λ > 0`` is kept unless both
+    ``μ`` and ``shift`` are under the precision floor ``eps · max μ`` — and the rank is the
+    data's, ``μ > rcond · max μ``; for ``shift = 0`` the rule without it.
 
     Up to ``FACTORED_MAX`` rows the reductions are written row by row (see the module note);
     above, as ``jnp`` reductions, so the compiled size does not grow with the size.
     """
     small = len(lam) <= FACTORED_MAX
-    keep = (lam > rcond * (max_rows(lam)[None] if small else jnp.max(lam, axis=0, keepdims=True))) & (lam > 0)
-    count = sum(keep[i].astype(jnp.int32) for i in range(len(keep))) if small else jnp.sum(keep, axis=0)
-    return jnp.where(keep, 1 / jnp.where(keep, lam, 1), 0), count
+    top_of = lambda a: max_rows(a)[None] if small else jnp.max(a, axis=0, keepdims=True)
+    count_of = lambda k: sum(k[i].astype(jnp.int32) for i in range(len(k))) if small else jnp.sum(k, axis=0)
+    keep = (lam > rcond * top_of(lam)) & (lam > 0)
+    rank_keep = keep
+    if shift is not None:
+        shift = jnp.asarray(shift, lam.dtype)[None]
+        mu = lam - shift
+        mu_top = top_of(lam) - shift
+        floor = jnp.finfo(lam.dtype).eps * mu_top
+        ridged = (lam > 0) & ((mu > floor) | (shift > floor))
+        data = (mu > rcond * mu_top) & (mu > 0) & (lam > 0)
+        keep = jnp.where(shift > 0, ridged, keep)
+        rank_keep = jnp.where(shift > 0, data, rank_keep)
+    resolved = count_of((lam > size * jnp.finfo(lam.dtype).eps * top_of(lam)) & (lam > 0))
+    return jnp.where(keep, 1 / jnp.where(keep, lam, 1), 0), count_of(rank_keep), resolved
 
 
-def pinv_psd_solve_minor(S, R, rcond, *, sweeps: int | None = None):
+def pinv_psd_solve_minor(S, R, rcond, *, shift=None, sweeps: int | None = None):
     """``X = S† R`` for PSD ``S (C, C, ...)`` and ``R (C, k, ...)``, batch trailing.
 
     ``C <= FACTORED_MAX`` takes the factored route (pivoted Cholesky, then one-sided Jacobi;
@@ -398,16 +434,23 @@ def pinv_psd_solve_minor(S, R, rcond, *, sweeps: int | None = None):
     is at rounding level (``≤ C · eps · max diag S``) are dropped before the rotations, so an
     ``rcond`` below ``C · eps`` acts as that.
 
+    A regularised Gram ``S = S_0 + shift · I`` (on its non-padding rows) passes ``shift``: the
+    cut-off is then :func:`koopjax.estimators.linalg.weighted_lstsq`'s ridge rule on the data
+    eigenvalues ``λ - shift`` (nothing cut unless both they and the shift are under one ulp
+    of the largest; ``rcond`` cutting ``S`` itself dropped directions the ridge resolves), and
+    the rank is the data's by ``rcond``.
+
     Args:
       S: ``(C, C, *batch)`` symmetric positive semi-definite matrices.
       R: ``(C, *rest)`` right-hand sides whose trailing axes broadcast against ``batch``
         (``(C, *batch)`` for one vector, ``(C, k, *batch)`` for ``k``).
       rcond: relative tolerance; eigenvalues ``≤ rcond · λ_max(S)`` are discarded.
+      shift: ``(*batch)`` ridge already on ``S``'s diagonal (``None`` or 0: plain ``S†``).
       sweeps: static Jacobi sweeps (``None``: the factored route's stopping rule, see
         :func:`one_sided_jacobi_minor`, or :func:`default_sweeps` above ``FACTORED_MAX``).
 
     Returns:
-      ``(X, rank)``: ``X`` shaped like ``R`` and ``rank (*batch)`` the kept eigenvalue count.
+      :class:`PinvSolve` ``(x, rank, resolved)``.
     """
     C, batch = S.shape[0], S.shape[2:]
     extra = R.ndim - S.ndim + 1          # 0 for one vector per matrix, 1 for (C, k, ...)
@@ -415,14 +458,15 @@ def pinv_psd_solve_minor(S, R, rcond, *, sweeps: int | None = None):
         Rb = jnp.broadcast_to(R, (C,) + R.shape[1:1 + extra] + batch)
         k = int(np.prod(Rb.shape[1:1 + extra], dtype=int))
         Rf = Rb.reshape((C, k, -1)) if extra else Rb.reshape((C, 1, -1))
-        X, rank = _factored_solve(S.reshape(C, C, -1), Rf, rcond, sweeps)
-        return X.reshape(Rb.shape), rank.reshape(batch)
+        flat = None if shift is None else jnp.broadcast_to(shift, batch).reshape(-1)
+        X, rank, resolved = _factored_solve(S.reshape(C, C, -1), Rf, rcond, sweeps, flat)
+        return PinvSolve(X.reshape(Rb.shape), rank.reshape(batch), resolved.reshape(batch))
     lam, V, _ = jacobi_eigh_minor(S, sweeps=sweeps)
-    inv, rank = _inverse_eigenvalues(lam, rcond)
+    inv, rank, resolved = _inverse_eigenvalues(lam, rcond, C, None if shift is None else jnp.broadcast_to(shift, batch))
     Vx = V.reshape(V.shape[:2] + (1,) * extra + V.shape[2:])
     inv = inv.reshape(inv.shape[:1] + (1,) * extra + inv.shape[1:])
     coef = jnp.sum(Vx * R[:, None], axis=0) * inv     # (C, *rest) = Vᵀ R scaled by λ†
-    return jnp.sum(Vx * coef[None], axis=1), rank
+    return PinvSolve(jnp.sum(Vx * coef[None], axis=1), rank, resolved)
 
 
 def pinv_psd(S, rcond, *, sweeps: int | None = None):
@@ -440,5 +484,5 @@ def pinv_psd(S, rcond, *, sweeps: int | None = None):
     C, batch = S.shape[-1], S.shape[:-2]
     Sm = jnp.moveaxis(S, (-2, -1), (0, 1))
     eye = jnp.broadcast_to(jnp.eye(C, dtype=S.dtype).reshape((C, C) + (1,) * len(batch)), (C, C) + batch)
-    X, rank = pinv_psd_solve_minor(Sm, eye, rcond, sweeps=sweeps)
+    X, rank, _ = pinv_psd_solve_minor(Sm, eye, rcond, sweeps=sweeps)
     return jnp.moveaxis(X, (0, 1), (-2, -1)), rank

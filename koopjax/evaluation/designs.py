@@ -284,6 +284,9 @@ class BuiltDesign(NamedTuple):
       key: hashable static group key; equal keys share one compiled, vmapped call.
       static: the static objects of the group (estimator or dictionary spec).
       arrays: the pytree that varies within a group (stacked along a new axis 0).
+      numerics: EDMD designs' least-squares settings as computed (``features``, ``ridge``,
+        ``rcond`` with the default rule applied, ``rcond_rule``, ``solver``); None for the
+        baselines.
     """
 
     design: Design
@@ -291,6 +294,17 @@ class BuiltDesign(NamedTuple):
     key: Any
     static: Any
     arrays: Any
+    numerics: dict | None = None
+
+
+def _numerics(design: Design, features: int, dtype) -> dict:
+    """What a table needs to say how an EDMD design was solved (see :class:`BuiltDesign`)."""
+    from koopjax.estimators.linalg import default_rcond
+
+    given = design.rcond is not None
+    return {"features": int(features), "ridge": float(design.ridge),
+            "rcond": float(design.rcond) if given else float(default_rcond(dtype, features)),
+            "rcond_rule": "given" if given else "default 10·N·eps", "solver": design.solver}
 
 
 def build_design(design: Design, state_dim: int, input_dim: int, *, state_bounds, input_bounds,
@@ -326,7 +340,7 @@ def build_design(design: Design, state_dim: int, input_dim: int, *, state_bounds
     validate_design(design)
     cast = lambda tree: jax.tree_util.tree_map(lambda a: jnp.asarray(a, dtype), tree)
     if design.method in ADAPTIVE_METHODS:
-        return _build_adaptive(design, state_dim, input_dim, state_bounds, input_bounds, cast, prior_window)
+        return _build_adaptive(design, state_dim, input_dim, state_bounds, input_bounds, cast, prior_window, dtype)
     if design.method in ("acd_edmd", "edmdc"):
         d = build_dictionary(design, state_dim, input_dim)
         d = d.with_bounds(state_bounds, input_bounds if design.method == "acd_edmd" else None)
@@ -338,7 +352,8 @@ def build_design(design: Design, state_dim: int, input_dim: int, *, state_bounds
                 solver = "jacobi" if exact else "cholesky"
                 rcond = default_rcond(dtype, d.dim) if design.rcond is None else design.rcond
                 arrays = (d, jnp.asarray(design.ridge, dtype), jnp.asarray(rcond, dtype))
-                return BuiltDesign(design, "kernel", ("kernel", d.spec, solver), d.spec, arrays)
+                return BuiltDesign(design, "kernel", ("kernel", d.spec, solver), d.spec, arrays,
+                                   _numerics(design, d.dim, dtype))
         if design.method == "acd_edmd":
             est = edmd_estimator(d, rcond=design.rcond, ridge=design.ridge,
                                  prior="previous" if design.prior == "previous" else None,
@@ -349,7 +364,7 @@ def build_design(design: Design, state_dim: int, input_dim: int, *, state_bounds
             est = edmdc_estimator(d, rcond=design.rcond, ridge=design.ridge, solver=design.solver)
             route = "vmap"
             key = ("edmdc", d.spec, est.fit, route)
-        return BuiltDesign(design, route, key, est, None)
+        return BuiltDesign(design, route, key, est, None, _numerics(design, d.dim, dtype))
     # Baseline estimators are closures: reuse one per design so repeated sweeps hit the jit cache.
     key = (design.method, design.alpha, design.hidden, design.num_steps)
     est = _BASELINES.get(key)
@@ -367,7 +382,8 @@ def build_design(design: Design, state_dim: int, input_dim: int, *, state_bounds
 _BASELINES: dict = {}
 
 
-def _build_adaptive(design, state_dim, input_dim, state_bounds, input_bounds, cast, prior_window) -> BuiltDesign:
+def _build_adaptive(design, state_dim, input_dim, state_bounds, input_bounds, cast, prior_window,
+                    dtype) -> BuiltDesign:
     from koopjax.estimators.adaptive import jit_prior_from_window, adaptive_estimator, sequential
 
     if prior_window is None:
@@ -383,7 +399,8 @@ def _build_adaptive(design, state_dim, input_dim, state_bounds, input_bounds, ca
                              directional=design.directional,
                              anchor=design.anchor, rcond=design.rcond)
     route = "scan" if sequential(kind, design.anchor) else "vmap"
-    return BuiltDesign(design, route, ("adaptive", d.spec, est.fit, route), est, None)
+    return BuiltDesign(design, route, ("adaptive", d.spec, est.fit, route), est, None,
+                       _numerics(design, d.dim, dtype))
 
 
 def _prior_options(design: Design):

@@ -22,10 +22,37 @@ def _num(v):
     return v if math.isfinite(v) else None
 
 
-def rows_to_records(rows: Sequence[SummaryRow], state_names: Sequence[str]) -> list[dict]:
+def numerics_by_design(groups: Sequence[dict]) -> dict:
+    """``{design label: {"dtype", "features", "ridge", "rcond", "rcond_rule", "solver"}}`` from a
+    sweep's group records (:attr:`~koopjax.evaluation.sweep.SweepResult.groups`); baselines
+    have only ``dtype``. A design recomputed on another route keeps its last record's."""
+    out = {}
+    for g in groups:
+        for label in g.get("designs", ()):
+            out[label] = {"dtype": g.get("dtype"), **(g.get("numerics") or {}).get(label, {})}
+    return out
+
+
+def numerics_sentence(numerics: dict, dtype: str) -> str:
+    """One line for a summary: the precision and each EDMD design's ridge and tolerance."""
+    parts = {}
+    for label, how in numerics.items():
+        if "rcond" not in how:
+            continue
+        rule = "default 10·N·eps" if how["rcond_rule"] != "given" else "given"
+        key = (f"ridge {how['ridge']:g}, rcond {how['rcond']:.3g} ({rule}, N = {how['features']}), "
+               f"solver {how['solver']}")
+        parts.setdefault(key, []).append(f"`{label}`")
+    text = f"Computed in {dtype}."
+    if parts:
+        text += " EDMD least squares: " + "; ".join(f"{k}: {', '.join(v)}" for k, v in parts.items()) + "."
+    return text
+
+
+def rows_to_records(rows: Sequence[SummaryRow], state_names: Sequence[str], numerics: dict | None = None) -> list[dict]:
     """JSON-ready records: one per (design, ``N_T``) with the mean/std over trials, the pooled
     MSE and every trial's MSE per column group (per finger ``[x, y, z]`` for a gripper, else
-    per state)."""
+    per state), and with ``numerics`` (:func:`numerics_by_design`) how each design was solved."""
     groups = finger_groups(state_names)
     out = []
     for r in rows:
@@ -40,6 +67,8 @@ def rows_to_records(rows: Sequence[SummaryRow], state_names: Sequence[str]) -> l
                                  for name, v in (r.per_trial or {}).items()}}
         if r.rollout is not None:
             rec["rollout_mse"] = [_num(v) for v in r.rollout]
+        if numerics and r.design in numerics:
+            rec["numerics"] = numerics[r.design]
         out.append(rec)
     return out
 
@@ -65,23 +94,32 @@ def write_json(path, obj) -> pathlib.Path:
     return path
 
 
+NUMERICS_COLUMNS = ("dtype", "ridge", "rcond", "solver")
+
+
 def write_csv(path, rows: Sequence[SummaryRow], state_names: Sequence[str], extra: dict | None = None,
-              units: dict | None = None) -> pathlib.Path:
+              units: dict | None = None, numerics: dict | None = None) -> pathlib.Path:
     """Long-format CSV: one line per (design, ``N_T``, coordinate) with the mean and std over
-    trials, the pooled MSE, the MSE's unit (from the dataset's ``units``) and counts."""
+    trials, the pooled MSE, the MSE's unit (from the dataset's ``units``) and counts; with
+    ``numerics`` (:func:`numerics_by_design`) also the dtype, ridge, rcond as applied and solver
+    of each design (empty where a design has none: the baselines)."""
     path = pathlib.Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     extra = dict(extra or {})
     unit = mse_units(state_names, units)
+    tail = NUMERICS_COLUMNS if numerics else ()
     with open(path, "w", newline="") as fh:
         w = csv.writer(fh)
         w.writerow([*extra, "method", "design", "n_t", "coordinate", "mse_mean", "mse_std", "mse_pooled", "unit",
-                    "trials", "rows", "skipped"])
+                    "trials", "rows", "skipped", *tail])
         for r in rows:
             pooled = r.pooled if r.pooled is not None else np.full(len(state_names), np.nan)
+            how = (numerics or {}).get(r.design, {})
+            cells = ["" if how.get(k) is None else (f"{how[k]:.3g}" if isinstance(how[k], float) else how[k])
+                     for k in tail]
             for i, name in enumerate(state_names):
                 w.writerow([*extra.values(), r.method, r.design, r.n_t, name, f"{r.mean[i]:.6g}", f"{r.std[i]:.6g}",
-                            f"{pooled[i]:.6g}", unit[i], r.trials, r.rows, r.skipped])
+                            f"{pooled[i]:.6g}", unit[i], r.trials, r.rows, r.skipped, *cells])
     return path
 
 
@@ -206,18 +244,21 @@ def prediction_figure(result, X, path, *, design: int = 0, n_t: int = 0, trial: 
 
 
 def write_tables(out_dir, name: str, rows: Sequence[SummaryRow], state_names: Sequence[str], *,
-                 label: str = "", meta: dict | None = None, units: dict | None = None) -> dict:
+                 label: str = "", meta: dict | None = None, units: dict | None = None,
+                 numerics: dict | None = None) -> dict:
     """Writes ``name.json``, ``name.csv`` and ``name.md`` under ``out_dir``; returns the paths.
 
-    The JSON's ``meta`` gains ``units`` (state column -> unit of its MSE) when ``units`` is given.
+    The JSON's ``meta`` gains ``units`` (state column -> unit of its MSE) when ``units`` is given;
+    ``numerics`` (:func:`numerics_by_design`) goes into the JSON records and the CSV's columns.
     """
     out_dir = pathlib.Path(out_dir)
     meta = dict(meta or {})
     if units is not None:
         meta.setdefault("mse_units", dict(zip(state_names, mse_units(state_names, units))))
     paths = {
-        "json": write_json(out_dir / f"{name}.json", {"meta": meta, "rows": rows_to_records(rows, state_names)}),
-        "csv": write_csv(out_dir / f"{name}.csv", rows, state_names, units=units),
+        "json": write_json(out_dir / f"{name}.json",
+                           {"meta": meta, "rows": rows_to_records(rows, state_names, numerics)}),
+        "csv": write_csv(out_dir / f"{name}.csv", rows, state_names, units=units, numerics=numerics),
     }
     md = out_dir / f"{name}.md"
     md.write_text(markdown_table(rows, state_names, label=label, units=units))

@@ -308,12 +308,14 @@ def _write_mode(out, md, prepared, out_dir, mode, result, units, unit, *, figure
             "partial": bool(result.partial), "groups": result.groups,
             "ranking_scale": (None if out.get("scale") is None else
                               {n: float(v) for n, v in zip(result.state_names, out["scale"])}),
-            "devices": [str(d) for d in jax.devices()]}
+            "devices": [str(d) for d in jax.devices()], "dtype": c.dtype}
+    numerics = R.numerics_by_design(result.groups)
     paths = R.write_tables(out_dir, f"{c.name}_{mode}", rows, result.state_names,
                            label=f"{c.name}, {mode}" + (" (PARTIAL)" if result.partial else ""), meta=meta,
-                           units=units)
+                           units=units, numerics=numerics)
     out["paths"] += list(paths.values())
     md.append(R.markdown_table(rows, result.state_names, label=f"{mode} mode", units=units) + "\n")
+    md.append(R.numerics_sentence(numerics, c.dtype) + "\n\n")
     if out.get("scale") is not None:
         md.append("The columns' units differ, so rows are ranked (best, selection) by the mean over columns "
                   "of MSE / persistence MSE (persistence: " + ", ".join(

@@ -180,7 +180,8 @@ class SweepResult(NamedTuple):
       rollout_sse: ``(D, K, B, H, n)`` squared error of the ``h``-step rollout, or None.
       rollout_count: ``(D, K, B, H)`` rollouts evaluated per horizon, or None.
       train: offline only: ``{"pairs": valid training pairs, "skipped": non-finite ones}``.
-      groups: one record per compiled group (designs, route, items, seconds).
+      groups: one record per compiled group (designs, route, items, seconds, dtype, and for EDMD
+        designs their ``numerics``: features, ridge, rcond as applied, solver).
       units: the data's column -> unit map (or None).
       normalisation: the boxes used, ``{"state": (lo, hi), "input": (lo, hi), "state_source",
         "input_source"}`` (``"training data"``, ``"evaluation data"`` or ``"given"``).
@@ -597,7 +598,10 @@ def _run_groups(groups, built, designs, data, mode, dtype, capacity, window, lan
             if progress_fn is not None:
                 progress_fn(done, total, first.design.label)
         records.append({"designs": [designs[i].label for i in members], "route": first.route,
-                        "items": len(items), "seconds": time.perf_counter() - t0})
+                        "items": len(items), "seconds": time.perf_counter() - t0, "dtype": np.dtype(dtype).name})
+        numerics = {designs[i].label: built[i].numerics for i in members if built[i].numerics is not None}
+        if numerics:
+            records[-1]["numerics"] = numerics
         if offline_ranks:
             records[-1]["offline_rank"] = offline_ranks
         for i in members if first.route == "kernel" else ():

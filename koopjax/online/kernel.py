@@ -211,6 +211,10 @@ def _cholesky_solve_looped(S, r, tol):
     return jax.lax.fori_loop(0, C, _backward, jnp.zeros_like(r)), dropped
 
 
+def _zero(ridge) -> bool:
+    return isinstance(ridge, (int, float)) and ridge == 0
+
+
 def _solver_for(solver: str, ridge) -> str:
     if solver not in KERNEL_SOLVERS:
         raise ConfigError(f"kernel route: solver must be one of {KERNEL_SOLVERS}; got {solver!r}")
@@ -262,8 +266,13 @@ def kernel_online_fit(dictionary: Dictionary, X, U, n_t, *, capacity: int, ridge
     ridge_diag = (win.m_w * ridge)[None] * win.w                 # (C, T), zero on padding slots
     if solver == "jacobi":
         rcond = default_rcond(X.dtype, dictionary.dim) if rcond is None else rcond
-        beta, rank = pinv_psd_solve_minor(win.S + eye * ridge_diag[None], win.k, rcond)
-        dropped = jnp.zeros_like(rank)
+        shift = None if _zero(ridge) else win.m_w * ridge
+        beta, rank, resolved = pinv_psd_solve_minor(win.S + eye * ridge_diag[None], win.k, rcond, shift=shift)
+        if shift is None:
+            dropped = jnp.zeros_like(rank)
+        else:   # samples the regularised Gram does not resolve: the ridge is below the precision
+            valid = jnp.sum(win.w > 0, axis=0)
+            dropped = jnp.where(shift > 0, jnp.maximum(valid - resolved, 0), 0).astype(rank.dtype)
     else:   # padding slots get a unit diagonal so S stays SPD; they do not couple to the rest
         S = win.S + eye * (ridge_diag + (1.0 - win.w))[None]
         diag = jnp.diagonal(win.S, axis1=0, axis2=1).T + ridge_diag                          # (C, T)

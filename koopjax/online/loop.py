@@ -103,6 +103,12 @@ def auto_takes_kernel(solver, ridge, capacity: int) -> bool:
     """
     if not _kernel_takes(solver, ridge):
         return False
+    if solver == "dual" and ridge > 0:
+        # The kernel route's prediction k·(S + MλI)⁻¹R carries the rounding of the inner products
+        # k and S at the regularised Gram's condition; the per-window route does not. FASTER
+        # rows 1000-3000, float32, N_T = 10, ridge 1e-6: 2.16e-4 mm² on d against the per-window
+        # route's 1.01e-4 (float64, both: 9.97e-5). Its Cholesky ("auto") warns and falls back.
+        return False
     kernel_solver = "jacobi" if solver == "dual" or ridge <= 0 else "cholesky"
     return capacity <= AUTO_KERNEL_MAX[kernel_solver]
 
@@ -271,7 +277,8 @@ def online_predictions(model, X, U, window: int | Sequence[int], *, capacity: in
       method: ``"auto"`` (default: for a Dictionary with inputs and without the
         ``"previous"`` prior ``"kernel"`` up to a capacity of :data:`AUTO_KERNEL_MAX` (12 for
         the pseudo-inverse, 32 with ``ridge > 0``) and ``"vmap"`` above, or where ``solver``
-        names a route only ``"vmap"`` has (``"primal"``, ``"svd"``); ``"scan"`` otherwise;
+        names a route only ``"vmap"`` has (``"primal"``, ``"svd"``, and ``"dual"`` with
+        ``ridge > 0``, which the kernel route resolves less well in float32); ``"scan"`` otherwise;
         same answers),
         ``"scan"`` (sequential, any estimator, any prior), ``"vmap"`` (all steps in
         parallel; estimators that ignore the previous fit) or ``"kernel"`` (the
@@ -323,8 +330,8 @@ def online_predictions(model, X, U, window: int | Sequence[int], *, capacity: in
             total = Xb.shape[0] * len(n_ts) * Ub.shape[1]
             warnings.warn(
                 f"online_predictions: ridge={ridge:g} is below what {jnp.asarray(P).dtype} resolves in "
-                f"{unresolved} of {total} window fits (the kernel route's Cholesky of the window Gram dropped "
-                "samples there: their fits follow rounding, not the data); "
+                f"{unresolved} of {total} window fits (the kernel route's regularised window Gram does not "
+                "resolve every sample there: their fits follow rounding, not the data); "
                 + ("recomputed on the per-window LAPACK route (method='vmap'), which drops the directions "
                    "below the precision there. " if fallback else "")
                 + "Raise the ridge, or compute in float64 (jax_enable_x64)", RankWarning, stacklevel=2)

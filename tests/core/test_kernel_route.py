@@ -135,7 +135,7 @@ def test_pinv_psd_matches_numpy_pinv_and_vmaps(x64, rng, rcond):
     inv, rank = jax.vmap(lambda s: pinv_psd(s, rcond))(S)         # one matrix per call, vmapped
     np.testing.assert_allclose(np.asarray(inv) @ R, ref @ R, rtol=1e-8, atol=1e-8 * np.abs(ref @ R).max())
     np.testing.assert_array_equal(rank, ref_rank)
-    X, rank_minor = pinv_psd_solve_minor(jnp.moveaxis(S, 0, -1), jnp.moveaxis(R, 0, -1), rcond)
+    X, rank_minor, _ = pinv_psd_solve_minor(jnp.moveaxis(S, 0, -1), jnp.moveaxis(R, 0, -1), rcond)
     np.testing.assert_allclose(np.moveaxis(np.asarray(X), -1, 0), ref @ R, rtol=1e-8,
                                atol=1e-8 * np.abs(ref @ R).max())
     np.testing.assert_array_equal(rank_minor, ref_rank)
@@ -193,13 +193,45 @@ def test_factored_solve_matches_numpy_pinv_on_hard_spectra(x64, rng, size):
     ref = np.linalg.pinv(S, rcond=rcond, hermitian=True) @ R
     eig = np.linalg.eigvalsh(S)
     ref_rank = np.sum(eig > rcond * eig.max(-1, keepdims=True), -1)
-    X, rank = pinv_psd_solve_minor(jnp.moveaxis(jnp.asarray(S), 0, -1), jnp.moveaxis(jnp.asarray(R), 0, -1), rcond)
+    X, rank, _ = pinv_psd_solve_minor(jnp.moveaxis(jnp.asarray(S), 0, -1), jnp.moveaxis(jnp.asarray(R), 0, -1),
+                                      rcond)
     X = np.moveaxis(np.asarray(X), -1, 0)
     np.testing.assert_array_equal(rank, ref_rank)
     np.testing.assert_array_equal(X[::3, 0], 0.0)
     kappa = np.array([e.max() / e[e > rcond * e.max()].min() for e in eig])
     err = np.abs(X - ref).max((1, 2)) / np.abs(ref).max((1, 2))
     assert np.all(err < np.maximum(1e-9, 1e3 * np.finfo(np.float64).eps * kappa)), err.max()
+
+
+@pytest.mark.parametrize("size", [5, 10, 20])     # factored route, and the two-sided one above FACTORED_MAX
+def test_shifted_solve_is_tikhonov_on_the_data_spectrum(x64, rng, size):
+    """``S_0 + sI`` with ``s`` below ``rcond · λ_max``: the ridge resolves every direction, so the
+    solve is ``(S_0 + sI)⁻¹ R`` (the cut-off on ``S`` itself dropped the small ones), and the
+    rank is the data's by ``rcond``, as :func:`weighted_lstsq` reports them."""
+    S0 = _spread_grams(rng, 30, size)
+    S0[::3, 0, :] = S0[::3, :, 0] = 0.0                # padding slots: no ridge there
+    top = np.linalg.eigvalsh(S0).max(-1)
+    s = 1e-12 * top                                    # above one ulp, below rcond · λ_max
+    valid = np.ones((30, size))
+    valid[::3, 0] = 0.0
+    S = S0 + s[:, None, None] * np.einsum("bi,ij->bij", valid, np.eye(size))
+    R = rng.standard_normal((30, size, 2)) * valid[..., None]
+    rcond = 1e-9
+    ref = np.linalg.pinv(S, rcond=1e-15, hermitian=True) @ R     # padding's exact 0 is the only cut
+    eig0 = np.linalg.eigvalsh(S0)
+    ref_rank = np.sum(eig0 > rcond * eig0.max(-1, keepdims=True), -1)
+    X, rank, resolved = pinv_psd_solve_minor(jnp.moveaxis(jnp.asarray(S), 0, -1),
+                                             jnp.moveaxis(jnp.asarray(R), 0, -1), rcond, shift=jnp.asarray(s))
+    X = np.moveaxis(np.asarray(X), -1, 0)
+    kappa = np.array([e.max() / e[e > 0].min() for e in np.linalg.eigvalsh(S)])
+    err = np.abs(X - ref).max((1, 2)) / np.abs(ref).max((1, 2))
+    assert np.all(err < np.maximum(1e-9, 1e3 * np.finfo(np.float64).eps * kappa)), err.max()
+    np.testing.assert_array_equal(rank, ref_rank)
+    assert np.any(ref_rank < valid.sum(1))             # the data do have directions under rcond
+    cut, _, _ = pinv_psd_solve_minor(jnp.moveaxis(jnp.asarray(S), 0, -1), jnp.moveaxis(jnp.asarray(R), 0, -1), rcond)
+    assert np.abs(np.moveaxis(np.asarray(cut), -1, 0) - ref).max() > 1e-3 * np.abs(ref).max()  # the old rule
+    np.testing.assert_array_equal(resolved, np.sum(np.linalg.eigvalsh(S) > size * np.finfo(np.float64).eps
+                                                   * np.linalg.eigvalsh(S).max(-1, keepdims=True), -1))
 
 
 def test_jacobi_rejects_non_square():
@@ -382,3 +414,17 @@ def test_a_ridge_below_float32_resolution_never_gives_nan_and_warns_on_real_data
         P = np.asarray(kj.online_predictions(d, X, U, window=10, ridge=1e-5))
     ref = np.asarray(kj.online_predictions(d, X, U, window=10, ridge=1e-5, method="vmap"))
     np.testing.assert_allclose(P[11:], ref[11:], rtol=0, atol=1e-3 * np.abs(ref[11:]).max())
+
+
+def test_dual_solver_with_a_ridge_takes_the_per_window_route_on_real_data():
+    """FASTER, float32, ``N_T = 10``, ridge 1e-6, ``solver="dual"``: the kernel route's
+    ``k·(S + MλI)⁻¹R`` carries the rounding of ``k`` and ``S`` at the regularised Gram's
+    condition (it gave 2.16e-4 mm² on d on rows 1000-3000 against the per-window route's
+    1.01e-4; float64 9.97e-5), so ``method="auto"`` takes the per-window route, and the kernel
+    route, asked for, says its Gram does not resolve the windows."""
+    d, X, U = _faster_float32()
+    P_auto = np.asarray(kj.online_predictions(d, X, U, window=10, ridge=1e-6, solver="dual"))
+    P_vmap = np.asarray(kj.online_predictions(d, X, U, window=10, ridge=1e-6, solver="dual", method="vmap"))
+    np.testing.assert_array_equal(P_auto, P_vmap)
+    with pytest.warns(RankWarning, match="regularised window Gram does not resolve"):
+        kj.online_predictions(d, X, U, window=10, ridge=1e-6, solver="dual", method="kernel")

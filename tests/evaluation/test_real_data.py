@@ -176,6 +176,38 @@ def test_units_and_pooled_mse_in_the_written_tables(tmp_path):
     assert out["units"] == "each column's unit squared"
 
 
+def test_tables_say_the_dtype_ridge_and_rcond_each_design_was_solved_with(tmp_path):
+    """A float32 table at the default tolerance is not a float64 one: the CSV, JSON and summary
+    carry the dtype and each EDMD design's ridge and rcond as applied (default rule resolved)."""
+    import csv
+
+    from koopjax.estimators.linalg import default_rcond
+
+    write_dataset(tmp_path / "rig", rig_dataset())
+    c = rig_config()
+    c.acd_edmd.ridge = (0.0, 1e-3)
+    out = evaluate(prepare(c, tmp_path / "rig"), tmp_path / "out", progress=False)
+    rec = json.loads((tmp_path / "out" / "rig_online.json").read_text())
+    assert rec["meta"]["dtype"] == "float32"
+    features = {r["design"]: r["numerics"]["features"] for r in rec["rows"] if "features" in r["numerics"]}
+    assert len(features) == 2
+    assert [r["numerics"] for r in rec["rows"] if r["method"] == "persistence"] == [{"dtype": "float32"}]
+    with open(tmp_path / "out" / "rig_online.csv") as fh:
+        lines = list(csv.DictReader(fh))
+    for line in lines:
+        assert line["dtype"] == "float32"
+        if line["method"] == "persistence":
+            assert line["ridge"] == line["rcond"] == ""
+            continue
+        N = features[line["design"]]
+        assert float(line["rcond"]) == pytest.approx(float(default_rcond(np.float32, N)), rel=1e-2)
+        assert float(line["ridge"]) in (0.0, 1e-3)
+    assert {float(x["ridge"]) for x in lines if x["ridge"]} == {0.0, 1e-3}
+    summary = (tmp_path / "out" / "rig_summary.md").read_text()
+    assert "Computed in float32. EDMD least squares: ridge 0, rcond" in summary and "default 10·N·eps" in summary
+    assert out["results"]["online"].groups[0]["dtype"] == "float32"
+
+
 def test_interrupted_evaluation_writes_partial_results(tmp_path, monkeypatch):
     write_dataset(tmp_path / "rig", rig_dataset())
     c = rig_config()
