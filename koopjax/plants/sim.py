@@ -70,6 +70,19 @@ class OcclusionProcess:
         return self.hidden.copy()
 
 
+def object_placement(seed: int, params: SimParams) -> tuple:
+    """Where ``GripperSim.reset(seed=seed)`` puts the object: ``(xy (2,) m, yaw rad)``.
+
+    The first of the trial seed's four streams (the others are mocap noise, occlusions and
+    sensor noise): plate-frame offset ``N(0, object_jitter_mm)`` per axis and a yaw uniform in
+    ``±object_yaw_jitter_deg``. Pure given the seed.
+    """
+    place_rng = np.random.default_rng(np.random.SeedSequence(int(seed)).spawn(4)[0])
+    xy = place_rng.normal(0.0, params.object_jitter_mm / 1000.0, size=2)
+    yaw = math.radians(place_rng.uniform(-1, 1) * params.object_yaw_jitter_deg)
+    return xy, yaw
+
+
 class GripperSim:
     """The simulated gripper: MuJoCo physics, pneumatic boards, arm positioner and mocap.
 
@@ -165,14 +178,13 @@ class GripperSim:
         m = self.model
         self.data = d = mujoco.MjData(m)
         streams = np.random.SeedSequence(int(seed)).spawn(4)
-        place_rng, self._noise_rng, occ_rng, self._sensor_rng = (np.random.default_rng(s) for s in streams)
+        self._noise_rng, occ_rng, self._sensor_rng = (np.random.default_rng(s) for s in streams[1:])
         mc = self.params.mocap
         self._occlusion = OcclusionProcess(3, mc.occlusion_rate, mc.mean_burst_samples, occ_rng)
         if object_id is not None:
             adr = m.jnt_qposadr[m.body_jntadr[self._ids["object"]]]
-            jitter = self.params.object_jitter_mm / 1000.0
-            d.qpos[adr:adr + 2] = place_rng.normal(0.0, jitter, size=2)
-            yaw = math.radians(place_rng.uniform(-1, 1) * self.params.object_yaw_jitter_deg)
+            xy, yaw = object_placement(seed, self.params)
+            d.qpos[adr:adr + 2] = xy
             d.qpos[adr + 3:adr + 7] = [math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2)]
         p0 = np.zeros(2) if initial_pressure_kpa is None else np.asarray(initial_pressure_kpa, dtype=float)
         if p0.shape != (2,):

@@ -102,3 +102,17 @@ def test_step_contract(sim):
 def test_step_before_reset_is_an_error():
     with pytest.raises(ConfigError, match="reset"):
         GripperSim().step([0.3, 0.3])
+
+
+def test_object_placement_is_where_reset_puts_the_object():
+    """``object_placement`` is the one draw ``reset`` makes: scripts that select trials by
+    placement (experiments/placement_probe.py) see the simulator's own offsets."""
+    from koopjax.plants.sim import object_placement
+
+    sim = GripperSim()
+    for seed in (1, 2, 3):
+        sim.reset(object_id=3, plate="asymmetric", seed=seed)
+        xy, _ = object_placement(seed, sim.params)
+        np.testing.assert_allclose(sim.object_position_mm()[:2], xy * 1000.0, atol=0.05)
+    draws = np.array([object_placement(s, sim.params)[0] for s in range(2000)]) * 1000.0
+    assert draws.std(0) == pytest.approx([sim.params.object_jitter_mm] * 2, rel=0.06)
