@@ -25,7 +25,13 @@ Two solvers:
   ``pinv(G, rcond)``), with ``rcond`` defaulting to ``default_rcond(dtype, N)``, ``N`` the
   number of features. Padding slots (beyond ``N_T``, or masked pairs) are zero rows and
   columns of ``S``: their eigenvalue 0 is discarded and never enters ``λ_max`` or the rank,
-  so the answer does not depend on the capacity.
+  so the answer does not depend on the capacity. With ``λ > 0`` the cut-off is the per-window
+  routes' ridge rule on the data's eigenvalues (nothing is cut above the precision floor), and
+  window samples that ``S + M_w λ I`` does not resolve (eigenvalues under ``C · eps`` of its
+  largest) are counted in ``dropped`` as the Cholesky's are. Its prediction ``kᵀ(S + M_w λ I)⁻¹R``
+  carries the rounding of the inner products at that matrix's condition, so
+  ``online_predictions(method="auto")`` sends ``solver="dual"`` with a ridge to the
+  per-window route instead.
 
 The result equals :func:`koopjax.estimators.linalg.weighted_lstsq` with the same ridge and
 prior for every window (tests check it). It cannot carry a prior toward the *previous*
@@ -59,14 +65,14 @@ class KernelOnlineResult(NamedTuple):
 
     Attributes:
       predictions: ``(T + 1, n)``, aligned as :func:`koopjax.online.online_predictions`.
-      rank: ``(T + 1,)`` int, eigenvalues of the window's dual Gram kept by the solver (the
-        numerical rank of the weighted data for ``λ = 0``; the valid pair count, at most
-        ``N``, for ``"cholesky"``); row ``t + 1`` belongs to the window predicting ``x_{t+1}``,
-        row 0 is 0.
-      dropped: ``(T + 1,)`` int, window samples the ``"cholesky"`` solver dropped because the
-        window's Gram plus ``M λ I`` does not resolve them at this precision (a ridge below
-        the dtype's resolution; :func:`_inverse_pivot`); 0 for ``"jacobi"``, whose cut-off is
-        the pseudo-inverse's own.
+      rank: ``(T + 1,)`` int, the numerical rank of the window's weighted data by ``rcond``
+        for ``"jacobi"`` (with or without a ridge, as the per-window routes report it); the
+        valid pair count, at most ``N``, for ``"cholesky"``; row ``t + 1`` belongs to the
+        window predicting ``x_{t+1}``, row 0 is 0.
+      dropped: ``(T + 1,)`` int, window samples the window's Gram plus ``M λ I`` does not
+        resolve at this precision (a ridge below the dtype's resolution): dropped pivots for
+        ``"cholesky"`` (:func:`_inverse_pivot`), unresolved eigenvalues for ``"jacobi"`` with
+        a ridge; 0 for ``"jacobi"`` at ``λ = 0``, whose cut-off is the pseudo-inverse's own.
     """
 
     predictions: jax.Array
