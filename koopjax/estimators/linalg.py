@@ -31,7 +31,9 @@ dropped, as ``λ = 0`` drops them; kept, ``1 / (μ_i + λ)`` amplified the round
 per-window LAPACK route's predictions were 9.4e-3 mm² (d) off float64's, whose own MSE is
 1.5e-3; with the floor 1.0e-3. A ridge above the floor is Tikhonov everywhere (``λ ≥ 1e-4``
 there: identical), and float64 (floor ``2e-16 · μ_1``) is unchanged at any practical ridge.
-Float32 cannot resolve such a fit either way: compute it in float64 or raise the ridge.
+On the Gram routes float32 cannot resolve such a fit (the floor is not float64's answer);
+the SVD route, floor ``eps²``, does (FASTER, ``N_T = 3``–20, ``λ = 1e-8``: within 5e-11 mm² of a
+float64 NumPy oracle): use ``solver="svd"``, compute in float64, or raise the ridge.
 
 Routes (static, by shape under ``"auto"``)
 ------------------------------------------
@@ -43,7 +45,10 @@ Routes (static, by shape under ``"auto"``)
 * ``"cholesky"``: the dual route by a Cholesky factorisation, valid only for ``λ > 0``
   (always well posed), the fastest on CPU. It cannot see the spectrum: it reports
   ``rank = min(count, N)``, no discarded energy and an estimate of the condition number
-  of the regularised dual system from the factor's diagonal.
+  of the regularised dual system from the factor's diagonal. A ridge under the
+  factorisation's precision floor (``M_w λ`` below ``M · eps`` of the largest diagonal entry
+  of ``S``) is raised to it: below, the factor of ``S + M_w λ I`` was NaN (FASTER, float32,
+  ``λ = 1e-8``: 180 of 3992 predictions NaN at ``N_T = 3``, all at 10 and 20).
 * ``"auto"``: ``"dual"`` when ``M < N``; otherwise ``"primal"`` up to ``M <= AUTO_SVD_ROWS``
   rows and ``"svd"`` above. Measured by ``experiments/bench_lstsq_routes.py`` on the FASTER
   rig log (14,890 pairs, polynomial dictionaries of 12 and 30 features normalised from the
@@ -189,7 +194,12 @@ def _solve_one(Pw, Rw, W0, w, m_w, count, rcond, ridge, route):
         W = W0 + Pw.T @ (V @ (f[:, None] * (V.T @ Rw)))
     elif route == "cholesky":  # needs ridge > 0; masked rows get a unit diagonal so S stays SPD.
         masked = (w <= 0).astype(dtype)
-        S = Pw @ Pw.T + m_w * ridge * jnp.eye(M, dtype=dtype)
+        S = Pw @ Pw.T
+        # A shift under the factorisation's rounding (M·eps of the largest diagonal entry) acts
+        # as that floor: below it S + shift·I is not positive definite at this precision and the
+        # factor is NaN (FASTER, float32, ridge 1e-8: every prediction at N_T = 10 and 20).
+        shift = jnp.maximum(m_w * ridge, M * floor * jnp.max(jnp.diagonal(S)))
+        S = S + shift * jnp.eye(M, dtype=dtype)
         L = jnp.linalg.cholesky(S + jnp.diag(masked))
         W = W0 + Pw.T @ jax.scipy.linalg.cho_solve((L, True), Rw)
         rank = jnp.minimum(count, N).astype(jnp.int32)

@@ -285,8 +285,8 @@ class BuiltDesign(NamedTuple):
       static: the static objects of the group (estimator or dictionary spec).
       arrays: the pytree that varies within a group (stacked along a new axis 0).
       numerics: EDMD designs' least-squares settings as computed (``features``, ``ridge``,
-        ``rcond`` with the default rule applied, ``rcond_rule``, ``solver``); None for the
-        baselines.
+        ``rcond`` with the default rule applied, ``rcond_rule``, ``solver``, ``route``); None
+        for the baselines.
     """
 
     design: Design
@@ -297,14 +297,19 @@ class BuiltDesign(NamedTuple):
     numerics: dict | None = None
 
 
-def _numerics(design: Design, features: int, dtype) -> dict:
+_ROUTE_NAMES = {"vmap": "per-window", "scan": "per-window, sequential", "jacobi": "kernel pseudo-inverse",
+                "cholesky": "kernel Cholesky"}
+
+
+def _numerics(design: Design, features: int, dtype, route: str) -> dict:
     """What a table needs to say how an EDMD design was solved (see :class:`BuiltDesign`)."""
     from koopjax.estimators.linalg import default_rcond
 
     given = design.rcond is not None
     return {"features": int(features), "ridge": float(design.ridge),
             "rcond": float(design.rcond) if given else float(default_rcond(dtype, features)),
-            "rcond_rule": "given" if given else "default 10·N·eps", "solver": design.solver}
+            "rcond_rule": "given" if given else "default 10·N·eps", "solver": design.solver,
+            "route": _ROUTE_NAMES[route]}
 
 
 def build_design(design: Design, state_dim: int, input_dim: int, *, state_bounds, input_bounds,
@@ -353,7 +358,7 @@ def build_design(design: Design, state_dim: int, input_dim: int, *, state_bounds
                 rcond = default_rcond(dtype, d.dim) if design.rcond is None else design.rcond
                 arrays = (d, jnp.asarray(design.ridge, dtype), jnp.asarray(rcond, dtype))
                 return BuiltDesign(design, "kernel", ("kernel", d.spec, solver), d.spec, arrays,
-                                   _numerics(design, d.dim, dtype))
+                                   _numerics(design, d.dim, dtype, solver))
         if design.method == "acd_edmd":
             est = edmd_estimator(d, rcond=design.rcond, ridge=design.ridge,
                                  prior="previous" if design.prior == "previous" else None,
@@ -364,7 +369,7 @@ def build_design(design: Design, state_dim: int, input_dim: int, *, state_bounds
             est = edmdc_estimator(d, rcond=design.rcond, ridge=design.ridge, solver=design.solver)
             route = "vmap"
             key = ("edmdc", d.spec, est.fit, route)
-        return BuiltDesign(design, route, key, est, None, _numerics(design, d.dim, dtype))
+        return BuiltDesign(design, route, key, est, None, _numerics(design, d.dim, dtype, route))
     # Baseline estimators are closures: reuse one per design so repeated sweeps hit the jit cache.
     key = (design.method, design.alpha, design.hidden, design.num_steps)
     est = _BASELINES.get(key)
@@ -400,7 +405,7 @@ def _build_adaptive(design, state_dim, input_dim, state_bounds, input_bounds, ca
                              anchor=design.anchor, rcond=design.rcond)
     route = "scan" if sequential(kind, design.anchor) else "vmap"
     return BuiltDesign(design, route, ("adaptive", d.spec, est.fit, route), est, None,
-                       _numerics(design, d.dim, dtype))
+                       _numerics(design, d.dim, dtype, route))
 
 
 def _prior_options(design: Design):

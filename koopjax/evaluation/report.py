@@ -23,7 +23,7 @@ def _num(v):
 
 
 def numerics_by_design(groups: Sequence[dict]) -> dict:
-    """``{design label: {"dtype", "features", "ridge", "rcond", "rcond_rule", "solver"}}`` from a
+    """``{design label: {"dtype", "features", "ridge", "rcond", "rcond_rule", "solver", "route"}}`` from a
     sweep's group records (:attr:`~koopjax.evaluation.sweep.SweepResult.groups`); baselines
     have only ``dtype``. A design recomputed on another route keeps its last record's."""
     out = {}
@@ -41,7 +41,7 @@ def numerics_sentence(numerics: dict, dtype: str) -> str:
             continue
         rule = "default 10·N·eps" if how["rcond_rule"] != "given" else "given"
         key = (f"ridge {how['ridge']:g}, rcond {how['rcond']:.3g} ({rule}, N = {how['features']}), "
-               f"solver {how['solver']}")
+               f"solver {how['solver']} ({how['route']} route)")
         parts.setdefault(key, []).append(f"`{label}`")
     text = f"Computed in {dtype}."
     if parts:
@@ -94,7 +94,7 @@ def write_json(path, obj) -> pathlib.Path:
     return path
 
 
-NUMERICS_COLUMNS = ("dtype", "ridge", "rcond", "solver")
+NUMERICS_COLUMNS = ("dtype", "ridge", "rcond", "solver", "route")
 
 
 def write_csv(path, rows: Sequence[SummaryRow], state_names: Sequence[str], extra: dict | None = None,

@@ -139,8 +139,12 @@ def _inverse_pivot(d, tol):
     cut-off measurably lost accuracy on windows that were fine, FASTER log, float32) that
     sample adds nothing the precision can resolve (the Gram plus ``M λ I`` is singular in
     floating point, as with a ridge below float32's resolution): its coefficient is set to
-    zero, as the pseudo-inverse would discard that direction, instead of a NaN (``d < 0``) or
-    a blow-up (``d ≈ 0``). ``dropped`` is the int32 flag of that case.
+    zero instead of a NaN (``d < 0``) or a blow-up (``d ≈ 0``). That keeps the answer finite,
+    not right: dropping a window *sample* is not the pseudo-inverse's dropping of a direction
+    (FASTER rows 1000-3000, float32, ridge 1e-8: d 2.96e-3 / 6.09e-2 / 1.63 mm² at ``N_T`` = 5 /
+    10 / 20 against 6.87e-4 / 2.31e-4 / 1.30e-4 in float64), which is why ``dropped`` (the
+    int32 flag of that case) makes ``online_predictions`` warn and, under ``method="auto"``,
+    recompute those calls on the per-window route.
     """
     kept = d > tol
     return jnp.where(kept, jax.lax.rsqrt(jnp.where(kept, d, 1.0)), 0.0), (~kept).astype(jnp.int32)

@@ -332,8 +332,8 @@ def online_predictions(model, X, U, window: int | Sequence[int], *, capacity: in
                 f"online_predictions: ridge={ridge:g} is below what {jnp.asarray(P).dtype} resolves in "
                 f"{unresolved} of {total} window fits (the kernel route's regularised window Gram does not "
                 "resolve every sample there: their fits follow rounding, not the data); "
-                + ("recomputed on the per-window LAPACK route (method='vmap'), which drops the directions "
-                   "below the precision there. " if fallback else "")
+                + ("recomputed on the per-window LAPACK route (method='vmap'), whose precision floor takes "
+                   "over there. " if fallback else "")
                 + "Raise the ridge, or compute in float64 (jax_enable_x64)", RankWarning, stacklevel=2)
             if fallback:
                 options = (None if rcond is None else float(rcond), float(ridge), "zero" if prior is None else "fixed",

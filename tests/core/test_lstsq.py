@@ -334,10 +334,11 @@ def test_a_ridge_below_float32_resolution_does_not_amplify_rounding():
     """A stalled window (rows equal to 1e-4) in float32 with λ = 1e-8: the Gram's small
     eigenvalues are rounding noise, and 1/(μ + λ) on them amplified it (before: predictions up to
     0.26 off the float64 oracle on the dual route, 0.019 on the primal). Below the precision the
-    directions are dropped, as at λ = 0; predictions near the window stay within float32's reach."""
+    directions are dropped, as at λ = 0; predictions near the window stay within float32's reach.
+    The Cholesky route (which cannot see the spectrum) raises the ridge to its own floor."""
     rng = np.random.default_rng(0)
     N, M, lam = 6, 3, 1e-8
-    worst = {"dual": 0.0, "primal": 0.0}
+    worst = {"dual": 0.0, "primal": 0.0, "cholesky": 0.0}
     for _ in range(200):
         base = rng.normal(size=N)
         Psi = base + 1e-4 * rng.normal(size=(M, N))
@@ -349,6 +350,24 @@ def test_a_ridge_below_float32_resolution_does_not_amplify_rounding():
                                ridge=lam, solver=route)
             worst[route] = max(worst[route], abs((x @ np.asarray(r.W, float))[0] - (x @ W64)[0]))
     assert max(worst.values()) < 5e-3, worst
+
+
+def test_the_cholesky_route_below_float32_resolution_is_finite_on_real_data():
+    """FASTER (the repository's slice), float32, ridge 1e-8: the factor of ``S + MλI`` was NaN
+    (every prediction at ``N_T = 10`` on the full log); the route raises the shift to its
+    precision floor and stays near the dual route's answer, which drops the same directions."""
+    A = np.genfromtxt(os.path.join(os.path.dirname(__file__), "..", "data", "faster_slice.csv"), delimiter=",",
+                      skip_header=1)
+    X, U = A[:, [3, 4]].astype(np.float32), A[:-1, [2]].astype(np.float32)
+    pad = lambda lo, hi: (lo - 0.1 * (hi - lo), hi + 0.1 * (hi - lo))  # noqa: E731
+    d = kj.acd_dictionary(("R", "R"), order=2, input_dim=1).with_bounds(pad(X.min(0), X.max(0)),
+                                                                         pad(U.min(0), U.max(0)))
+    for n_t in (10, 20):
+        P = np.asarray(kj.online_predictions(d, X, U, window=n_t, ridge=1e-8, solver="cholesky", method="vmap"))
+        ref = np.asarray(kj.online_predictions(d, X, U, window=n_t, ridge=1e-8, solver="dual", method="vmap"))
+        assert np.isfinite(P[n_t + 1:]).all()
+        mse = lambda Q: np.mean((Q[n_t + 1:] - X[n_t + 1:]) ** 2, 0)  # noqa: E731
+        assert np.all(mse(P) < 2 * mse(ref)), (mse(P), mse(ref))
 
 
 def test_the_rank_warning_does_not_advise_the_rcond_already_in_use():

@@ -202,6 +202,8 @@ def test_tables_say_the_dtype_ridge_and_rcond_each_design_was_solved_with(tmp_pa
         N = features[line["design"]]
         assert float(line["rcond"]) == pytest.approx(float(default_rcond(np.float32, N)), rel=1e-2)
         assert float(line["ridge"]) in (0.0, 1e-3)
+        # the rig config's kernel route: its pseudo-inverse at ridge 0, its Cholesky with a ridge
+        assert line["route"] == ("kernel pseudo-inverse" if float(line["ridge"]) == 0 else "kernel Cholesky")
     assert {float(x["ridge"]) for x in lines if x["ridge"]} == {0.0, 1e-3}
     summary = (tmp_path / "out" / "rig_summary.md").read_text()
     assert "Computed in float32. EDMD least squares: ridge 0, rcond" in summary and "default 10·N·eps" in summary
