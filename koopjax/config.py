@@ -116,6 +116,24 @@ def _import_config(source: ConfigSource):
         raise ConfigError(f"config {source} failed to load: {err!r}") from err
 
 
+# The command that runs a config, by a key only that command's configs have.
+CONFIG_KINDS = (("protocol", "koopjax simulate"), ("controller", "koopjax run"), ("plates", "koopjax grasp"),
+                ("mode", "koopjax evaluate"))
+
+
+def require_config_kind(config, keys: Sequence[str], command: str, source) -> None:
+    """Refuses a config made for another command, before it fails on a missing key.
+
+    Raises:
+      ConfigError: ``config`` lacks one of ``keys``; names the command that runs it.
+    """
+    missing = [k for k in keys if k not in config]
+    if missing:
+        job = next((cmd for key, cmd in CONFIG_KINDS if key in config and cmd != command), None)
+        raise ConfigError(f"config {source}: not a {command} config (it has no {', '.join(missing)})"
+                          + (f"; it is run by {job}" if job else ""))
+
+
 def load_config(path: str | pathlib.Path, overrides: Sequence[str] = ()) -> ml_collections.ConfigDict:
     """Imports a config, calls its ``get_config()`` and applies dotted overrides.
 

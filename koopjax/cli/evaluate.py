@@ -62,6 +62,10 @@ def run(args) -> int:
     from koopjax.evaluation.runner import evaluate, prepare
 
     for flag, value in (("--data", args.data), ("--train", args.train)):
+        if value and pathlib.Path(value).is_file():
+            raise DatasetFormatError(f"{flag} {value}: a file, not a dataset directory; turn a log into a dataset "
+                                     f"first: koopjax import {value} --out DIR --time ... --states ... --inputs ... "
+                                     "(README, 'Your own data')")
         if value and not pathlib.Path(value).is_dir():
             raise DatasetFormatError(f"{flag} {value}: no such dataset directory (a dataset is a directory with "
                                      "dataset.json, as koopjax import or koopjax simulate write it, or a folder of "

@@ -41,10 +41,11 @@ def run(args) -> int:
     import sys
 
     from koopjax.progress import Progress
-    from koopjax.config import apply_overrides, load_config
+    from koopjax.config import apply_overrides, load_config, require_config_kind
     from koopjax.evaluation.grasping import method_names, run_grasp_experiment
 
     config = load_config(args.config)
+    require_config_kind(config, ("plates", "objects", "mpc", "offline", "sim"), "koopjax grasp", args.config)
     if args.quick:
         quick_overrides(config)
     apply_overrides(config, args.overrides, source=str(args.config))

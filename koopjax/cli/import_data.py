@@ -90,6 +90,10 @@ def run(args) -> int:
           f"{missing} missing state cells, {missing_u} missing input cells (their pairs are skipped); "
           f"states {list(ds.state_names)}, inputs {list(ds.input_names)}; "
           f"sample time {ds.sample_time * 1e3:.4g} ms ({1 / ds.sample_time:.4g} Hz)")
+    if args.units is None and ds.units:     # the gripper defaults: say so, tables will print them
+        print("koopjax import: no --units given, so the gripper's defaults were assumed: "
+              + ", ".join(f"{k}={v}" for k, v in ds.units.items())
+              + " (give --units column=unit,... for another system)")
     if args.retime:
         shift = max(tr.metadata.get("retimed_max_shift_s", 0.0) for tr in ds.trials)
         print(f"koopjax import: time rebuilt from the sample index (--retime); the log's stamps lie within "

@@ -69,6 +69,9 @@ def main(argv: list[str] | None = None) -> int:
     except KoopjaxError as err:
         print(f"koopjax {args.command}: error: {err}", file=sys.stderr)
         return 1
+    except KeyboardInterrupt:   # what was finished is on disk (partial tables say so); no traceback
+        print(f"koopjax {args.command}: interrupted (Ctrl-C); results written so far are kept", file=sys.stderr)
+        return 130
 
 
 if __name__ == "__main__":

@@ -83,6 +83,17 @@ def _simulate(name: str, out_dir, overrides: dict, threads: int):
     return res["filtered"] or res["raw"], res["raw"]
 
 
+def _earlier_dataset(folder):
+    """The filtered (else raw) dataset an earlier ``reproduce`` wrote under ``folder``."""
+    from koopjax.errors import ConfigError
+
+    for sub in ("filtered", "raw"):
+        if (folder / sub / "dataset.json").is_file():
+            return folder / sub
+    raise ConfigError(f"--skip simulate: no dataset of an earlier run at {folder}/filtered or {folder}/raw; "
+                      "run without --skip simulate once (with the same --out) first")
+
+
 def _eval(config_name: str, out_dir, data, train=None, *, overrides=(), quiet=False):
     from koopjax.config import load_config
     from koopjax.evaluation.runner import evaluate, prepare
@@ -197,11 +208,15 @@ def run(args) -> int:
     # 1. datasets -----------------------------------------------------------------------
     t0 = time.perf_counter()
     data = out / "data"
-    _log("simulating the paper's datasets (unloaded offline, loaded offline, online)")
-    unloaded, _ = _simulate("unloaded_offline", data / "unloaded", {"n_sets": 8 if quick else 32}, args.threads)
-    loaded, _ = _simulate("loaded_offline", data / "loaded", {}, args.threads)
-    online, _ = _simulate("online_trials", data / "online", {}, args.threads)
-    seconds["simulate"] = time.perf_counter() - t0
+    if "simulate" in skip:
+        unloaded, loaded, online = (_earlier_dataset(data / name) for name in ("unloaded", "loaded", "online"))
+        _log(f"reusing the datasets of an earlier run under {data} (--skip simulate)")
+    else:
+        _log("simulating the paper's datasets (unloaded offline, loaded offline, online)")
+        unloaded, _ = _simulate("unloaded_offline", data / "unloaded", {"n_sets": 8 if quick else 32}, args.threads)
+        loaded, _ = _simulate("loaded_offline", data / "loaded", {}, args.threads)
+        online, _ = _simulate("online_trials", data / "online", {}, args.threads)
+        seconds["simulate"] = time.perf_counter() - t0
 
     # 2–3. error bars (online rows of Table I come from its N_T = 5) and offline Table I ---
     lstm_override = [f"--config.lstm.num_steps={lstm_steps}"]
@@ -285,7 +300,9 @@ def run(args) -> int:
     figs = out / "figures"
     figs.mkdir(exist_ok=True)
     md = ["# koopjax reproduction report", "",
-          f"Run: `koopjax reproduce{' --quick' if quick else ''}` in {total / 60:.1f} min on "
+          f"Run: `koopjax reproduce{' --quick' if quick else ''}"
+          f"{' --skip ' + ','.join(s.strip() for s in args.skip.split(',') if s.strip()) if skip else ''}` "
+          f"in {total / 60:.1f} min on "
           f"{timing.machine_description()}.",
           "All data come from the MuJoCo simulator of this repository (`koopjax simulate` protocols), "
           "not from the authors' rig: our numbers are the simulator's; the paper's are the real rig's. "
@@ -293,7 +310,8 @@ def run(args) -> int:
           "state its units, so compare orders of magnitude and rankings, not values.", ""]
     md.append(f"Paper reference: {ref_msg}." if paper is not None else f"**Paper reference missing**: {ref_msg}.")
     md.append("")
-    md.append("Steps and wall time: " + ", ".join(f"{k} {v:.0f} s" for k, v in seconds.items()) + ".")
+    md.append("Steps and wall time: " + (", ".join(f"{k} {v:.0f} s" for k, v in seconds.items()) or "none run") + "."
+              + (f" The datasets are an earlier run's, under {data} (--skip simulate)." if "simulate" in skip else ""))
     md.append("")
     if eb is not None and "table1" not in skip:
         state_names = eb["results"]["online"].state_names
@@ -320,6 +338,12 @@ def run(args) -> int:
                "rows are the adaptive methods of Table I (not in the paper).", "",
                "![error bars](figures/errorbars.png)", "",
                R.markdown_table(eb["online"], eb["results"]["online"].state_names), ""]
+    for step, title in (("table1", "Table I: one-step prediction MSE per finger"),
+                        ("errorbars", "Prediction accuracy against N_T (the paper's error-bar figure)")):
+        if step in skip:
+            md += [f"## {title}", "", "Not run: skipped (--skip).", ""]
+    if "table2" in skip:
+        md += ["## Table II: training time per step", "", "Not run: skipped (--skip).", ""]
     if timing_rows is not None:
         md += ["## Table II: training time per step", "",
                "Ours: median wall time of one jitted refit call on one window (dispatch included) / per-step time "
@@ -335,6 +359,8 @@ def run(args) -> int:
                f"- held-out MSE (mean over coordinates): {sel.held_out.overall:.4g} mm²",
                "- top of the ranking: " + "; ".join(f"`{r.design}` N_T={r.n_t}: {r.overall:.3g}" for r in sel.ranking[:5]),
                ""]
+    if "selection" in skip:
+        md += ["## Model selection over a design sweep", "", "Not run: skipped (--skip).", ""]
     md += ["## Table III: grasp success", ""]
     if grasp_md:
         md += [f"`{ADAPTIVE_GRASP}` (not in the paper) is the Alg. 1 MPC on ACD-EDMD refit on the last N_T pairs "

@@ -57,11 +57,12 @@ def run(args) -> int:
     os.environ.setdefault("MUJOCO_GL", "egl")  # headless offscreen rendering where available
 
     from koopjax.progress import Progress
-    from koopjax.config import load_config
+    from koopjax.config import load_config, require_config_kind
     from koopjax.plants.batch import run_trial
     from koopjax.plants.protocols import build_specs, run_protocol
 
     config = load_config(args.config, args.overrides)
+    require_config_kind(config, ("protocol", "sim"), "koopjax simulate", args.config)
     if args.threads is not None:
         config.threads = int(args.threads)
     out_dir = pathlib.Path(args.out)

@@ -306,10 +306,14 @@ def _numerics(design: Design, features: int, dtype, route: str) -> dict:
     from koopjax.estimators.linalg import default_rcond
 
     given = design.rcond is not None
-    return {"features": int(features), "ridge": float(design.ridge),
-            "rcond": float(design.rcond) if given else float(default_rcond(dtype, features)),
-            "rcond_rule": "given" if given else "default 10·N·eps", "solver": design.solver,
-            "route": _ROUTE_NAMES[route]}
+    rcond = float(design.rcond) if given else float(default_rcond(dtype, features))
+    rule = "given" if given else "default 10·N·eps"
+    if design.method in ADAPTIVE_METHODS:
+        rule += ", the prior's fit"          # and a window solve without a ridge
+    elif design.ridge > 0:                   # Tikhonov on the whole spectrum: no cut-off (linalg._filter)
+        rcond, rule = None, "none: ridge > 0"
+    return {"features": int(features), "ridge": float(design.ridge), "rcond": rcond, "rcond_rule": rule,
+            "solver": design.solver, "route": _ROUTE_NAMES[route]}
 
 
 def build_design(design: Design, state_dim: int, input_dim: int, *, state_bounds, input_bounds,

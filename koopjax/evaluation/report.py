@@ -34,18 +34,19 @@ def numerics_by_design(groups: Sequence[dict]) -> dict:
 
 
 def numerics_sentence(numerics: dict, dtype: str) -> str:
-    """One line for a summary: the precision and each EDMD design's ridge and tolerance."""
+    """A summary's note on the precision and, one item per setting, each EDMD design's ridge and tolerance."""
     parts = {}
     for label, how in numerics.items():
         if "rcond" not in how:
             continue
-        rule = "default 10·N·eps" if how["rcond_rule"] != "given" else "given"
-        key = (f"ridge {how['ridge']:g}, rcond {how['rcond']:.3g} ({rule}, N = {how['features']}), "
-               f"solver {how['solver']} ({how['route']} route)")
+        tolerance = ("no rcond (ridge > 0)" if how["rcond"] is None
+                     else f"rcond {how['rcond']:.3g} ({how['rcond_rule']}, N = {how['features']})")
+        key = f"ridge {how['ridge']:g}, {tolerance}, solver {how['solver']} ({how['route']} route)"
         parts.setdefault(key, []).append(f"`{label}`")
     text = f"Computed in {dtype}."
     if parts:
-        text += " EDMD least squares: " + "; ".join(f"{k}: {', '.join(v)}" for k, v in parts.items()) + "."
+        shown = lambda names: ", ".join(names) if len(names) <= 4 else f"{', '.join(names[:3])} and {len(names) - 3} more"  # noqa: E731
+        text += " EDMD least squares:\n\n" + "\n".join(f"- {k}: {shown(v)}" for k, v in parts.items())
     return text
 
 
@@ -160,7 +161,7 @@ def markdown_table(rows: Sequence[SummaryRow], state_names: Sequence[str], *, la
         cells = [r.method, r.design, "offline" if r.n_t == 0 else str(r.n_t)]
         for _, idx in groups:
             cell = fmt_triple(r.mean[idx])
-            if with_std:
+            if with_std and r.trials > 1:      # a spread over one trial is undefined, not 0
                 cell += " ± " + fmt_triple(r.std[idx])
             cells.append(cell)
         skipped = str(r.skipped)

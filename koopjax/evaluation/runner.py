@@ -20,6 +20,7 @@ import time
 import ml_collections
 import numpy as np
 
+from koopjax.config import CONFIG_KINDS
 from koopjax.errors import ConfigError, DataError
 from koopjax.evaluation import metrics as M
 from koopjax.evaluation import report as R
@@ -82,8 +83,8 @@ class NotAnEvaluationConfig(ConfigError):
 
 
 # The command that runs a config made for another job, by a key only that job's configs have.
-OTHER_JOBS = (("protocol", "koopjax simulate"), ("controller", "koopjax run"), ("plates", "koopjax grasp"),
-              ("sim", "koopjax run --plant sim or koopjax grasp (simulator parameters)"))
+OTHER_JOBS = tuple(kind for kind in CONFIG_KINDS if kind[0] != "mode") + (
+    ("sim", "koopjax run --plant sim or koopjax grasp (simulator parameters)"),)
 
 
 def _check_keys(config) -> None:
@@ -274,7 +275,7 @@ def evaluate(prepared: Prepared, out_dir, *, progress: bool = True) -> dict:
                 result = stop.partial
                 out["partial"] = True
                 md.append(f"**PARTIAL RESULTS** ({mode} mode): the evaluation stopped "
-                          f"({type(stop.cause).__name__}: {stop.cause}) before these designs were evaluated: "
+                          f"({_describe(stop.cause)}) before these designs were evaluated: "
                           f"{', '.join(stop.missing)}.\n\n")
                 _write_mode(out, md, prepared, out_dir, mode, result, units, unit, figures=False)
                 raise stop.cause from None
@@ -284,7 +285,7 @@ def evaluate(prepared: Prepared, out_dir, *, progress: bool = True) -> dict:
     except BaseException as err:
         if not out["partial"]:
             out["partial"] = True
-            md.append(f"**PARTIAL RESULTS**: the evaluation stopped ({type(err).__name__}: {err}); only the "
+            md.append(f"**PARTIAL RESULTS**: the evaluation stopped ({_describe(err)}); only the "
                       f"tables listed above were written.\n\n")
         summary.write_text("".join(md))
         raise
@@ -292,6 +293,11 @@ def evaluate(prepared: Prepared, out_dir, *, progress: bool = True) -> dict:
     out["paths"].append(summary)
     out["seconds"] = time.perf_counter() - t0
     return out
+
+
+def _describe(err: BaseException) -> str:
+    """``"ValueError: message"``, or the bare name for an exception without one (Ctrl-C)."""
+    return f"{type(err).__name__}: {err}" if str(err) else type(err).__name__
 
 
 def _write_mode(out, md, prepared, out_dir, mode, result, units, unit, *, figures: bool) -> None:

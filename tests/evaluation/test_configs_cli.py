@@ -203,3 +203,39 @@ def test_a_missing_dataset_directory_names_its_flag(tmp_path, capsys):
         args = ["evaluate", "--data", str(tmp_path), "--out", str(tmp_path / "o"), flag, str(tmp_path / "nope")]
         assert main(args) == 1
         assert f"{flag} {tmp_path / 'nope'}: no such dataset directory" in capsys.readouterr().err
+    log = tmp_path / "log.csv"
+    log.write_text("t,y,u\n0,1,0\n")
+    assert main(["evaluate", "--data", str(log), "--out", str(tmp_path / "o")]) == 1
+    assert f"--data {log}: a file, not a dataset directory; turn a log into a dataset first: koopjax import" \
+        in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("command, name, runs_it", [("simulate", "table1", "koopjax evaluate"),
+                                                    ("simulate", "grasp", "koopjax grasp"),
+                                                    ("grasp", "table1", "koopjax evaluate"),
+                                                    ("grasp", "online_trials", "koopjax simulate")])
+def test_simulate_and_grasp_refuse_another_command_s_config_by_name(command, name, runs_it, tmp_path, capsys):
+    """Before: a 35-line traceback ending in KeyError 'sim' / 'protocol' / 'offline'."""
+    args = [command, "--config", name, "--out", str(tmp_path / "o")] + (["--quick"] if command == "grasp" else [])
+    assert main(args) == 1
+    err = capsys.readouterr().err
+    assert f"config {name}: not a koopjax {command} config" in err and f"it is run by {runs_it}" in err
+    assert "Traceback" not in err
+
+
+def test_ctrl_c_in_a_command_exits_130_in_one_line(monkeypatch, capsys):
+    import koopjax.cli.evaluate as evaluate_cli
+
+    def interrupted(args):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(evaluate_cli, "run", interrupted)
+    assert main(["evaluate", "--data", "x", "--out", "y"]) == 130
+    assert capsys.readouterr().err.strip() == "koopjax evaluate: interrupted (Ctrl-C); results written so far are kept"
+
+
+def test_reproduce_skip_simulate_needs_an_earlier_run_s_datasets(tmp_path, capsys):
+    rc = main(["reproduce", "--quick", "--quiet", "--out", str(tmp_path / "r"),
+               "--skip", "simulate,table1,errorbars,table2,selection,grasp"])
+    assert rc == 1
+    assert "--skip simulate: no dataset of an earlier run at" in capsys.readouterr().err

@@ -200,13 +200,17 @@ def test_tables_say_the_dtype_ridge_and_rcond_each_design_was_solved_with(tmp_pa
             assert line["ridge"] == line["rcond"] == ""
             continue
         N = features[line["design"]]
-        assert float(line["rcond"]) == pytest.approx(float(default_rcond(np.float32, N)), rel=1e-2)
         assert float(line["ridge"]) in (0.0, 1e-3)
+        if float(line["ridge"]) > 0:      # Tikhonov: no cut-off applies
+            assert line["rcond"] == ""
+        else:
+            assert float(line["rcond"]) == pytest.approx(float(default_rcond(np.float32, N)), rel=1e-2)
         # the rig config's kernel route: its pseudo-inverse at ridge 0, its Cholesky with a ridge
         assert line["route"] == ("kernel pseudo-inverse" if float(line["ridge"]) == 0 else "kernel Cholesky")
     assert {float(x["ridge"]) for x in lines if x["ridge"]} == {0.0, 1e-3}
     summary = (tmp_path / "out" / "rig_summary.md").read_text()
-    assert "Computed in float32. EDMD least squares: ridge 0, rcond" in summary and "default 10·N·eps" in summary
+    assert "Computed in float32. EDMD least squares:\n\n- ridge 0, rcond" in summary and "default 10·N·eps" in summary
+    assert "- ridge 0.001, no rcond (ridge > 0), solver auto (kernel Cholesky route)" in summary
     assert out["results"]["online"].groups[0]["dtype"] == "float32"
 
 

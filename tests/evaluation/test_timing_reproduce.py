@@ -41,6 +41,15 @@ def test_reproduce_quick(tmp_path):
     assert (out / "figures" / "errorbars.png").is_file()
     assert "| ACD-EDMD (ACD-EDMD gripper[z]^1) | offline_unloaded |" in report
     _check_adaptive_rows(report)
+    # a second run that skips everything reuses the datasets and says what it did not run
+    index = out / "data" / "online" / "raw" / "dataset.json"
+    stamp = index.stat().st_mtime_ns
+    skip = "simulate,table1,errorbars,table2,selection,grasp"
+    assert main(["reproduce", "--quick", "--out", str(out), "--quiet", "--skip", skip]) == 0
+    again = (out / "REPORT.md").read_text()
+    assert index.stat().st_mtime_ns == stamp
+    assert f"--skip {skip}" in again and again.count("Not run: skipped") == 5, again
+    assert "The datasets are an earlier run's" in again
 
 
 def _numbers(cell: str) -> list:
