@@ -147,15 +147,21 @@ def fmt_triple(values, scale: float | None = None) -> str:
 
 
 def markdown_table(rows: Sequence[SummaryRow], state_names: Sequence[str], *, label: str = "",
-                   with_std: bool = True, units: dict | None = None) -> str:
+                   with_std: bool = True, units: dict | None = None, scale=None) -> str:
     """Table I layout: method, design, ``N_T``, MSE per column group (``[x, y, z]`` per finger
     for a gripper, one column per state otherwise) as mean ± 1σ over trials, the pooled MSE
     averaged over coordinates, trials and skipped rows (a row that scored fewer than
     :data:`~koopjax.evaluation.metrics.MIN_COVERAGE` of the samples is marked not ranked).
-    Units come from ``units`` (the dataset's column -> unit map)."""
+    Units come from ``units`` (the dataset's column -> unit map). With ``scale`` (columns of
+    different units, :func:`~koopjax.evaluation.metrics.persistence_scale`) the averaged
+    column is the ranking score, the mean over columns of MSE / persistence MSE, instead of a
+    mean of MSEs in different units."""
+    from koopjax.evaluation.metrics import score
+
     groups = finger_groups(state_names)
+    last = "pooled MSE (mean over columns)" if scale is None else "score: MSE / persistence, mean over columns"
     head = (["method", "design", "N_T"] + [_group_header(g, idx, state_names, units) for g, idx in groups]
-            + ["pooled MSE (mean over columns)", "trials", "skipped"])
+            + [last, "trials", "skipped"])
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for r, cover in zip(rows, coverage(rows)):
         cells = [r.method, r.design, "offline" if r.n_t == 0 else str(r.n_t)]
@@ -167,10 +173,13 @@ def markdown_table(rows: Sequence[SummaryRow], state_names: Sequence[str], *, la
         skipped = str(r.skipped)
         if cover < MIN_COVERAGE:
             skipped += f" (scored {cover:.0%} of the samples: not ranked)"
-        cells += [fmt_triple([r.pooled_overall])[1:-1], str(r.trials), skipped]
+        average = r.pooled_overall if scale is None else score(r, scale)
+        cells += [fmt_triple([average])[1:-1], str(r.trials), skipped]
         lines.append("| " + " | ".join(cells) + " |")
+    tail = ("the pooled MSE over all evaluated rows" if scale is None else
+            "the ranking score, unit-free, as the columns' units differ")
     title = (f"**{label}** (MSE in {unit_phrase(state_names, units)}; mean ± 1σ of the per-trial MSEs, "
-             f"and the pooled MSE over all evaluated rows)\n\n" if label else "")
+             f"and {tail})\n\n" if label else "")
     return title + "\n".join(lines) + "\n"
 
 
@@ -246,11 +255,12 @@ def prediction_figure(result, X, path, *, design: int = 0, n_t: int = 0, trial: 
 
 def write_tables(out_dir, name: str, rows: Sequence[SummaryRow], state_names: Sequence[str], *,
                  label: str = "", meta: dict | None = None, units: dict | None = None,
-                 numerics: dict | None = None) -> dict:
+                 numerics: dict | None = None, scale=None) -> dict:
     """Writes ``name.json``, ``name.csv`` and ``name.md`` under ``out_dir``; returns the paths.
 
     The JSON's ``meta`` gains ``units`` (state column -> unit of its MSE) when ``units`` is given;
-    ``numerics`` (:func:`numerics_by_design`) goes into the JSON records and the CSV's columns.
+    ``numerics`` (:func:`numerics_by_design`) goes into the JSON records and the CSV's columns;
+    ``scale`` (see :func:`markdown_table`) sets the Markdown table's averaged column.
     """
     out_dir = pathlib.Path(out_dir)
     meta = dict(meta or {})
@@ -262,6 +272,6 @@ def write_tables(out_dir, name: str, rows: Sequence[SummaryRow], state_names: Se
         "csv": write_csv(out_dir / f"{name}.csv", rows, state_names, units=units, numerics=numerics),
     }
     md = out_dir / f"{name}.md"
-    md.write_text(markdown_table(rows, state_names, label=label, units=units))
+    md.write_text(markdown_table(rows, state_names, label=label, units=units, scale=scale))
     paths["md"] = md
     return paths

@@ -318,13 +318,15 @@ def _write_mode(out, md, prepared, out_dir, mode, result, units, unit, *, figure
     numerics = R.numerics_by_design(result.groups)
     paths = R.write_tables(out_dir, f"{c.name}_{mode}", rows, result.state_names,
                            label=f"{c.name}, {mode}" + (" (PARTIAL)" if result.partial else ""), meta=meta,
-                           units=units, numerics=numerics)
+                           units=units, numerics=numerics, scale=out.get("scale"))
     out["paths"] += list(paths.values())
-    md.append(R.markdown_table(rows, result.state_names, label=f"{mode} mode", units=units) + "\n")
+    md.append(R.markdown_table(rows, result.state_names, label=f"{mode} mode", units=units,
+                               scale=out.get("scale")) + "\n")
     md.append(R.numerics_sentence(numerics, c.dtype) + "\n\n")
     if out.get("scale") is not None:
         md.append("The columns' units differ, so rows are ranked (best, selection) by the mean over columns "
-                  "of MSE / persistence MSE (persistence: " + ", ".join(
+                  "of MSE / persistence MSE, the table's score column (persistence over every step of the "
+                  "evaluation data: " + ", ".join(
                       f"{n} {v:.3g}" for n, v in zip(result.state_names, out["scale"])) + ").\n\n")
     if figures and mode == "online":
         fig = R.error_bar_figure(rows, result.state_names, out_dir / f"{c.name}_online_errorbars.png", units=units)

@@ -160,6 +160,12 @@ def test_units_and_pooled_mse_in_the_written_tables(tmp_path):
     out = evaluate(prep, tmp_path / "out", progress=False)
     md = (tmp_path / "out" / "rig_online.md").read_text()
     assert "MSE y [1]" in md and "MSE d [mm²]" in md and "finger" not in md and "MSE in mm²" not in md
+    # units differ: the averaged column is the unit-free ranking score, not a mean of y [1] and d [mm²]
+    from koopjax.evaluation.metrics import score
+
+    assert "score: MSE / persistence, mean over columns" in md and "pooled MSE (mean over columns)" not in md
+    first = next(line for line in md.splitlines() if line.startswith(f"| {out['online'][0].method} |"))
+    assert float(first.split("|")[-4]) == pytest.approx(score(out["online"][0], out["scale"]), rel=5e-3)
     rec = json.loads((tmp_path / "out" / "rig_online.json").read_text())
     assert rec["meta"]["units"]["d"] == "mm" and rec["meta"]["mse_units"] == {"y": "1", "d": "mm²"}
     res = out["results"]["online"]
