@@ -14,7 +14,8 @@ from typing import Sequence
 import numpy as np
 
 from koopjax.data.dataset import to_jsonable
-from koopjax.evaluation.metrics import MIN_COVERAGE, SummaryRow, common_unit, coverage, finger_groups, mse_units
+from koopjax.evaluation.metrics import (MIN_COVERAGE, SummaryRow, common_unit, coverage, finger_groups, mse_units,
+                                        score)
 
 
 def _num(v):
@@ -45,9 +46,15 @@ def numerics_sentence(numerics: dict, dtype: str) -> str:
         parts.setdefault(key, []).append(f"`{label}`")
     text = f"Computed in {dtype}."
     if parts:
-        shown = lambda names: ", ".join(names) if len(names) <= 4 else f"{', '.join(names[:3])} and {len(names) - 3} more"  # noqa: E731
-        text += " EDMD least squares:\n\n" + "\n".join(f"- {k}: {shown(v)}" for k, v in parts.items())
+        text += " EDMD least squares:\n\n" + "\n".join(f"- {k}: {_first_names(v)}" for k, v in parts.items())
     return text
+
+
+def _first_names(names: list, shown: int = 3) -> str:
+    """``a, b, c and 9 more`` (all of them up to one more than ``shown``)."""
+    if len(names) <= shown + 1:
+        return ", ".join(names)
+    return f"{', '.join(names[:shown])} and {len(names) - shown} more"
 
 
 def rows_to_records(rows: Sequence[SummaryRow], state_names: Sequence[str], numerics: dict | None = None) -> list[dict]:
@@ -156,8 +163,6 @@ def markdown_table(rows: Sequence[SummaryRow], state_names: Sequence[str], *, la
     different units, :func:`~koopjax.evaluation.metrics.persistence_scale`) the averaged
     column is the ranking score, the mean over columns of MSE / persistence MSE, instead of a
     mean of MSEs in different units."""
-    from koopjax.evaluation.metrics import score
-
     groups = finger_groups(state_names)
     last = "pooled MSE (mean over columns)" if scale is None else "score: MSE / persistence, mean over columns"
     head = (["method", "design", "N_T"] + [_group_header(g, idx, state_names, units) for g, idx in groups]
