@@ -130,8 +130,10 @@ def require_config_kind(config, keys: Sequence[str], command: str, source) -> No
     missing = [k for k in keys if k not in config]
     if missing:
         job = next((cmd for key, cmd in CONFIG_KINDS if key in config and cmd != command), None)
-        raise ConfigError(f"config {source}: not a {command} config (it has no {', '.join(missing)})"
-                          + (f"; it is run by {job}" if job else ""))
+        what = (f"; it is run by {job}" if job else
+                "; it is the simulator's parameter block, which the grasp, simulate and rig configs include"
+                if set(config.keys()) == {"sim"} else "")
+        raise ConfigError(f"config {source}: not a {command} config (it has no {', '.join(missing)}){what}")
 
 
 def load_config(path: str | pathlib.Path, overrides: Sequence[str] = ()) -> ml_collections.ConfigDict:

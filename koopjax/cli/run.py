@@ -111,13 +111,15 @@ def run(args) -> int:
     import sys
 
     from koopjax.progress import is_terminal
-    from koopjax.config import load_config
+    from koopjax.config import apply_overrides, load_config, require_config_kind
     from koopjax.errors import ConfigError
     from koopjax.evaluation.report import write_json
     from koopjax.hardware.runloop import RunAborted, SignalShield, run_trial
     from koopjax.provenance import provenance
 
-    config = load_config(args.config, args.overrides)
+    config = load_config(args.config)
+    require_config_kind(config, ("controller", "plant", "steps"), "koopjax run", args.config)
+    apply_overrides(config, args.overrides, source=str(args.config))
     kind = args.plant or config.plant
     stamp = datetime.datetime.now(datetime.timezone.utc).strftime("%Y%m%d-%H%M%S")
     out = pathlib.Path(config.out_dir) / f"run_{stamp}"

@@ -57,12 +57,13 @@ def run(args) -> int:
     os.environ.setdefault("MUJOCO_GL", "egl")  # headless offscreen rendering where available
 
     from koopjax.progress import Progress
-    from koopjax.config import load_config, require_config_kind
+    from koopjax.config import apply_overrides, load_config, require_config_kind
     from koopjax.plants.batch import run_trial
     from koopjax.plants.protocols import build_specs, run_protocol
 
-    config = load_config(args.config, args.overrides)
+    config = load_config(args.config)
     require_config_kind(config, ("protocol", "sim"), "koopjax simulate", args.config)
+    apply_overrides(config, args.overrides, source=str(args.config))
     if args.threads is not None:
         config.threads = int(args.threads)
     out_dir = pathlib.Path(args.out)

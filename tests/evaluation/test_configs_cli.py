@@ -239,3 +239,10 @@ def test_reproduce_skip_simulate_needs_an_earlier_run_s_datasets(tmp_path, capsy
                "--skip", "simulate,table1,errorbars,table2,selection,grasp"])
     assert rc == 1
     assert "--skip simulate: no dataset of an earlier run at" in capsys.readouterr().err
+
+
+def test_run_refuses_a_config_that_is_not_a_run_config_before_its_overrides(capsys):
+    """Before: "'steps' is not a key of sim" — the override was checked against the wrong config."""
+    assert main(["run", "--plant", "sim", "--config", "sim", "--config.steps=10"]) == 1
+    err = capsys.readouterr().err
+    assert "config sim: not a koopjax run config" in err and "simulator's parameter block" in err
