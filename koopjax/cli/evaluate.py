@@ -104,14 +104,13 @@ def run(args) -> int:
                       + "; ".join(f"{r.design} N_T {r.n_t or 'offline'} ({c:.0%})" for r, c in left_out[:6])
                       + (" ..." if len(left_out) > 6 else ""))
             best = ranked[0] if ranked else None
-            if best is not None and out.get("scale") is None:
+            if best is not None:     # a mean of MSEs in different units means nothing: then the score
+                figure = (f" MSE {best.overall:.4g} (pooled {best.pooled_overall:.4g}) {out['units']}"
+                          if out.get("scale") is None else
+                          f": MSE / persistence MSE {score(best, out['scale']):.3g} "
+                          "(mean over the columns, whose units differ)")
                 print(f"koopjax evaluate: {mode}: {len(out[mode])} rows; best {best.design} "
-                      f"(N_T {best.n_t or 'offline'}) MSE {best.overall:.4g} (pooled {best.pooled_overall:.4g}) "
-                      f"{out['units']}")
-            elif best is not None:   # a mean of MSEs in different units means nothing: print the score
-                print(f"koopjax evaluate: {mode}: {len(out[mode])} rows; best {best.design} "
-                      f"(N_T {best.n_t or 'offline'}): MSE / persistence MSE {score(best, out['scale']):.3g} "
-                      "(mean over the columns, whose units differ)")
+                      f"(N_T {best.n_t or 'offline'}){figure}")
     if out["selection"] is not None:
         s = out["selection"]
         print(f"koopjax evaluate: selected {s.chosen.design}, N_T {s.chosen.n_t} on {len(s.train_trials)} "

@@ -181,7 +181,7 @@ class SweepResult(NamedTuple):
       rollout_count: ``(D, K, B, H)`` rollouts evaluated per horizon, or None.
       train: offline only: ``{"pairs": valid training pairs, "skipped": non-finite ones}``.
       groups: one record per compiled group (designs, route, items, seconds, dtype, and for EDMD
-        designs their ``numerics``: features, ridge, rcond as applied, solver).
+        designs their ``numerics``: features, ridge, rcond as applied, solver, route).
       units: the data's column -> unit map (or None).
       normalisation: the boxes used, ``{"state": (lo, hi), "input": (lo, hi), "state_source",
         "input_source"}`` (``"training data"``, ``"evaluation data"`` or ``"given"``).
