@@ -337,6 +337,13 @@ def adaptive_initial_params(config, model, prior=None):
     return cast_floating(params, dtype)
 
 
+def _check_adaptive_structure(config, estimator: str) -> None:
+    """ConfigError if ``adaptive.structured`` is set for an estimator that takes no input structure."""
+    if estimator in ("bayesian", "gated", "kalman") and model_structure(config, "adaptive_acd_edmd") is not None:
+        raise ConfigError(f"config: adaptive.structured is for the prior and recursive estimators; "
+                          f"{estimator!r} does not take an input structure")
+
+
 def estimator_for(config, method: str, prior_model=None, offline_prior=None):
     """The estimator of ``method`` configured by ``config.edmd`` / ``config.sindy`` / ``config.adaptive``.
 
@@ -355,9 +362,7 @@ def estimator_for(config, method: str, prior_model=None, offline_prior=None):
             raise ConfigError("adaptive_acd_edmd needs a prior model (fitted offline, as offline_acd_edmd's)")
         estimator, ridge = adaptive_settings(config)
         if estimator in ("bayesian", "gated", "kalman"):
-            if model_structure(config, method) is not None:
-                raise ConfigError(f"config: adaptive.structured is for the prior and recursive estimators; "
-                                  f"{estimator!r} does not take an input structure")
+            _check_adaptive_structure(config, estimator)
             if offline_prior is None:
                 raise ConfigError(f"config: adaptive.estimator {estimator!r} needs the offline fit's GaussianPrior")
             return adaptive_estimator_for(config, offline_prior)
@@ -408,6 +413,41 @@ def _model_uncertainty(config, method: str, m, where: str):
     return leverage_uncertainty(ridge, int(m.n_t))
 
 
+def _contact_cap(block, where: str) -> tuple[float, float]:
+    """``(contact_lag_mm, indentation_mm)`` of an MPC block: both 0 (off) or both > 0."""
+    lag, depth = float(block.get("contact_lag_mm", 0.0) or 0.0), float(block.get("indentation_mm", 0.0) or 0.0)
+    if lag < 0 or depth < 0 or (lag == 0) != (depth == 0):
+        raise ConfigError(f"config: {where}.contact_lag_mm and {where}.indentation_mm are both 0 (off) or both > 0; "
+                          f"got {lag} and {depth}")
+    return lag, depth
+
+
+def check_controller_config(config, method: str) -> None:
+    """Every check of ``method``'s controller settings that needs no fitted model.
+
+    :func:`controller_from_config` runs it first; a command calls it before it simulates or
+    fits anything, so that a bad setting fails in seconds, not after the offline sets.
+
+    Raises:
+      ConfigError: naming the first bad key.
+    """
+    if method not in CONTROLLER_METHODS:
+        raise ConfigError(f"config: unknown controller method {method!r}; expected one of "
+                          f"{', '.join(CONTROLLER_METHODS)}")
+    where = "adaptive.mpc" if method == "adaptive_acd_edmd" else "mpc"
+    m = mpc_block(config, method)
+    reference_block(config, method)
+    model_structure(config, method)
+    if method == "adaptive_acd_edmd":
+        _check_adaptive_structure(config, adaptive_settings(config)[0])
+    _model_uncertainty(config, method, m, where)
+    _fraction_or_none(m, "trust_radius", where)
+    _fraction_or_none(m, "rate_limit", where)
+    _effort_reference(m, where)
+    _box_duty(m, "initial_duty", where, "random initial inputs")
+    _contact_cap(m, where)
+
+
 def controller_from_config(config, method: str, reference, *, initial_params=None,
                            offline_prior=None) -> Controller:
     """The Alg. 1 controller of ``method`` with the MPC of ``config.mpc``.
@@ -427,11 +467,12 @@ def controller_from_config(config, method: str, reference, *, initial_params=Non
     """
     if method in PRIOR_METHODS and initial_params is None:
         raise ConfigError(f"{method} needs initial_params (a model fitted offline)")
+    check_controller_config(config, method)
     where = "adaptive.mpc" if method == "adaptive_acd_edmd" else "mpc"
     m, r = mpc_block(config, method), reference_block(config, method)   # tracked, weight_mm: every plate's
     est = estimator_for(config, method, None if initial_params is None else initial_params.model, offline_prior)
     q = tracking_weights(STATE_DIM, r.tracked, 1.0 / float(r.weight_mm) ** 2)
-    unc = _model_uncertainty(config, method, m, where)   # validates <where>.uncertainty_weight first
+    unc = _model_uncertainty(config, method, m, where)
     mpc = shooting_mpc(est.predict, horizon=int(m.horizon), input_dim=INPUT_DIM, u_min=m.u_min, u_max=m.u_max,
                        state_weights=q, terminal_weight=m.terminal_weight, effort_weight=m.effort_weight,
                        effort_reference=_effort_reference(m, where),
@@ -440,10 +481,7 @@ def controller_from_config(config, method: str, reference, *, initial_params=Non
                        rate_limit=_fraction_or_none(m, "rate_limit", where),
                        uncertainty=None if unc is None else unc.cost,
                        uncertainty_weight=0.0 if unc is None else float(m.uncertainty_weight))
-    lag, depth = float(m.get("contact_lag_mm", 0.0) or 0.0), float(m.get("indentation_mm", 0.0) or 0.0)
-    if lag < 0 or depth < 0 or (lag == 0) != (depth == 0):
-        raise ConfigError(f"config: {where}.contact_lag_mm and {where}.indentation_mm are both 0 (off) or both > 0; "
-                          f"got {lag} and {depth}")
+    lag, depth = _contact_cap(m, where)
     kw = dict(state_dim=STATE_DIM, n_t=int(m.n_t), initial_steps=int(m.initial_steps),
               uncertainty=unc,
               initial_input=_box_duty(m, "initial_duty", where, "random initial inputs"),
@@ -492,6 +530,7 @@ def make_controller(controller_config=None, *, state_dim: int = STATE_DIM, input
     method = "online_acd_edmd"
     if controller_config is not None and "method" in controller_config:
         method = str(controller_config["method"])
+    check_controller_config(config, method)
     if method in PRIOR_METHODS:
         if prior_data is None and controller_config is not None:
             prior_data = controller_config.get("prior_data", None) or None

@@ -57,15 +57,23 @@ def _first_names(names: list, shown: int = 3) -> str:
     return f"{', '.join(names[:shown])} and {len(names) - shown} more"
 
 
+def window_length(n_t: int) -> int | None:
+    """``N_T`` as the JSON and CSV files write it: ``None`` (an empty cell) for a model fitted
+    once offline, which the sweep runs as ``N_T = 0``."""
+    return None if int(n_t) == 0 else int(n_t)
+
+
 def rows_to_records(rows: Sequence[SummaryRow], state_names: Sequence[str], numerics: dict | None = None) -> list[dict]:
-    """JSON-ready records: one per (design, ``N_T``) with the mean/std over trials, the pooled
+    """JSON-ready records: one per (design, ``N_T``; ``None`` for a model fitted once offline)
+    with the mean/std over trials, the pooled
     MSE and every trial's MSE per column group (per finger ``[x, y, z]`` for a gripper, else
     per state), and with ``numerics`` (:func:`numerics_by_design`) how each design was solved."""
     groups = finger_groups(state_names)
     out = []
     for r in rows:
         pooled = r.pooled if r.pooled is not None else np.full(len(state_names), np.nan)
-        rec = {"design": r.design, "method": r.method, "n_t": r.n_t, "overall_mse": _num(r.overall),
+        rec = {"design": r.design, "method": r.method, "n_t": window_length(r.n_t),
+               "overall_mse": _num(r.overall),
                "pooled_overall_mse": _num(r.pooled_overall),
                "trials": r.trials, "rows": r.rows, "skipped": r.skipped,
                "mse_mean": {g: [_num(r.mean[i]) for i in idx] for g, idx in groups},
@@ -107,7 +115,8 @@ NUMERICS_COLUMNS = ("dtype", "ridge", "rcond", "solver", "route")
 
 def write_csv(path, rows: Sequence[SummaryRow], state_names: Sequence[str], extra: dict | None = None,
               units: dict | None = None, numerics: dict | None = None) -> pathlib.Path:
-    """Long-format CSV: one line per (design, ``N_T``, coordinate) with the mean and std over
+    """Long-format CSV: one line per (design, ``N_T``, coordinate; ``N_T`` empty for a model
+    fitted once offline) with the mean and std over
     trials, the pooled MSE, the MSE's unit (from the dataset's ``units``) and counts; with
     ``numerics`` (:func:`numerics_by_design`) also the dtype, ridge, rcond as applied and solver
     of each design (empty where a design has none: the baselines)."""
@@ -126,7 +135,7 @@ def write_csv(path, rows: Sequence[SummaryRow], state_names: Sequence[str], extr
             cells = ["" if how.get(k) is None else (f"{how[k]:.3g}" if isinstance(how[k], float) else how[k])
                      for k in tail]
             for i, name in enumerate(state_names):
-                w.writerow([*extra.values(), r.method, r.design, r.n_t, name, f"{r.mean[i]:.6g}", f"{r.std[i]:.6g}",
+                w.writerow([*extra.values(), r.method, r.design, "" if r.n_t == 0 else r.n_t, name, f"{r.mean[i]:.6g}", f"{r.std[i]:.6g}",
                             f"{pooled[i]:.6g}", unit[i], r.trials, r.rows, r.skipped, *cells])
     return path
 

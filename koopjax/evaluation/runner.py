@@ -309,7 +309,7 @@ def _write_mode(out, md, prepared, out_dir, mode, result, units, unit, *, figure
     out["results"][mode], out[mode] = result, rows
     meta = {"mode": mode, "data": str(prepared.data_dir), "train": str(prepared.train_dir or ""),
             "trials": list(result.trials), "skipped_trials": list(prepared.skipped_trials),
-            "n_t": list(result.n_t), "train_pairs": result.train,
+            "n_t": [R.window_length(n) for n in result.n_t], "train_pairs": result.train,
             "units": dict(units) if units is not None else None, "normalisation": result.normalisation,
             "partial": bool(result.partial), "groups": result.groups,
             "ranking_scale": (None if out.get("scale") is None else
@@ -341,11 +341,11 @@ def _write_selection(out, md, prepared, out_dir, result, unit) -> None:
     out["selection"] = sel
     p = R.write_json(out_dir / f"{c.name}_selection.json", {
         "train_trials": sel.train_trials, "held_out_trials": sel.test_trials,
-        "chosen": {"design": sel.chosen.design, "n_t": sel.chosen.n_t,
+        "chosen": {"design": sel.chosen.design, "n_t": R.window_length(sel.chosen.n_t),
                    "design_fields": prepared.designs[sel.chosen.design_index].to_dict(),
                    "train_mse": sel.chosen.overall},
         "held_out": R.rows_to_records([sel.held_out], result.state_names)[0],
-        "ranking": [{"design": r.design, "n_t": r.n_t, "train_mse": r.overall} for r in sel.ranking[:20]]})
+        "ranking": [{"design": r.design, "n_t": R.window_length(r.n_t), "train_mse": r.overall} for r in sel.ranking[:20]]})
     out["paths"].append(p)
     md.append(f"**Model selection** on {len(sel.train_trials)} training trials: `{sel.chosen.design}`, "
               f"N_T = {sel.chosen.n_t} (train MSE {sel.chosen.overall:.4g} {unit}); on "

@@ -468,3 +468,30 @@ def test_the_offline_fit_explains_its_rank_loss_once_and_passes_other_tolerances
 def test_make_controller_refuses_an_unknown_plate():
     with pytest.raises(ConfigError, match="unknown plate 'foo'"):
         make_controller(None, plate="foo")
+
+
+@pytest.mark.parametrize("key, value, match", [
+    ("adaptive.structured", True, "adaptive.structured is for the prior and recursive"),
+    ("adaptive.mpc.rate_limit", 2.0, "adaptive.mpc.rate_limit must be 0"),
+    ("adaptive.mpc.initial_duty", 0.5, "adaptive.mpc.initial_duty must be None"),
+    ("adaptive.mpc.contact_lag_mm", 2.0, "contact_lag_mm and adaptive.mpc.indentation_mm"),
+])
+def test_a_bad_controller_setting_fails_before_anything_is_simulated(tmp_path, monkeypatch, key, value, match):
+    from koopjax.evaluation import grasping
+
+    c = _grasp_config()
+    c.adaptive.estimator = "gated"
+    c.adaptive.structured = False
+    block, name = key.rsplit(".", 1)
+    node = c
+    for part in block.split("."):
+        node = node[part]
+    node[name] = value
+
+    def _simulated(*args, **kwargs):
+        raise AssertionError("the grasp experiment simulated before checking its controller settings")
+
+    monkeypatch.setattr(grasping, "build_references", _simulated)
+    monkeypatch.setattr(grasping, "offline_fits", _simulated)
+    with pytest.raises(ConfigError, match=match):
+        grasping.run_grasp_experiment(c, tmp_path / "grasp")

@@ -109,8 +109,8 @@ def test_faster_imports_and_evaluates_like_numpy(tmp_path, x64, capsys):
     cut = 300  # round(0.75 * 400): the first 300 rows train, the last 100 are held out
     ref = _oracle(X[:cut], U[:cut], X[cut:], U[cut:], (5, 10, 20), _box(X), _box(U))
     off, on = _rows(out, "offline"), _rows(out, "online")
-    np.testing.assert_allclose(_mse(off[("ACD-EDMD", 0)], "yd"), ref["offline"]["acd"], rtol=RTOL_OFFLINE)
-    np.testing.assert_allclose(_mse(off[("persistence", 0)], "yd"), ref["offline"]["persistence"], rtol=1e-12)
+    np.testing.assert_allclose(_mse(off[("ACD-EDMD", None)], "yd"), ref["offline"]["acd"], rtol=RTOL_OFFLINE)
+    np.testing.assert_allclose(_mse(off[("persistence", None)], "yd"), ref["offline"]["persistence"], rtol=1e-12)
     for n_t in (5, 10, 20):
         row = on[("ACD-EDMD", n_t)]
         assert row["rows"] == ref[n_t]["rows"]
@@ -126,7 +126,7 @@ def test_faster_full_generic_config(tmp_path, capsys):
     assert main(["import", str(FASTER), "--out", str(data), "--time", "t", "--states", "y,d", "--inputs", "u"]) == 0
     out = tmp_path / "eval"
     assert main(["evaluate", "--data", str(data), "--out", str(out), "--quiet"]) == 0, capsys.readouterr().err
-    for mode, n_ts in (("offline", (0,)), ("online", (5, 10, 20))):
+    for mode, n_ts in (("offline", (None,)), ("online", (5, 10, 20))):
         rows = _rows(out, mode)
         for method in ("ACD-EDMD", "EDMDc", "SINDy", "LSTM", "persistence"):
             for n_t in n_ts:

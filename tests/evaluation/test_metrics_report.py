@@ -95,6 +95,18 @@ def test_units_come_from_the_dataset(tmp_path, rng):
     assert "MSE in mm²" in gripper and "MSE finger1 [mm²]" in gripper
 
 
+def test_offline_rows_have_no_window_length(tmp_path, rng):
+    res = fake_result(rng)
+    offline = res._replace(n_t=(0,), sse=res.sse[:, :1], count=res.count[:, :1], skipped=res.skipped[:, :1])
+    paths = write_tables(tmp_path, "o", summarize(offline), NAMES, label="offline")
+    assert {r["n_t"] for r in json.loads(paths["json"].read_text())["rows"]} == {None}
+    with open(paths["csv"]) as fh:
+        assert {ln["n_t"] for ln in csv.DictReader(fh)} == {""}
+    assert "| offline |" in paths["md"].read_text()
+    online = write_tables(tmp_path, "n", summarize(res), NAMES, label="online")
+    assert {r["n_t"] for r in json.loads(online["json"].read_text())["rows"]} == set(res.n_t)
+
+
 def test_selection_uses_only_training_trials(rng):
     res = fake_result(rng, B=8)
     train, test = split_trials(res.trials, 0.25, seed=3)
