@@ -33,10 +33,12 @@ import json
 import pathlib
 import sys
 import time
+import warnings
 
 
 from koopjax.config import apply_overrides, load_config
 from koopjax.control.factory import PRIOR_METHODS, gripper_model_dictionary
+from koopjax.errors import RankWarning
 from koopjax.evaluation import grasping
 from koopjax.plants.sim import GripperSim
 
@@ -81,6 +83,8 @@ def main(argv=None):
     ap.add_argument("--set", action="append", default=[], help="KEY=V fixed override for every method")
     ap.add_argument("--out", default="runs/grasp_study.json")
     args = ap.parse_args(argv)
+    # Every seed refits the offline model and warns of the same rank: each message once.
+    warnings.filterwarnings("once", category=RankWarning)
     seeds = [int(s) for s in args.seeds.split(",") if s.strip()]
     if EVALUATION_SEED in seeds:
         raise SystemExit("grasp_study: seed 0 is the evaluation seed; choose settings on other seeds")

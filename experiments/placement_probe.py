@@ -29,12 +29,14 @@ import argparse
 import json
 import sys
 import time
+import warnings
 import types
 
 import numpy as np
 
 from koopjax.config import apply_overrides, load_config
 from koopjax.control.factory import PRIOR_METHODS, gripper_model_dictionary
+from koopjax.errors import RankWarning
 from koopjax.evaluation import grasping
 from koopjax.plants.sim import GripperSim, object_placement
 
@@ -119,6 +121,8 @@ def main(argv=None):
     ap.add_argument("--set", action="append", default=[], help="KEY=V config override for the methods")
     ap.add_argument("--out", default="", help="write the per-trial results as JSON here")
     args = ap.parse_args(argv)
+    # Every seed refits the offline model and warns of the same rank: each message once.
+    warnings.filterwarnings("once", category=RankWarning)
     seeds = [s for s in parse_seeds(args.seeds) if s not in HELD_OUT_SEEDS]
     base = load_config(args.config)
     apply_overrides(base, [f"--config.{kv}" for kv in args.set], source=args.config)
