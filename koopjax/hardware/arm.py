@@ -13,7 +13,7 @@ from __future__ import annotations
 
 from typing import Callable, NamedTuple, Protocol, runtime_checkable
 
-from koopjax.errors import HardwareError
+from koopjax.errors import ConfigError, HardwareError
 from koopjax.hardware.clock import WALL_CLOCK, Clock
 
 
@@ -108,25 +108,44 @@ class InterbotixArm:
 class SimulatedArm:
     """An arm that only keeps track of where it is, and tells a listener.
 
+    A move takes ``moving_time`` on ``clock`` and, when ``moving`` is given, lasts until that
+    also reports the motion over: the emulated rig's arm moves the simulated plate over time
+    (``on_start`` starts the physics' move, ``moving`` says whether the physics still runs it),
+    so the move ends when the plate has arrived, however long that takes on the clock.
+
     Args:
       on_move: called as ``on_move(phase, lift_mm)`` after every move (the emulated rig moves
         the plate in the mocap scene and the simulator accordingly).
-      moving_time: seconds each move takes on ``clock`` (0 in tests).
+      moving_time: seconds each move takes at least on ``clock`` (0 in tests).
       clock: the :class:`~koopjax.hardware.clock.Clock` moves take their time on (the
         emulated rig's clock; the wall clock by default).
+      on_start: called as ``on_start(phase, from_mm, to_mm)`` when a move begins (``phase`` the
+        one it will end in; heights above the pre-grasp pose, mm), before any time passes.
+      moving: ``moving()`` is True while the motion that ``on_start`` began still runs; None:
+        the move is over once ``moving_time`` has passed. It may raise to abort the move (the
+        error reaches the caller of the move or of ``finished()``).
+      poll_s: clock seconds a blocking move sleeps between two looks at ``moving``.
 
     Attributes:
       phase: ``"sleep"``, ``"home"``, ``"pre_grasp"``, ``"lifted"`` or ``"lowered"`` (back at the
         grasp height after a lift, the object set down).
       lift_mm: height above the pre-grasp pose, mm.
       moves: the history of phases.
+
+    Raises:
+      ConfigError: a negative ``moving_time`` or a ``poll_s`` that is not positive.
     """
 
     def __init__(self, on_move: Callable[[str, float], None] | None = None, moving_time: float = 0.0,
-                 clock: Clock | None = None):
+                 clock: Clock | None = None, *, on_start: Callable[[str, float, float], None] | None = None,
+                 moving: Callable[[], bool] | None = None, poll_s: float = 0.01):
         self.on_move = on_move
         self.moving_time = float(moving_time)
+        self.poll_s = float(poll_s)
+        if not (self.moving_time >= 0.0 and self.poll_s > 0.0):
+            raise ConfigError(f"SimulatedArm: moving_time ({moving_time} s) must be >= 0 and poll_s ({poll_s} s) > 0")
         self.clock = WALL_CLOCK if clock is None else clock
+        self.on_start, self.moving = on_start, moving
         self.phase = "sleep"
         self.lift_mm = 0.0
         self.moves: list[str] = []
@@ -137,8 +156,20 @@ class SimulatedArm:
         if self.on_move is not None:
             self.on_move(phase, lift_mm)
 
+    def _begin(self, phase: str, lift_mm: float) -> float:
+        """Tells ``on_start`` and returns the earliest arrival time on the clock."""
+        if self.on_start is not None:
+            self.on_start(phase, self.lift_mm, lift_mm)
+        return self.clock.now() + self.moving_time
+
+    def _in_motion(self) -> bool:
+        return self.moving is not None and bool(self.moving())
+
     def _move(self, phase: str, lift_mm: float) -> None:
+        self._begin(phase, lift_mm)
         self.clock.sleep(self.moving_time)
+        while self._in_motion():
+            self.clock.sleep(self.poll_s)
         self._arrive(phase, lift_mm)
 
     def home(self) -> None:
@@ -164,11 +195,11 @@ class SimulatedArm:
         self._move("lowered", self._lower_target(height_mm))
 
     def _start(self, phase: str, target: float) -> Callable[[], bool]:
-        arrival = self.clock.now() + self.moving_time
+        arrival = self._begin(phase, target)
         done = [False]
 
         def finished() -> bool:
-            if not done[0] and self.clock.now() >= arrival:
+            if not done[0] and self.clock.now() >= arrival and not self._in_motion():
                 done[0] = True
                 self._arrive(phase, target)
             return done[0]
@@ -179,9 +210,10 @@ class SimulatedArm:
         """Starts a lift without blocking; the caller keeps time moving (it runs the sample clock).
 
         Returns:
-          ``finished()``: False until ``moving_time`` has passed on the arm's clock; the first
-          call after that completes the move (``on_move`` runs in the caller's thread) and
-          returns True, as does every later call.
+          ``finished()``: False until ``moving_time`` has passed on the arm's clock and
+          ``moving()`` (if given) reports the motion over; the first call after that completes
+          the move (``on_move`` runs in the caller's thread) and returns True, as does every
+          later call.
 
         Raises:
           HardwareError: not at pre-grasp or already lifted.

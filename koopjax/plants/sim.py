@@ -20,6 +20,10 @@ sensor noise). The noise-free truth is in ``info["tips_true"]`` and
 ``object_contacts`` and ``sim_time_s``. For emulators that run at other rates,
 :meth:`GripperSim.advance` moves the physics by any multiple of 2 ms with the current command,
 and :meth:`GripperSim.set_mode` switches a board between pressurise, depressurise, hold, vent.
+An emulator whose arm moves over time (as the real one does) starts the move with
+:meth:`GripperSim.start_arm_move`; every later :meth:`GripperSim.advance` (or
+:meth:`GripperSim.step`) then carries the arm's set point along the same ramp that
+:meth:`GripperSim.lift_test` uses, a little per 10 ms, until it reaches the target.
 
 Determinism: for a given seed, object placement, mocap noise, occlusions and sensor noise come
 from separate streams of ``numpy.random.SeedSequence(seed)``; MuJoCo itself is deterministic.
@@ -30,7 +34,7 @@ Not jittable: advances a physics engine.
 from __future__ import annotations
 
 import math
-from typing import Sequence
+from typing import Callable, NamedTuple, Sequence
 
 import mujoco
 import numpy as np
@@ -68,6 +72,84 @@ class OcclusionProcess:
         u = self.rng.random(self.hidden.shape[0])
         self.hidden = np.where(self.hidden, u >= self.p_end, u < self.p_start)
         return self.hidden.copy()
+
+
+def arm_ramp(start_m: float, target_m: float, speed_mm_s: float, timestep_s: float,
+             chunk_steps: int = _CHUNK_STEPS) -> tuple[float, ...]:
+    """The arm set points of a straight move, one per chunk of ``chunk_steps`` physics steps.
+
+    The move from ``start_m`` to ``target_m`` (arm joint coordinate, m) at ``speed_mm_s`` takes
+    ``|target - start| / speed`` seconds, rounded up to whole chunks (at least one); the set
+    point steps linearly and ends at ``target_m`` (as ``start + (target - start)``, so to the
+    last bit of rounding). Pure.
+
+    Args:
+      start_m, target_m: set point before the move and at its end, m.
+      speed_mm_s: arm speed, mm/s (> 0).
+      timestep_s: physics time step, s.
+      chunk_steps: physics steps per set point (10 ms at the default 2 ms step).
+
+    Returns:
+      ``(n_chunks,)`` set points, m: chunk ``c`` (from 0) runs with the ``c``-th.
+
+    Raises:
+      ConfigError: a speed, time step or chunk length that is not positive.
+    """
+    if not (speed_mm_s > 0 and timestep_s > 0 and chunk_steps >= 1):
+        raise ConfigError(f"arm ramp: speed_mm_s ({speed_mm_s}), timestep_s ({timestep_s}) and chunk_steps "
+                          f"({chunk_steps}) must be positive")
+    dist = target_m - start_m
+    duration = abs(dist) * 1000.0 / speed_mm_s
+    n_chunks = max(1, int(math.ceil(duration / (chunk_steps * timestep_s))))
+    return tuple(start_m + dist * c / n_chunks for c in range(1, n_chunks + 1))
+
+
+class LiftStart(NamedTuple):
+    """What the lift judgement compares against, taken just before the arm starts to rise.
+
+    Attributes:
+      object_z_m: object centre height (world z), m; NaN without an object.
+      plate_z_m: plate height (world z), m.
+      touching: number of finger-object contacts.
+    """
+
+    object_z_m: float
+    plate_z_m: float
+    touching: int
+
+
+def judge_lift(start: LiftStart, object_z_m: float, plate_z_m: float, on_table: bool) -> GraspOutcome:
+    """The outcome at the end of a lift (before any hold), by the rules of :meth:`GripperSim.lift_test`.
+
+    Judged from the contact state, never from object identity: the object must be off the table
+    and have risen at least half the plate's rise (a grasp may tilt the object). Pure.
+
+    Args:
+      start: the state before the lift.
+      object_z_m, plate_z_m: object centre and plate heights at the end of the lift, m.
+      on_table: whether the object touches the table at the end of the lift.
+
+    Returns:
+      ``GraspOutcome(True, lifted_mm, 0.0, "held")`` when the lift carried the object (a hold,
+      if any, is judged after it), else the failure with its reason; ``lifted_mm`` is the
+      object's rise, mm.
+    """
+    rise_plate = plate_z_m - start.plate_z_m
+    rise_obj = object_z_m - start.object_z_m
+    lifted_mm = rise_obj * 1000.0
+    if rise_obj < 0.5 * rise_plate or on_table:
+        reason = "slipped during lift" if start.touching else "no finger touched the object before the lift"
+        return GraspOutcome(False, lifted_mm, 0.0, reason)
+    return GraspOutcome(True, lifted_mm, 0.0, "held")
+
+
+class _ArmMove:
+    """An arm move in progress (:meth:`GripperSim.start_arm_move`): its set points and how far it got."""
+
+    def __init__(self, set_points: tuple[float, ...], end_phase: str, on_end: Callable[[], None] | None):
+        self.set_points, self.end_phase, self.on_end = set_points, end_phase, on_end
+        self.steps = 0  # physics steps run since the move started
+        self.total = len(set_points) * _CHUNK_STEPS
 
 
 def object_placement(seed: int, params: SimParams) -> tuple:
@@ -126,6 +208,7 @@ class GripperSim:
         self._tau = [board_time_constants(self.params.pneumatic, len(board_fingers(b))) for b in (0, 1)]
         self.model = self.data = None
         self.stopped = True
+        self._arm_move: _ArmMove | None = None
 
     # ----------------------------------------------------------------- model bookkeeping
 
@@ -173,6 +256,7 @@ class GripperSim:
           The observation at t = 0 (duty zeros: pumps off).
         """
         self.model, self._ids = self._model(plate, object_id)
+        self._arm_move = None  # a move left unfinished by the last trial ends with it
         self.plate, self.object_id = plate, object_id
         self.object_spec = self.objects[object_id] if object_id is not None else None
         m = self.model
@@ -259,13 +343,14 @@ class GripperSim:
           duty: ``(2,)`` duties to apply (clamped); None keeps the last ones.
 
         For emulators that need finer time than one sample period; :meth:`step` is
-        ``advance(sample_time, duty)`` followed by :meth:`observe`.
+        ``advance(sample_time, duty)`` followed by :meth:`observe`. An arm move started with
+        :meth:`start_arm_move` runs on inside this time.
         """
         self._require_reset()
         if duty is not None:
             self._duty = self.clamp_duty(duty)
         self._apply_command(self._duty)
-        self._run(int(round(seconds / self.params.timestep_s)))
+        self._run_moving(int(round(seconds / self.params.timestep_s)))
 
     def step(self, duty) -> Observation:
         """Applies ``duty`` (``(2,)`` fractions, clamped to the usable range) for one period.
@@ -276,7 +361,7 @@ class GripperSim:
         self._require_reset()
         self._duty = self.clamp_duty(duty)
         self._apply_command(self._duty)
-        self._run(self._steps_per_sample)
+        self._run_moving(self._steps_per_sample)
         return self.observe()
 
     def observe(self) -> Observation:
@@ -349,19 +434,78 @@ class GripperSim:
 
     # ----------------------------------------------------------------- arm and lift test
 
+    def _require_arm_still(self, what: str) -> None:
+        if self._arm_move is not None:
+            raise ConfigError(f"GripperSim.{what}: an arm move started with start_arm_move() is under way; "
+                              "advance() until arm_moving is False (or reset()) first")
+
+    def _set_arm_target(self, target_m: float) -> None:
+        self._arm_target = target_m
+        self.data.ctrl[ARM_ACTUATOR] = target_m
+
     def _move_arm(self, target_m: float, speed_mm_s: float, monitor=None) -> bool:
-        """Ramps the arm set point to ``target_m`` (joint coordinate, m) at ``speed_mm_s``."""
-        start = self._arm_target
-        dist = target_m - start
-        duration = abs(dist) * 1000.0 / speed_mm_s
-        n_chunks = max(1, int(math.ceil(duration / (_CHUNK_STEPS * self.params.timestep_s))))
-        for c in range(1, n_chunks + 1):
-            self._arm_target = start + dist * c / n_chunks
-            self.data.ctrl[ARM_ACTUATOR] = self._arm_target
+        """Ramps the arm set point to ``target_m`` (joint coordinate, m) at ``speed_mm_s``, blocking."""
+        for target in arm_ramp(self._arm_target, target_m, speed_mm_s, self.params.timestep_s):
+            self._set_arm_target(target)
             self._run(_CHUNK_STEPS)
             if monitor is not None and not monitor():
                 return False
         return True
+
+    def start_arm_move(self, height_mm: float, *, speed_mm_s: float | None = None,
+                       on_end: Callable[[], None] | None = None) -> float:
+        """Starts a straight arm move by ``height_mm`` that later :meth:`advance` / :meth:`step` calls run.
+
+        The set point follows the ramp of :meth:`lift_test` and :meth:`lower_arm` (one step per
+        10 ms of physics), so the plate rises or sinks gradually over the following calls,
+        under whatever duties and modes they apply. ``arm_phase`` is ``"lift"`` (up) or
+        ``"lower"`` (down) during the move, and ``"hold"`` or ``"grasp"`` after it.
+
+        Args:
+          height_mm: the move, mm; positive up.
+          speed_mm_s: arm speed, mm/s; default ``params.arm.speed_mm_s``.
+          on_end: called (no arguments) inside the :meth:`advance` in which the move ends, at the
+            instant its last set point has been held for its 10 ms and before the rest of that
+            advance runs (to judge the state at the end of the move).
+
+        Returns:
+          The move's duration, s of simulated time (whole 10 ms chunks).
+
+        Raises:
+          ConfigError: no :meth:`reset` yet, a bad speed, or a move already under way.
+        """
+        self._require_reset()
+        self._require_arm_still("start_arm_move")
+        speed = self.params.arm.speed_mm_s if speed_mm_s is None else float(speed_mm_s)
+        up = float(height_mm) >= 0.0
+        points = arm_ramp(self._arm_target, self._arm_target + float(height_mm) / 1000.0, speed,
+                          self.params.timestep_s)
+        self._arm_move = _ArmMove(points, "hold" if up else "grasp", on_end)
+        self.arm_phase = "lift" if up else "lower"
+        return len(points) * _CHUNK_STEPS * self.params.timestep_s
+
+    @property
+    def arm_moving(self) -> bool:
+        """True while a move started with :meth:`start_arm_move` has set points left to run."""
+        return self._arm_move is not None
+
+    def _run_moving(self, nstep: int) -> None:
+        """Runs ``nstep`` physics steps, carrying on an arm move in progress (chunk by chunk)."""
+        while self._arm_move is not None and nstep > 0:
+            move = self._arm_move
+            chunk, into = divmod(move.steps, _CHUNK_STEPS)
+            if into == 0:  # a chunk begins: the arm takes its set point
+                self._set_arm_target(move.set_points[chunk])
+            k = min(nstep, _CHUNK_STEPS - into)
+            self._run(k)
+            move.steps += k
+            nstep -= k
+            if move.steps == move.total:
+                self._arm_move = None
+                self.arm_phase = move.end_phase
+                if move.on_end is not None:
+                    move.on_end()
+        self._run(nstep)
 
     def lift_test(self, duty, hold_s: float = 3.0) -> GraspOutcome:
         """Lifts the arm by ``arm.lift_mm`` holding ``duty``, then holds for ``hold_s`` (§V-D).
@@ -376,6 +520,7 @@ class GripperSim:
           rows sampled every 10 ms for figures.
         """
         self._require_reset()
+        self._require_arm_still("lift_test")
         if self.object_id is None:
             return GraspOutcome(False, 0.0, 0.0, "no object")
         self._duty = self.clamp_duty(duty)
@@ -384,8 +529,7 @@ class GripperSim:
         arm = self.params.arm
         tol = 0.015
         plate_z = lambda: float(self.data.xpos[self._ids["plate"]][2])  # noqa: E731
-        z_obj0, z_plate0 = self._object_z(), plate_z()
-        touching_before = self.object_finger_contacts()
+        start = self.lift_start_state()
         trace = []
 
         def record():
@@ -395,13 +539,11 @@ class GripperSim:
         self.arm_phase = "lift"
         self._move_arm(self._arm_target + arm.lift_mm / 1000.0, arm.speed_mm_s, monitor=record)
         self.arm_phase = "hold"
-        rise_plate = plate_z() - z_plate0
-        rise_obj = self._object_z() - z_obj0
-        lifted_mm = rise_obj * 1000.0
-        if rise_obj < 0.5 * rise_plate or self._object_on_table():
+        lifted = self.lift_end_outcome(start)
+        if not lifted.success:
             self.last_lift_trace = np.array(trace)
-            reason = "slipped during lift" if touching_before else "no finger touched the object before the lift"
-            return GraspOutcome(False, lifted_mm, 0.0, reason)
+            return lifted
+        lifted_mm = lifted.lifted_mm
         rel0 = self._object_z() - plate_z()
         dt_chunk = _CHUNK_STEPS * self.params.timestep_s
         for c in range(int(round(hold_s / dt_chunk))):
@@ -414,10 +556,28 @@ class GripperSim:
         self.last_lift_trace = np.array(trace)
         return GraspOutcome(True, lifted_mm, float(hold_s), "held")
 
+    def lift_start_state(self) -> LiftStart:
+        """The state a lift is judged against (:func:`judge_lift`), taken now, before the arm rises."""
+        self._require_reset()
+        return LiftStart(self._object_z(), float(self.data.xpos[self._ids["plate"]][2]),
+                         self.object_finger_contacts())
+
+    def lift_end_outcome(self, start: LiftStart) -> GraspOutcome:
+        """The lift's outcome now, at the end of a lift from ``start`` (:func:`judge_lift`; no hold).
+
+        ``GraspOutcome(False, 0.0, 0.0, "no object")`` without an object, as :meth:`lift_test`.
+        """
+        self._require_reset()
+        if self.object_id is None:
+            return GraspOutcome(False, 0.0, 0.0, "no object")
+        return judge_lift(start, self._object_z(), float(self.data.xpos[self._ids["plate"]][2]),
+                          self._object_on_table())
+
     def lower_arm(self, height_mm: float) -> None:
         """Lowers the arm by ``height_mm`` at the arm speed, the boards holding their duty (after a
         lift test: the object is set back on the table before the gripper vents)."""
         self._require_reset()
+        self._require_arm_still("lower_arm")
         self.arm_phase = "lower"
         self._move_arm(self._arm_target - float(height_mm) / 1000.0, self.params.arm.speed_mm_s)
         self.arm_phase = "grasp"
@@ -434,4 +594,5 @@ class GripperSim:
         """Releases the MuJoCo data (the compiled models are dropped too)."""
         self.safe_stop()
         self.data = None
+        self._arm_move = None
         self._models.clear()

@@ -12,7 +12,7 @@ from koopjax.hardware.emulators.firmware import FirmwareEmulator
 from koopjax.hardware.emulators.rig import EmulatedRig
 from koopjax.hardware.programmable_air import ProgrammableAirBoard
 from koopjax.hardware.rig_plant import Ticker
-from koopjax.hardware.runloop import run_trial
+from koopjax.hardware.runloop import RunAborted, run_trial
 
 
 def test_both_clocks_satisfy_the_protocol():
@@ -92,6 +92,63 @@ def test_simulated_arm_lift_takes_its_time_on_the_clock():
     assert not down() and arm.phase == "lifted"
     clock.sleep(0.5)
     assert down() and seen[-1] == ("lowered", 0.0, 3.0)
+
+
+def test_simulated_arm_moves_last_until_the_physics_reports_them_done():
+    clock = SimulatedClock()
+    started, seen = [], []
+    plate = {"mm": 0.0, "to": 0.0}
+
+    def on_start(phase, from_mm, to_mm):
+        started.append((phase, from_mm, to_mm, clock.now()))
+        plate["to"] = to_mm
+
+    def step():  # a "physics" carrying the plate 10 mm per 0.1 s of the clock
+        plate["mm"] += float(np.clip(plate["to"] - plate["mm"], -10.0, 10.0))
+
+    clock.every(0.1, step)
+    arm = SimulatedArm(on_move=lambda phase, mm: seen.append((phase, mm, clock.now())), clock=clock,
+                       on_start=on_start, moving=lambda: plate["mm"] != plate["to"], poll_s=0.05)
+    arm.pre_grasp()
+    assert seen == [("pre_grasp", 0.0, 0.0)] and started == [("pre_grasp", 0.0, 0.0, 0.0)]
+    finished = arm.start_lift(45.0)
+    assert started[-1] == ("lifted", 0.0, 45.0, 0.0) and not finished()
+    clock.sleep(0.4)
+    assert not finished() and arm.phase == "pre_grasp" and plate["mm"] == 40.0
+    clock.sleep(0.1)
+    assert finished() and seen[-1] == ("lifted", 45.0, pytest.approx(0.5)) and len(seen) == 2
+    arm.lower(45.0)          # a blocking move sleeps on the clock, poll_s at a time, until the plate is down
+    assert started[-1][:3] == ("lowered", 45.0, 0.0) and plate["mm"] == 0.0
+    assert seen[-1] == ("lowered", 0.0, pytest.approx(1.0))
+    with pytest.raises(ConfigError, match="poll_s"):
+        SimulatedArm(poll_s=0.0)
+
+
+def test_a_physics_failure_during_the_lift_aborts_the_trial_instead_of_waiting_forever(tmp_path):
+    class Stuck(FirstOrderFingers):  # starts the arm move, then breaks: the move would never end
+        moving = False
+
+        def start_arm_move(self, phase, from_mm, to_mm):
+            self.moving = phase == "lifted"
+
+        def arm_moving(self):
+            return self.moving
+
+        def advance(self, duty, valves):
+            if self.moving:
+                raise RuntimeError("physics blew up")
+            return super().advance(duty, valves)
+
+    rig = EmulatedRig(Stuck(), time_scale=TIME_SCALE, natnet_rate=100.0, clock=SimulatedClock())
+    try:
+        plant = rig.make_plant(watchdog_ms=400, reply_timeout=REPLY_TIMEOUT)
+        with pytest.raises(RunAborted, match=r"lift test.*the physics failed during the arm move.*physics blew up"):
+            run_trial(plant, constant_controller((0.33, 0.33)), steps=3, log_dir=tmp_path, trial="t0",
+                      lift=True, hold_s=0.3)
+        assert rig.arm.phase == "pre_grasp" and rig.all_safe
+        plant.close()
+    finally:
+        rig.close()
 
 
 def test_a_late_command_finds_the_watchdog_already_expired():

@@ -5,6 +5,8 @@ The MuJoCo ``GripperSim`` feeds the firmware emulators (pressures) and the NatNe
 clock, so the physics between two samples is the same on a loaded machine as on an idle one.
 """
 
+import math
+
 import numpy as np
 import pytest
 
@@ -56,3 +58,61 @@ def test_grasp_and_lift_a_simulated_object_over_the_wire(sim_rig, tmp_path):
     assert sim.object_position_mm()[2] - rig.physics.object_z_before_lift_mm < 15.0 < true_rise
     assert rig.arm.moves[-2:] == ["lifted", "lowered"]
     assert rig.all_safe
+
+
+def _lift_on_the_rig(rig, plant, sim, duty, steps):
+    """Grasps for ``steps`` samples at ``duty``, then runs the plant's lift test, recording the plate
+    height the mocap stream shows at every sample (mm, world z)."""
+    plant.reset(object_id=1)
+    for _ in range(steps):
+        plant.step([duty, duty])
+    rows = []
+
+    def plate_mm():
+        T = plant.tracker.world_T_plate(plant.mocap.latest())
+        return float(T[2, 3] * 1000.0)
+
+    def record(phase, obs):
+        rows.append((phase, obs.t, plate_mm(), obs.info["object_height_mm"], len(rig.boards[0].core.set_log)))
+
+    before = ("before", plant.ticker.k * plant.sample_time, plate_mm(),
+              plant.tracker.object_height(plant.mocap.latest()), len(rig.boards[0].core.set_log))
+    outcome = plant.lift_test(np.array([duty, duty]), hold_s=0.5, record=record)
+    return outcome, [before] + rows
+
+
+def test_the_emulated_arm_lifts_over_several_samples_and_the_cameras_see_the_plate_rise(sim_rig):
+    rig, plant, sim = sim_rig
+    arm = sim.params.arm
+    outcome, rows = _lift_on_the_rig(rig, plant, sim, 0.32, 14)
+    phases = [r[0] for r in rows]
+    # 80 mm at 40 mm/s is 2 s of emulated time: 4 samples of 0.5 s, each with a duty on the wire
+    n_lift = math.ceil(arm.lift_mm / arm.speed_mm_s / sim.sample_time - 1e-9)
+    assert n_lift == 4 and phases.count("lift") == n_lift and phases.count("lower") == n_lift
+    lift = rows[:n_lift + 2]                                  # before, the lift samples, the settle
+    assert [r[0] for r in lift] == ["before"] + ["lift"] * n_lift + ["settle"]
+    assert np.diff([r[4] for r in lift]).tolist() == [1] * (n_lift + 1)   # one SET per sample
+    assert np.allclose(np.diff([r[1] for r in lift]), plant.sample_time)  # emulated time passed
+    # the plate rises step by step (about 20 mm a sample), never in one jump
+    plate = np.array([r[2] for r in lift])
+    rises = np.diff(plate)
+    assert np.all(rises > 0) and rises.max() < 1.5 * arm.speed_mm_s * sim.sample_time
+    assert plate[-1] - plate[0] == pytest.approx(arm.lift_mm, abs=3.0)
+    # ... and the held object with it; both judgements say held
+    obj = np.array([r[3] for r in lift])
+    assert np.all(np.diff(obj) > 0) and obj[-1] - obj[0] > 0.5 * arm.lift_mm
+    assert outcome.success and rig.physics.outcome.success, (outcome, rig.physics.outcome)
+    # the lowering comes down the same way and sets the object on the table
+    lower = np.array([r[2] for r in rows if r[0] in ("hold", "lower")][-n_lift - 1:])
+    assert np.all(np.diff(lower) < 0) and lower[0] - lower[-1] == pytest.approx(arm.lift_mm, abs=3.0)
+    assert rig.arm.moves[-2:] == ["lifted", "lowered"] and not sim.arm_moving
+
+
+def test_a_non_grasp_still_fails_while_the_plate_rises_without_the_object(sim_rig):
+    rig, plant, sim = sim_rig
+    outcome, rows = _lift_on_the_rig(rig, plant, sim, 0.20, 2)
+    lift = [r for r in rows if r[0] in ("before", "lift", "settle")]
+    assert len(lift) == 6 and np.all(np.diff([r[2] for r in lift]) > 0)
+    assert abs(lift[-1][3] - lift[0][3]) < 5.0              # the object stayed on the table
+    assert not outcome.success and "slipped" in outcome.reason
+    assert rig.physics.outcome is not None and not rig.physics.outcome.success

@@ -1,13 +1,16 @@
 """Physics sanity of the simulated gripper (behaviour, not snapshots)."""
 
+import math
+
 import numpy as np
 import pytest
 from scipy.optimize import fsolve
 
-from koopjax.plants.interface import Plant
+from koopjax.errors import ConfigError
+from koopjax.plants.interface import GraspOutcome, Plant
 from koopjax.plants.mjcf import constant_curvature_tips_mm
 from koopjax.plants.params import OBJECTS, PLATES, SimParams, free_tip_angle_deg
-from koopjax.plants.sim import GripperSim
+from koopjax.plants.sim import GripperSim, LiftStart, arm_ramp, judge_lift
 
 
 
@@ -133,6 +136,68 @@ def test_lift_moves_the_plate_by_the_lift_height(sim):
     z0 = sim.plate_height_mm()
     sim.lift_test([0.2, 0.2], hold_s=0.5)
     assert sim.plate_height_mm() - z0 == pytest.approx(sim.params.arm.lift_mm, abs=3.0)
+
+
+def test_arm_ramp_is_linear_in_whole_chunks_and_ends_on_the_target():
+    points = arm_ramp(0.01, 0.09, 40.0, 0.002)          # 80 mm at 40 mm/s: 2 s of 10 ms chunks
+    assert len(points) == 200 and points[-1] == pytest.approx(0.09, abs=1e-15)
+    assert np.allclose(np.diff((0.01,) + points), 0.08 / 200)
+    assert arm_ramp(0.09, 0.01, 40.0, 0.002)[-1] == pytest.approx(0.01, abs=1e-15)
+    assert len(arm_ramp(0.0, 0.0, 40.0, 0.002)) == 1          # no distance still takes one chunk
+    assert len(arm_ramp(0.0, 0.0101, 40.0, 0.002)) == 26     # 0.2525 s, rounded up to whole chunks
+    with pytest.raises(ConfigError, match="must be positive"):
+        arm_ramp(0.0, 0.08, 0.0, 0.002)
+
+
+def _grasped(seed=0, duty=0.30):
+    s = GripperSim(noise_mm=0.0, occlusion_rate=0.0)
+    s.reset(object_id=1, seed=seed)
+    for _ in range(12):
+        s.step([duty, duty])
+    return s
+
+
+@pytest.mark.parametrize("piece_s", [None, 0.1, 0.014])
+def test_a_started_arm_move_runs_lift_test_s_ramp_over_later_advances(piece_s):
+    """start_arm_move + advance() in pieces (0.014 s splits the 10 ms chunks) lifts as lift_test does."""
+    ref, sim = _grasped(), _grasped()
+    expected = ref.lift_test([0.30, 0.30], hold_s=0.0)
+    start, ended, heights = sim.lift_start_state(), [], [sim.plate_height_mm()]
+    duration = sim.start_arm_move(sim.params.arm.lift_mm, on_end=lambda: ended.append(sim.lift_end_outcome(start)))
+    assert duration == pytest.approx(sim.params.arm.lift_mm / sim.params.arm.speed_mm_s)
+    assert sim.arm_moving and sim.arm_phase == "lift"
+    if piece_s is None:
+        sim.advance(duration, [0.30, 0.30])
+    else:
+        while sim.arm_moving:
+            sim.advance(piece_s, [0.30, 0.30])
+            heights.append(sim.plate_height_mm())
+        assert len(heights) - 1 == math.ceil(duration / piece_s - 1e-9)
+        assert np.all(np.diff(heights) > 0) and np.max(np.diff(heights)) < 0.2 * sim.params.arm.lift_mm
+    assert not sim.arm_moving and sim.arm_phase == "hold" and len(ended) == 1
+    assert ended[0].success == expected.success and ended[0].reason == expected.reason
+    assert ended[0].lifted_mm == pytest.approx(expected.lifted_mm, abs=1e-9)
+    if piece_s != 0.014:   # ended on the move's last step: the same state as lift_test's, to the bit
+        assert ended[0] == expected and np.array_equal(sim.data.qpos, ref.data.qpos)
+    # lowering back by the lift runs the same way, and lift_test / lower_arm refuse to cut into a move
+    sim.start_arm_move(-sim.params.arm.lift_mm)
+    assert sim.arm_phase == "lower"
+    with pytest.raises(ConfigError, match="arm move started with start_arm_move"):
+        sim.lift_test([0.3, 0.3])
+    with pytest.raises(ConfigError, match="arm move started with start_arm_move"):
+        sim.start_arm_move(10.0)
+    sim.step([0.3, 0.3])                                  # 0.5 s of the 2 s move
+    assert sim.arm_moving and sim.plate_height_mm() < heights[0] + sim.params.arm.lift_mm - 10.0
+    sim.reset(object_id=1, seed=0)                        # a new trial drops a move left unfinished
+    assert not sim.arm_moving and sim.arm_phase == "grasp"
+
+
+def test_the_lift_judgement_is_pure():
+    start = LiftStart(object_z_m=0.05, plate_z_m=0.11, touching=3)
+    assert judge_lift(start, 0.13, 0.19, False) == GraspOutcome(True, pytest.approx(80.0), 0.0, "held")
+    assert judge_lift(start, 0.08, 0.19, False).reason == "slipped during lift"        # rose < half the plate
+    assert not judge_lift(start, 0.13, 0.19, True).success                            # still on the table
+    assert judge_lift(start._replace(touching=0), 0.05, 0.19, False).reason.startswith("no finger touched")
 
 
 @pytest.mark.parametrize("duty", [(0.25, 0.30), (0.30, 0.22)])

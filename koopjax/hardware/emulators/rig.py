@@ -9,10 +9,15 @@ to the NatNet emulator, chamber pressures to the firmware emulators. The real ho
 NatNet client and run loop then talk to it exactly as to the rig (:meth:`EmulatedRig.make_plant`).
 
 Physics is anything with :class:`Physics`'s three methods (``advance``, ``arm_moved``,
-``current``); :class:`SimPhysics` adapts the MuJoCo ``GripperSim``. An arm move is
-instantaneous (the sim's lift runs at once and the cameras see the result on the next frame;
-on a simulated clock a frame is sent at once, since that clock stands still until the plant
-sleeps).
+``current``); :class:`SimPhysics` adapts the MuJoCo ``GripperSim``. The arm's lift and lowering
+take time, as the ReactorX's do: a physics with ``start_arm_move`` and ``arm_moving``
+(:class:`SimPhysics`) starts the move when the plant asks for it and carries the plate along a
+little in every physics period, at the simulator's arm speed and under the duties the boards
+apply meanwhile, so the mocap stream shows the plate (and a held object) rising frame by frame;
+the arm reports the move finished once the physics has run it to the end (80 mm at 40 mm/s:
+2 s of physics, four 0.5 s samples). A physics without them moves the arm instantaneously in
+``arm_moved`` (the cameras see the result on the next frame; on a simulated clock a frame is
+sent at once, since that clock stands still until the plant sleeps).
 
 Time. ``time_scale`` physics seconds pass per second of the rig's clock. On the wall clock
 (``clock=None``, what ``koopjax run --plant emulated`` uses) the physics and the mocap stream
@@ -65,7 +70,13 @@ class Physics(Protocol):
         """Runs ``sample_time`` with pump duties ``(2,)`` and valve modes (BLOW/HOLD/VENT/SUCK)."""
         ...
 
-    def arm_moved(self, phase: str, lift_mm: float) -> None: ...
+    def arm_moved(self, phase: str, lift_mm: float) -> None:
+        """The arm has arrived at ``phase`` (``lift_mm`` above the pre-grasp pose, mm)."""
+        ...
+
+    # Optional, for an arm that moves over time (without them a move is instantaneous):
+    #   start_arm_move(phase, from_mm, to_mm) -> None  starts moving the plate; later advances run it
+    #   arm_moving() -> bool                           True until the physics has run the move to its end
 
     def current(self) -> PhysicsSample:
         """The present state, without advancing time."""
@@ -83,13 +94,22 @@ class SimPhysics:
     SUCK -> depressurise). Published tips are the sim's noise-free tips plus its mocap noise;
     markers the sim's occlusion process hides (advanced once per sample period, so bursts keep
     their length in samples) are hidden from the mocap stream for that period. The arm's
-    pre-grasp move is ``sim.reset`` (approach and settle); its lift is ``sim.lift_test`` with
-    no hold (the rig plant judges the hold from the mocap stream).
+    pre-grasp move is ``sim.reset`` (approach and settle). Its lift and lowering are
+    ``sim.start_arm_move`` ramps that the following :meth:`advance` calls run, at the sim's arm
+    speed, with the boards' duties of each period; at the end of the lift the sim judges it by
+    the rules of ``sim.lift_test`` with no hold (``outcome``; the rig plant judges the hold
+    from the mocap stream).
 
     Args:
       sim: a ``GripperSim``.
       object_id, plate, seed: passed to ``sim.reset``.
       substeps: physics sub-steps per sample period.
+
+    Attributes:
+      outcome: the sim's :class:`~koopjax.plants.interface.GraspOutcome` at the end of the last
+        lift (None before the first lift of a trial has ended).
+      object_z_before_lift_mm, object_z_before_lower_mm: the true object height (world z, mm)
+        when the last lift, and the last lowering, began (NaN without an object or before).
     """
 
     def __init__(self, sim, *, object_id: int | None = 1, plate: str = "symmetric", seed: int = 0,
@@ -100,9 +120,6 @@ class SimPhysics:
         self.reset_kwargs = {"object_id": object_id, "plate": plate, "seed": seed}
         self.lift_mm = float(sim.params.arm.lift_mm)
         self._noise = np.random.default_rng(np.random.SeedSequence([int(seed), 7]))
-        self.outcome = None
-        self.object_z_before_lift_mm = self.object_z_before_lower_mm = float("nan")
-        self._duty = np.full(2, sim.params.duty_range[0])
         self.arm_moved("pre_grasp", 0.0)
 
     def current(self) -> PhysicsSample:
@@ -118,26 +135,45 @@ class SimPhysics:
         duty = np.asarray(duty, dtype=float)
         # A stopped pump shows duty 0; the sim clamps duties into its window, so the mode
         # (hold/vent) is what stops the flow, not the number.
-        self._duty = np.where(duty > 0, duty, self.sim.params.duty_range[0])
-        self.sim.advance(self.sample_time, self._duty)
+        self.sim.advance(self.sample_time, np.where(duty > 0, duty, self.sim.params.duty_range[0]))
         self._k += 1
         if self._k % self.substeps == 0:
             self._hidden = self.sim.observe().info["occluded"]
         return self.current()
+
+    def _object_z_mm(self) -> float:
+        return float(self.sim.object_position_mm()[2]) if self.sim.object_id is not None else float("nan")
+
+    def start_arm_move(self, phase: str, from_mm: float, to_mm: float) -> None:
+        """Starts the sim's arm ramp from ``from_mm`` to ``to_mm`` above the grasp height (a lift or
+        a lowering; other moves are :meth:`arm_moved`'s)."""
+        if phase not in ("lifted", "lowered") or to_mm == from_mm:
+            return
+        if phase == "lifted":
+            self.object_z_before_lift_mm = self._object_z_mm()
+            self.outcome = None
+            start = self.sim.lift_start_state()
+
+            def judge():  # at the instant the set point has arrived, as sim.lift_test judges
+                self.outcome = self.sim.lift_end_outcome(start)
+
+            self.sim.start_arm_move(to_mm - from_mm, on_end=judge)
+        else:
+            self.object_z_before_lower_mm = self._object_z_mm()  # the true height the hold ended at
+            self.sim.start_arm_move(to_mm - from_mm)
+
+    def arm_moving(self) -> bool:
+        """True while the sim still runs the arm ramp."""
+        return self.sim.arm_moving
 
     def arm_moved(self, phase: str, lift_mm: float) -> None:
         if phase == "pre_grasp":
             obs = self.sim.reset(**self.reset_kwargs)
             self._hidden = obs.info["occluded"]
             self._k = 0
-        elif phase == "lifted" and lift_mm > 0:
-            if self.sim.object_id is not None:
-                self.object_z_before_lift_mm = float(self.sim.object_position_mm()[2])
-            self.outcome = self.sim.lift_test(self._duty, hold_s=0.0)
-        elif phase == "lowered":
-            if self.sim.object_id is not None:   # the true height the hold ended at, for tests
-                self.object_z_before_lower_mm = float(self.sim.object_position_mm()[2])
-            self.sim.lower_arm(self.lift_mm - lift_mm)
+            self.outcome = None
+            self.object_z_before_lift_mm = self.object_z_before_lower_mm = float("nan")
+        # a lift or lowering has already run in advance() (start_arm_move)
 
 
 def _make_boards(firmware: str, transport: str, boot_delay: float, firmware_dir: str | None, now) -> list:
@@ -180,7 +216,8 @@ class EmulatedRig:
     Attributes:
       boards: the two :class:`FirmwareEmulator` (index 0: board 1).
       natnet: the :class:`NatNetEmulator`.
-      arm: the :class:`SimulatedArm` to give the plant.
+      arm: the :class:`SimulatedArm` to give the plant; its lift and lowering last until the
+        physics has run them (see the module docstring).
       wall_period: seconds of the rig's clock per physics advance.
       sample_period: the control sample period in clock seconds (plant's ``sample_time``).
       clock: the rig's :class:`~koopjax.hardware.clock.Clock`.
@@ -211,17 +248,41 @@ class EmulatedRig:
             # physics step shows the state after that step
             self._timer = clock.every(self.wall_period, self._advance)
         self.natnet = NatNetEmulator(rate_hz=natnet_rate, seed=seed, clock=clock)
-        self.arm = SimulatedArm(on_move=self._arm_moved, clock=self.clock)
+        self.arm = SimulatedArm(on_move=self._arm_moved, clock=self.clock, on_start=self._arm_started,
+                                moving=self._arm_moving, poll_s=self.wall_period)
         self._publish(physics.advance(np.zeros(2), ("VENT", "VENT")))
         if clock is None:
             self._thread = threading.Thread(target=self._run, name="emulated-rig-physics", daemon=True)
             self._thread.start()
 
+    def _arm_started(self, phase: str, from_mm: float, to_mm: float) -> None:
+        start = getattr(self.physics, "start_arm_move", None)
+        if start is not None:
+            with self._lock:
+                start(phase, from_mm, to_mm)
+
+    def _arm_moving(self) -> bool:
+        """Whether the physics still moves the arm.
+
+        Raises:
+          HardwareError: the physics has failed (it stopped, so the move would never end).
+        """
+        if self.error is not None:
+            from koopjax.errors import HardwareError
+
+            raise HardwareError(f"emulated rig: the physics failed during the arm move "
+                                f"({self.error!r})") from self.error
+        moving = getattr(self.physics, "arm_moving", None)
+        if moving is None:
+            return False
+        with self._lock:
+            return bool(moving())
+
     def _arm_moved(self, phase: str, lift_mm: float) -> None:
         with self._lock:
             self.physics.arm_moved(phase, lift_mm)
             self.lift_mm = lift_mm
-            self._publish(self.physics.current())  # the cameras see the move at once
+            self._publish(self.physics.current())  # the cameras see an instantaneous move at once
         if self._timer is not None:
             self.natnet.send_frame()  # simulated time stands still until the plant sleeps
 
