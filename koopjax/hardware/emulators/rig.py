@@ -38,6 +38,7 @@ from typing import NamedTuple, Protocol
 
 import numpy as np
 
+from koopjax.errors import HardwareError
 from koopjax.hardware.arm import SimulatedArm
 from koopjax.hardware.clock import WALL_CLOCK, SimulatedClock
 from koopjax.hardware.emulators.firmware import FirmwareEmulator
@@ -268,8 +269,6 @@ class EmulatedRig:
           HardwareError: the physics has failed (it stopped, so the move would never end).
         """
         if self.error is not None:
-            from koopjax.errors import HardwareError
-
             raise HardwareError(f"emulated rig: the physics failed during the arm move "
                                 f"({self.error!r})") from self.error
         moving = getattr(self.physics, "arm_moving", None)
