@@ -36,7 +36,16 @@ class SafetyError(HardwareError):
     """A safety condition tripped (watchdog, stale mocap, out-of-range command)."""
 
 
-class RankWarning(UserWarning):
+class KoopjaxWarning(UserWarning):
+    """Base class of every warning koopjax issues on purpose (the command line prints them in one line)."""
+
+
+class UnusedSettingWarning(KoopjaxWarning):
+    """A setting changed from its default that the method being run does not read, because a
+    more specific key (its own block, or a plate's entry) sets the same thing."""
+
+
+class RankWarning(KoopjaxWarning):
     """A least-squares fit discarded a direction its data has (numerical rank below
     ``min(pairs, features)``): the tolerance, not the data, decided part of the model.
     Issued once per host-level fit, never from jitted code."""

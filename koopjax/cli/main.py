@@ -11,8 +11,9 @@ from __future__ import annotations
 import argparse
 import importlib
 import sys
+import warnings
 
-from koopjax.errors import KoopjaxError
+from koopjax.errors import KoopjaxError, KoopjaxWarning
 
 # name -> (module, one-line help). Order is the order shown by --help.
 SUBCOMMANDS: dict[str, tuple[str, str]] = {
@@ -51,6 +52,20 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _one_line_warnings(command: str) -> None:
+    """Prints koopjax's own warnings as ``koopjax <command>: warning: <message>`` (no source line);
+    other warnings keep Python's format."""
+    shown = warnings.showwarning
+
+    def show(message, category, filename, lineno, file=None, line=None):
+        if issubclass(category, KoopjaxWarning):
+            print(f"koopjax {command}: warning: {message}", file=sys.stderr if file is None else file)
+        else:
+            shown(message, category, filename, lineno, file, line)
+
+    warnings.showwarning = show
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args, extra = parser.parse_known_args(argv)
@@ -74,5 +89,12 @@ def main(argv: list[str] | None = None) -> int:
         return 130
 
 
+def console() -> int:
+    """The installed ``koopjax`` command: :func:`main`, with koopjax's warnings in one line each."""
+    command = next((word for word in sys.argv[1:] if word in SUBCOMMANDS), "")
+    _one_line_warnings(command)
+    return main()
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(console())

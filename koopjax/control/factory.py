@@ -271,6 +271,98 @@ def reference_block(config, method: str | None, plate: str | None = None):
     return r
 
 
+_MISSING = object()
+
+
+def _at(config, path: str):
+    """``config`` at the dotted ``path`` (references resolved), or ``_MISSING``."""
+    node = config
+    for part in path.split("."):
+        if not hasattr(node, "keys") or part not in node:
+            return _MISSING
+        node = node[part]
+    return node.copy_and_resolve_references().to_dict() if hasattr(node, "copy_and_resolve_references") else node
+
+
+def _same(a, b) -> bool:
+    try:
+        return bool(np.all(np.asarray(a, dtype=object) == np.asarray(b, dtype=object))) and np.shape(a) == np.shape(b)
+    except (TypeError, ValueError):
+        return a == b
+
+
+def unused_settings(config, method: str, plate: str | None = None, defaults=None) -> list[tuple[str, str]]:
+    """Settings changed from ``defaults`` that ``method`` on ``plate`` does not read.
+
+    A key can be set at several levels: ``mpc.K`` under ``adaptive.mpc.K`` (the adaptive
+    method's own block), ``reference.K`` under ``adaptive.reference.K``, and either under the
+    plate's entry ``….plates.<plate>.K``. The method reads the most specific level that
+    defines the key; a change at a less specific level is then silently unused
+    (``--config.controller.mpc.horizon=4`` with ``adaptive_acd_edmd``, whose ``adaptive.mpc``
+    sets ``horizon``). A change at the level that is read is never listed.
+
+    Args:
+      config: a config with the blocks of ``configs/grasp.py`` (``merged_config`` for a rig).
+      method: the controller method.
+      plate: the plate, or None to leave the ``plates`` entries out.
+      defaults: the config to compare with (default: :func:`default_config`).
+
+    Returns:
+      ``[(changed_key, key_read_instead)]``, dotted, in block order.
+    """
+    defaults = default_config() if defaults is None else defaults
+    adaptive = method == "adaptive_acd_edmd" and "adaptive" in config
+    out = []
+    for block in ("mpc", "reference"):
+        base = config.get(block, None)
+        if base is None:
+            continue
+        own = config.adaptive.get(block, None) if adaptive else None
+        own = own if own is not None else {}
+        plates_at = f"adaptive.{block}.plates" if "plates" in own else f"{block}.plates"
+        plates = _at(config, plates_at) if block == "reference" else _MISSING
+        plate_keys = plates.get(plate, {}) if plate is not None and isinstance(plates, dict) else {}
+        for key in base.keys():
+            if key == "plates":
+                continue
+            chain = [f"{block}.{key}"] + ([f"adaptive.{block}.{key}"] if key in own else [])
+            chain += [f"{plates_at}.{plate}.{key}"] if key in plate_keys else []
+            read = chain[-1]
+            if _same(_at(config, read), _at(defaults, read)):
+                out += [(path, read) for path in chain[:-1]
+                        if not _same(_at(config, path), _at(defaults, path))]
+    return out
+
+
+def warn_unused_settings(config, method: str, plates, *, prefix: str = "", defaults=None) -> list[str]:
+    """Warns (:class:`~koopjax.errors.UnusedSettingWarning`) of every :func:`unused_settings` pair.
+
+    Args:
+      config, method: as :func:`unused_settings`.
+      plates: the plates the method will run on.
+      prefix: the block's path in the command's own config (``"controller."`` for a rig).
+      defaults: as :func:`unused_settings`.
+
+    Returns:
+      The messages, one per changed key.
+    """
+    from koopjax.errors import UnusedSettingWarning
+
+    defaults = default_config() if defaults is None else defaults
+    found: dict[tuple[str, str], list[str]] = {}
+    for plate in plates:
+        for pair in unused_settings(config, method, plate, defaults):
+            found.setdefault(pair, []).append(plate)
+    messages = []
+    for (changed, read), where in found.items():
+        on = f" on the {' and '.join(where)} plate{'s' if len(where) > 1 else ''}" if ".plates." in read else ""
+        messages.append(f"{prefix}{changed} is set, but {method} reads {prefix}{read}{on} "
+                        f"(= {_at(config, read)!r}) instead: set --config.{prefix}{read}=... to change what it uses")
+    for msg in messages:
+        warnings.warn(msg, UnusedSettingWarning, stacklevel=2)
+    return messages
+
+
 def adaptive_settings(config) -> tuple[str, float]:
     """``(config.adaptive.estimator, config.adaptive.ridge)``: which anchor, and its weight ``λ`` (> 0)."""
     a = config.get("adaptive", None)
@@ -531,6 +623,7 @@ def make_controller(controller_config=None, *, state_dim: int = STATE_DIM, input
     if controller_config is not None and "method" in controller_config:
         method = str(controller_config["method"])
     check_controller_config(config, method)
+    warn_unused_settings(config, method, (plate,), prefix="controller.")
     if method in PRIOR_METHODS:
         if prior_data is None and controller_config is not None:
             prior_data = controller_config.get("prior_data", None) or None

@@ -44,7 +44,8 @@ import numpy as np
 
 from koopjax.control import offline
 from koopjax.control.factory import (CONTROLLER_METHODS, PRIOR_METHODS, check_controller_config, config_dtype,
-                                    controller_from_config, gripper_model_dictionary, reference_block)
+                                    controller_from_config, gripper_model_dictionary, reference_block,
+                                    warn_unused_settings)
 from koopjax.control.grasp_reference import build_reference, schedule  # noqa: F401  (re-exported)
 from koopjax.control.offline import OfflineFit, dataset_pairs  # noqa: F401  (OfflineFit re-exported)
 from koopjax.data.dataset import Dataset, Trial, default_units, write_dataset
@@ -520,6 +521,7 @@ def run_grasp_experiment(config, out_dir, *, progress_fn: Callable[[str, int, in
     for m in methods:   # a bad controller setting fails here, not after the offline sets
         if m in CONTROLLER_METHODS:
             check_controller_config(config, m)
+            warn_unused_settings(config, m, tuple(config.plates))
     params = sim_params(config)
     threads = max(1, int(config.threads))
     setup_sim = GripperSim(params)

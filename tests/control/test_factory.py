@@ -495,3 +495,66 @@ def test_a_bad_controller_setting_fails_before_anything_is_simulated(tmp_path, m
     monkeypatch.setattr(grasping, "offline_fits", _simulated)
     with pytest.raises(ConfigError, match=match):
         grasping.run_grasp_experiment(c, tmp_path / "grasp")
+
+
+def test_a_setting_the_adaptive_method_does_not_read_is_named():
+    from koopjax.config import load_config
+    from koopjax.control.factory import merged_config, unused_settings
+
+    assert unused_settings(_grasp_config(), "adaptive_acd_edmd", "asymmetric") == []
+    c = load_config("grasp", ["--config.mpc.horizon=4", "--config.reference.schedule_duties=(0.22,0.22,0.30)"])
+    assert unused_settings(c, "adaptive_acd_edmd", "symmetric") == [
+        ("mpc.horizon", "adaptive.mpc.horizon"), ("reference.schedule_duties", "adaptive.reference.schedule_duties")]
+    # on the asymmetric plate the adaptive reference's plate entry is what is read
+    assert unused_settings(c, "adaptive_acd_edmd", "asymmetric")[1] == (
+        "reference.schedule_duties", "adaptive.reference.plates.asymmetric.schedule_duties")
+    assert unused_settings(c, "online_acd_edmd", "asymmetric") == []   # the paper's rows read mpc, reference
+    c = load_config("grasp", ["--config.adaptive.mpc.horizon=4", "--config.mpc.horizon=4"])
+    assert unused_settings(c, "adaptive_acd_edmd", "symmetric") == []  # the key that is read changed too
+    rig = load_config("configs/rig.py", ["--config.controller.mpc.horizon=4"])
+    assert unused_settings(merged_config(rig.controller), "adaptive_acd_edmd", "symmetric") == [
+        ("mpc.horizon", "adaptive.mpc.horizon")]
+
+
+def test_grasp_and_the_rig_factory_warn_of_a_setting_that_is_not_read(tmp_path, monkeypatch):
+    from koopjax.config import load_config
+    from koopjax.control.factory import merged_config, warn_unused_settings
+    from koopjax.errors import UnusedSettingWarning
+    from koopjax.evaluation import grasping
+
+    c = _grasp_config()
+    c.mpc.horizon = 4
+    c.methods = ("online_acd_edmd", "adaptive_acd_edmd")
+
+    def _stop(*args, **kwargs):
+        raise RuntimeError("stop after the checks")
+
+    monkeypatch.setattr(grasping, "build_references", _stop)
+    with pytest.warns(UnusedSettingWarning, match=r"mpc.horizon is set, but adaptive_acd_edmd reads "
+                                                  r"adaptive.mpc.horizon \(= 3\)"):
+        with pytest.raises(RuntimeError, match="stop after the checks"):
+            grasping.run_grasp_experiment(c, tmp_path / "grasp")
+    rig = load_config("configs/rig.py", ["--config.controller.reference.schedule_duties=(0.22,0.22,0.30)"])
+    with pytest.warns(UnusedSettingWarning, match=r"controller.reference.schedule_duties is set, but adaptive_acd_edmd "
+                                                  r"reads controller.adaptive.reference.plates.asymmetric"
+                                                  r".schedule_duties on the asymmetric plate"):
+        msgs = warn_unused_settings(merged_config(rig.controller), "adaptive_acd_edmd", ("asymmetric",),
+                                    prefix="controller.")
+    assert len(msgs) == 1 and "--config.controller.adaptive.reference.plates.asymmetric.schedule_duties=" in msgs[0]
+
+
+def test_the_installed_command_prints_koopjax_warnings_in_one_line(monkeypatch, capsys):
+    import warnings
+
+    from koopjax.cli import main as cli
+    from koopjax.errors import UnusedSettingWarning
+
+    passed_on = []
+    monkeypatch.setattr(warnings, "showwarning", lambda message, category, *rest: passed_on.append(category))
+    cli._one_line_warnings("grasp")
+    with warnings.catch_warnings():
+        warnings.simplefilter("always")
+        warnings.warn_explicit("mpc.horizon is set", UnusedSettingWarning, "x.py", 1)
+        warnings.warn_explicit("another library's", UserWarning, "y.py", 2)
+    assert capsys.readouterr().err == "koopjax grasp: warning: mpc.horizon is set\n"
+    assert passed_on == [UserWarning]   # other warnings keep Python's format
