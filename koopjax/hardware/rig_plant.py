@@ -7,7 +7,10 @@ with its :class:`~koopjax.hardware.natnet.TipTracker`, and an arm. It keeps the 
 :meth:`RigPlant.step` sends the duty at once, sleeps until the next tick of a fixed schedule
 (``t_k = t_0 + k T``, so controller time never accumulates as drift), then reads the newest
 mocap frame. A step that starts after its tick has passed is a deadline miss; it is counted
-and the schedule re-anchors instead of bursting to catch up.
+and the schedule re-anchors instead of bursting to catch up. :meth:`RigPlant.reset` takes the
+first sample from a frame newer than every frame received when the pre-grasp move and settle
+ended (NatNet frame numbers only grow), so a trial never starts from the previous trial's
+last frame.
 
 The plant reads one :class:`~koopjax.hardware.clock.Clock` (the wall clock on the rig; the
 emulated rig can hand it a :class:`~koopjax.hardware.clock.SimulatedClock`, which makes a trial
@@ -25,9 +28,12 @@ import numpy as np
 
 from koopjax.errors import HardwareError, SafetyError
 from koopjax.hardware.clock import WALL_CLOCK, Clock
-from koopjax.hardware.natnet import NatNetClient, TipTracker
+from koopjax.hardware.natnet import Frame, NatNetClient, TipTracker
 from koopjax.hardware.programmable_air import PneumaticBank
 from koopjax.plants.interface import INPUT_NAMES, STATE_NAMES, GraspOutcome, Observation
+
+# Clock seconds between two looks at the mocap stream while reset waits for a fresh frame.
+FRAME_POLL_S = 0.002
 
 
 class Ticker:
@@ -88,6 +94,8 @@ class RigPlant:
       lift_mm: lift height of the lift test, mm.
       lift_tolerance_mm: how far below the arm's rise the object may end and still be held.
       settle_s: wait after the pre-grasp move before the first sample.
+      frame_timeout_s: seconds of ``clock`` that :meth:`reset` waits, after the pre-grasp move
+        and settle, for a mocap frame newer than those already received.
       clock: the :class:`~koopjax.hardware.clock.Clock` of the sample schedule, the settle wait
         and the lift (the wall clock unless the whole rig is simulated).
 
@@ -102,7 +110,7 @@ class RigPlant:
     def __init__(self, bank: PneumaticBank, mocap: NatNetClient, tracker: TipTracker, arm, *,
                  sample_time: float = 0.5, max_occluded_steps: int = 6, max_plate_lost_steps: int = 1,
                  lift_mm: float = 100.0,
-                 lift_tolerance_mm: float = 20.0, settle_s: float = 0.0,
+                 lift_tolerance_mm: float = 20.0, settle_s: float = 0.0, frame_timeout_s: float = 1.0,
                  on_close: Callable[[], None] | None = None, clock: Clock = WALL_CLOCK):
         self.clock = clock
         self.bank, self.mocap, self.tracker, self.arm = bank, mocap, tracker, arm
@@ -112,6 +120,7 @@ class RigPlant:
         self._plate_lost_run = 0
         self.lift_mm, self.lift_tolerance_mm = float(lift_mm), float(lift_tolerance_mm)
         self.settle_s = float(settle_s)
+        self.frame_timeout_s = float(frame_timeout_s)
         self.ticker = Ticker(self.sample_time, clock=clock.now, sleep=clock.sleep)
         self.io_time = 0.0
         self._armed = False
@@ -120,8 +129,9 @@ class RigPlant:
         self._closed = False
 
     # -- helpers ----------------------------------------------------------------------------
-    def _observe(self, t: float, duty: np.ndarray, pressures: np.ndarray, missed: bool) -> Observation:
-        frame = self.mocap.latest()
+    def _observe(self, t: float, duty: np.ndarray, pressures: np.ndarray, missed: bool,
+                 frame: Frame | None = None) -> Observation:
+        frame = self.mocap.latest() if frame is None else frame
         if self.tracker.plate_body_id is not None and self.tracker.world_T_plate(frame) is None:
             # Every tip is expressed in the plate's frame: without the plate nothing is observed,
             # and the controller would hold its last input blind.
@@ -174,6 +184,41 @@ class RigPlant:
         warnings.warn(f"mocap pre-flight: {problems[0]}; the lift cannot be judged from mocap (check "
                       "mocap.object_body_id)", RuntimeWarning, stacklevel=3)
 
+    def _frame_after_move(self) -> Frame:
+        """The first mocap frame newer than every frame received by now (the end of the pre-grasp
+        move and settle), polled every :data:`FRAME_POLL_S` seconds of ``clock``.
+
+        A frame received by then may have been taken before the move ended (the newest one in
+        the socket can be a frame period old: on the emulated rig, older than the simulator's
+        reset, so it showed the previous trial's last sample), and the first sample of a trial
+        must show the gripper at pre-grasp.
+
+        Raises:
+          HardwareError: no newer frame within ``frame_timeout_s``, or the stream stalled
+            (the client's ``stall_timeout``) while waiting.
+        """
+        try:
+            seen = self.mocap.latest().frame_number
+        except SafetyError as err:
+            raise HardwareError(f"mocap: the stream stalled during the pre-grasp move or settle, before the "
+                                f"trial's first sample: {err}") from err
+        t_end = self.clock.now()
+        where = (f"mocap: no frame after the pre-grasp move, before the trial's first sample (the newest, frame "
+                 f"{seen}, came before the move and settle ended)")
+        while True:
+            try:
+                frame = self.mocap.latest()
+            except SafetyError as err:  # the client's stall limit, reached while waiting
+                raise HardwareError(f"{where}: {err}") from err
+            if frame.frame_number > seen:
+                return frame
+            waited = self.clock.now() - t_end
+            if waited >= self.frame_timeout_s:
+                raise HardwareError(f"{where}: none in {waited:.3f} s (limit frame_timeout_s = "
+                                    f"{self.frame_timeout_s} s); the stream stalled: check that Motive streams "
+                                    "frames (unicast) to this machine")
+            self.clock.sleep(FRAME_POLL_S)
+
     def driver_stats(self) -> dict:
         """The boards' link counters (commands, retries, garbage, stale replies, timeouts)."""
         return {board.name: dict(board.stats) for board in self.bank.boards}
@@ -186,8 +231,14 @@ class RigPlant:
     def reset(self, *, object_id: int | None = None, plate: str = "symmetric", seed: int = 0) -> Observation:
         """Vents, puts the arm at pre-grasp, starts the sample clock and reads the first sample.
 
-        ``object_id``/``plate``/``seed`` are for the log only: on the rig the operator places
-        the object and mounts the plate.
+        The first sample is the first mocap frame newer than every frame received when the
+        pre-grasp move and ``settle_s`` ended (see :meth:`_frame_after_move`); the sample clock
+        starts when it has arrived. ``object_id``/``plate``/``seed`` are for the log only: on the
+        rig the operator places the object and mounts the plate.
+
+        Raises:
+          HardwareError: the pre-flight failed, the arm did not move, or no mocap frame came
+            after the move within ``frame_timeout_s`` (the stream stalled).
         """
         self.bank.safe_stop()
         self._armed = False
@@ -195,12 +246,13 @@ class RigPlant:
         self.arm.pre_grasp()
         if self.settle_s:
             self.clock.sleep(self.settle_s)
+        frame = self._frame_after_move()
         pressures = np.array([b.read_pressure() for b in self.bank.boards])
         self._occluded_run[:] = 0
         self._plate_lost_run = 0
         self.ticker.start()
         self.meta = {"object": object_id, "plate": plate, "seed": seed}
-        return self._observe(0.0, np.zeros(self.bank.input_dim), pressures, False)
+        return self._observe(0.0, np.zeros(self.bank.input_dim), pressures, False, frame)
 
     def step(self, duty) -> Observation:
         """Applies ``duty (2,)`` (clamped) now, waits for the next tick, returns that sample.

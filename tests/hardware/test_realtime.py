@@ -71,3 +71,26 @@ def test_koopjax_run_emulated_on_the_wall_clock(tmp_path, capsys):
     trial = read_dataset(next(tmp_path.glob("run_*"))).trial("trial_00")
     assert trial.num_samples == 5 and "lift:" in out
     assert np.all(trial.t >= np.arange(5) * 0.05 - 1e-6)  # 0.5 s periods at time_scale 10, never early
+
+
+def test_a_second_trial_on_the_wall_clock_starts_at_rest_not_from_the_first_one_s_last_frame(fingers, tmp_path):
+    # `koopjax run --plant emulated --config.trials=2` on the wall clock read trial 1's first row
+    # from a frame sent before the simulator's reset: trial 0's last sample, to every decimal.
+    # Frames 50 ms apart make such a frame the newest one at the reset nearly every time.
+    from koopjax.hardware.emulators.rig import EmulatedRig
+
+    rig = EmulatedRig(fingers, time_scale=10.0, natnet_rate=20.0)
+    plant = rig.make_plant(watchdog_ms=2000, stall_timeout=2.0, reply_timeout=REPLY_TIMEOUT)
+    try:
+        for trial in ("t0", "t1"):
+            res = run_trial(plant, constant_controller((0.33, 0.33)), steps=6, log_dir=tmp_path, trial=trial)
+            assert res.fault is None
+        ds = read_dataset(tmp_path)
+        t0, t1 = ds.trial("t0"), ds.trial("t1")
+        rest = type(fingers)().tips()
+        assert np.nanmax(np.abs(t0.X[-1] - rest)) > 5.0        # trial 0 ended bent
+        np.testing.assert_allclose(t1.X[0], rest, atol=1e-3)   # trial 1 starts at rest
+        assert rig.all_safe
+    finally:
+        plant.close()
+        rig.close()

@@ -7,6 +7,7 @@ The rig runs on a simulated clock (``conftest.py``): a slow controller is one th
 """
 
 import json
+import re
 import warnings
 import signal
 import time
@@ -439,3 +440,55 @@ def test_an_unconfirmed_stop_after_a_normal_trial_is_logged_and_raised(rig, plan
     assert info.value.result.fault is None and info.value.result.rows == 4
     records = [json.loads(line) for line in (tmp_path / "shell" / "t0.jsonl").read_text().splitlines()]
     assert records[-1] == {"unconfirmed_stops": ["board 2 (finger 2): STOP not confirmed"]}
+
+
+def _after_pre_grasp(rig, monkeypatch, then=None):
+    """Records the newest frame the mocap emulator had sent when each pre-grasp move ended
+    (and runs ``then()`` there); returns that list."""
+    sent = []
+    move = rig.arm.pre_grasp
+
+    def pre_grasp():
+        move()
+        sent.append(rig.natnet.last_sent)
+        if then is not None:
+            then()
+
+    monkeypatch.setattr(rig.arm, "pre_grasp", pre_grasp)
+    return sent
+
+
+def test_the_first_sample_of_a_trial_is_a_frame_taken_after_the_pre_grasp_move(rig, plant, tmp_path,
+                                                                                 fingers, monkeypatch):
+    sent = _after_pre_grasp(rig, monkeypatch)
+    rest = fingers.tips()                              # the fingers at rest, as the pre-grasp leaves them
+    for trial in ("t0", "t1"):
+        run_trial(plant, constant_controller((0.33, 0.33)), steps=6, log_dir=tmp_path, trial=trial)
+    ds = read_dataset(tmp_path)
+    t0, t1 = ds.trial("t0"), ds.trial("t1")
+    assert len(sent) == 2
+    # trial t1 starts at rest, not from trial t0's last (bent) sample
+    assert np.nanmax(np.abs(t0.X[-1] - rest)) > 5.0
+    np.testing.assert_allclose(t1.X[0], rest, atol=1e-3)
+    np.testing.assert_allclose(t0.X[0], rest, atol=1e-3)
+    obs = plant.reset()
+    assert obs.info["frame"] > sent[-1] and obs.info["arm"] == "pre_grasp"
+    np.testing.assert_allclose(obs.tips, rest, atol=1e-3)
+
+
+@pytest.mark.parametrize("frame_timeout_s, cause", [
+    (1.0, r"mocap stream stalled: no NatNet frame .* \(limit 0\.25 s\)"),   # the client's stall limit first
+    (0.05, r"none in 0\.05\d* s \(limit frame_timeout_s = 0\.05 s\); the stream stalled")])
+def test_a_stream_that_stalls_after_the_pre_grasp_move_is_a_named_fault_before_any_pump(
+        rig, plant, monkeypatch, frame_timeout_s, cause):
+    sent = _after_pre_grasp(rig, monkeypatch, then=rig.natnet.stall)
+    plant.frame_timeout_s = frame_timeout_s
+    t0 = rig.clock.now()
+    with pytest.raises(HardwareError) as info:
+        plant.reset()
+    assert type(info.value) is HardwareError, type(info.value)
+    assert re.match(rf"mocap: no frame after the pre-grasp move, before the trial's first sample \(the newest, "
+                    rf"frame {sent[0]}, came before the move and settle ended\): {cause}", str(info.value)), \
+        str(info.value)
+    assert rig.clock.now() - t0 < min(frame_timeout_s, 0.25) + 0.05   # the shorter limit ended the wait
+    assert rig.all_safe and not any(b.core.armed for b in rig.boards)

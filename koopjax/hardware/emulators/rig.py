@@ -16,8 +16,8 @@ little in every physics period, at the simulator's arm speed and under the dutie
 apply meanwhile, so the mocap stream shows the plate (and a held object) rising frame by frame;
 the arm reports the move finished once the physics has run it to the end (80 mm at 40 mm/s:
 2 s of physics, four 0.5 s samples). A physics without them moves the arm instantaneously in
-``arm_moved`` (the cameras see the result on the next frame; on a simulated clock a frame is
-sent at once, since that clock stands still until the plant sleeps).
+``arm_moved`` (the cameras see the result on the next frame, as on the rig; the plant's reset
+waits for a frame newer than the pre-grasp move).
 
 Time. ``time_scale`` physics seconds pass per second of the rig's clock. On the wall clock
 (``clock=None``, what ``koopjax run --plant emulated`` uses) the physics and the mocap stream
@@ -281,9 +281,7 @@ class EmulatedRig:
         with self._lock:
             self.physics.arm_moved(phase, lift_mm)
             self.lift_mm = lift_mm
-            self._publish(self.physics.current())  # the cameras see an instantaneous move at once
-        if self._timer is not None:
-            self.natnet.send_frame()  # simulated time stands still until the plant sleeps
+            self._publish(self.physics.current())  # the next frame shows an instantaneous move
 
     def _publish(self, sample: PhysicsSample) -> None:
         for board, p in zip(self.boards, sample.pressures_kpa):
@@ -331,11 +329,12 @@ class EmulatedRig:
     def make_plant(self, *, duty_min: float = 0.20, duty_max: float = 0.35, reply_timeout: float = 0.2,
                    watchdog_ms: int = 1000, stall_timeout: float | None = None, max_occluded_steps: int = 6,
                    max_plate_lost_steps: int = 1,
-                   lift_mm: float | None = None, swap_ports: bool = False):
+                   lift_mm: float | None = None, swap_ports: bool = False, settle_s: float = 0.0):
         """A :class:`~koopjax.hardware.rig_plant.RigPlant` over the real driver and client.
 
         ``swap_ports`` connects the port of board 2 where board 1 is expected (the wrong-identity
-        fault).
+        fault). ``settle_s`` is the plant's wait after the pre-grasp move (clock seconds; the
+        simulator's reset already settles, so 0 by default).
         """
         from koopjax.hardware.natnet import NatNetClient, TipTracker
         from koopjax.hardware.programmable_air import PneumaticBank, ProgrammableAirBoard
@@ -366,7 +365,7 @@ class EmulatedRig:
             lift_mm = getattr(self.physics, "lift_mm", 80.0)
         return RigPlant(bank, client, tracker, self.arm, sample_time=self.sample_period,
                         max_occluded_steps=max_occluded_steps, max_plate_lost_steps=max_plate_lost_steps,
-                        lift_mm=lift_mm, clock=self.clock)
+                        lift_mm=lift_mm, settle_s=settle_s, clock=self.clock)
 
     def close(self) -> None:
         if self._timer is not None:
