@@ -128,7 +128,8 @@ class SimulatedArm:
 
     Attributes:
       phase: ``"sleep"``, ``"home"``, ``"pre_grasp"``, ``"lifted"`` or ``"lowered"`` (back at the
-        grasp height after a lift, the object set down).
+        grasp height after a lift, the object set down). It changes when a move arrives: during
+        a lift it still reads ``"pre_grasp"`` (the rig plant's ``arm_phase`` names the move).
       lift_mm: height above the pre-grasp pose, mm.
       moves: the history of phases.
 

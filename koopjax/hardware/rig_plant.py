@@ -82,6 +82,10 @@ class Ticker:
 class RigPlant:
     """Boards + mocap + arm as a plant.
 
+    Every observation's ``info`` holds ``deadline_missed``, ``frame`` (the NatNet frame number
+    of the sample), ``frames_lost`` (the client's count so far), ``object_height_mm`` (NaN
+    without an object body) and ``arm`` (:attr:`arm_phase` when the sample was taken).
+
     Args:
       bank: the pneumatic bank (already opened and identified).
       mocap: a connected NatNet client.
@@ -102,6 +106,10 @@ class RigPlant:
     Attributes:
       io_time: seconds spent in board and mocap I/O during the last :meth:`step` (no sleep).
       ticker: the sample clock.
+      arm_phase: where the arm is, as this plant moved it: ``""`` before the first reset, then
+        ``"pre_grasp"``, ``"lifting"``, ``"lifted"``, ``"lowering"`` or ``"lowered"`` (during a
+        move, the move's ``-ing``; after it, where it ended). Every observation's
+        ``info["arm"]``.
     """
 
     state_names = STATE_NAMES
@@ -121,6 +129,7 @@ class RigPlant:
         self.lift_mm, self.lift_tolerance_mm = float(lift_mm), float(lift_tolerance_mm)
         self.settle_s = float(settle_s)
         self.frame_timeout_s = float(frame_timeout_s)
+        self.arm_phase = ""
         self.ticker = Ticker(self.sample_time, clock=clock.now, sleep=clock.sleep)
         self.io_time = 0.0
         self._armed = False
@@ -153,7 +162,7 @@ class RigPlant:
         stats = self.mocap.stats
         info = {"deadline_missed": missed, "frame": frame.frame_number, "frames_lost": stats.lost,
                 "object_height_mm": self.tracker.object_height(frame),
-                "arm": getattr(self.arm, "phase", "")}
+                "arm": self.arm_phase}
         return Observation(t, tips, pressures, duty, info)
 
     def _preflight(self, frames: int = 5, *, with_object: bool = True) -> None:
@@ -243,7 +252,9 @@ class RigPlant:
         self.bank.safe_stop()
         self._armed = False
         self._preflight(with_object=object_id is not None)
+        self.arm_phase = ""
         self.arm.pre_grasp()
+        self.arm_phase = "pre_grasp"
         if self.settle_s:
             self.clock.sleep(self.settle_s)
         frame = self._frame_after_move()
@@ -334,13 +345,18 @@ class RigPlant:
         """``arm.lift`` or ``arm.lower`` by ``height_mm`` with ``step()`` (the boards fed) every period.
 
         An arm with ``start_<move>`` (the simulated one) moves in this plant's clock; any other
-        arm's blocking move runs in a thread while this one keeps stepping.
+        arm's blocking move runs in a thread while this one keeps stepping. :attr:`arm_phase`
+        reads ``"lifting"`` / ``"lowering"`` while it moves (every sample taken meanwhile) and
+        ``"lifted"`` / ``"lowered"`` once it has arrived.
         """
+        moving, arrived = {"lift": ("lifting", "lifted"), "lower": ("lowering", "lowered")}[move]
         start = getattr(self.arm, f"start_{move}", None)
         if start is not None:
             finished = start(height_mm)
+            self.arm_phase = moving
             while not finished():
                 step()
+            self.arm_phase = arrived
             return
         done = threading.Event()
         failure: list[BaseException] = []
@@ -354,12 +370,14 @@ class RigPlant:
                 done.set()
 
         mover = threading.Thread(target=run, name=f"arm-{move}", daemon=True)
+        self.arm_phase = moving
         mover.start()
         while not done.is_set():  # keep the pumps commanded (and the watchdog fed) during the move
             step()
         mover.join()
         if failure:
             raise HardwareError(f"arm: {move} failed ({failure[0]})") from failure[0]
+        self.arm_phase = arrived
 
     def safe_stop(self) -> list[str]:
         """Pumps off and vent on every board; never raises. Returns unconfirmed-stop messages."""

@@ -16,7 +16,7 @@ Order of events in :func:`run_trial`:
    a per-step shell record (pressures, timings, deadline flag, controller info) goes to
    ``<log_dir>/shell/<trial>.jsonl``, flushed too;
 4. optionally the lift test: on a plant whose ``lift_test`` takes ``record`` (the rig), every
-   lift, settle and hold sample goes to the shell log as it is measured
+   lift, settle, hold and lowering sample goes to the shell log as it is measured
    (``{"lift": phase, "t", "tips", "duty", "pressures", "plant"}``), then the outcome
    (``{"lift_outcome": {...}}``);
 5. always, whatever happened (exception, SIGINT/SIGTERM, watchdog expiry, stale mocap,
@@ -35,8 +35,12 @@ one ``"fault"`` (with the phase it struck in, the rows logged and ``"wall_s"``; 
 is opened before the plant's reset, so a pre-flight fault is recorded too). The driver's
 counters are those of this trial. Step and lift records carry ``"t"`` (the sample's time since the trial's
 start, s: the end of that step's period; its ``"pressures"`` are the boards' replies to the
-step's command, read at the start of the period) and ``"wall_s"`` (Unix time when the record
-was written, to line the log up with other recordings).
+step's command, read at the start of the period), ``"wall_s"`` (Unix time when the record
+was written, to line the log up with other recordings) and ``"plant"``, the plant's sample info
+(on the rig: ``"frame"``, the NatNet frame number; ``"frames_lost"``; ``"object_height_mm"``,
+null untracked; ``"arm"``, where the arm was when the sample was taken: ``"pre_grasp"`` for the
+control steps, ``"lifting"`` for the ``"lift"`` samples, ``"lifted"`` for ``"settle"`` and
+``"hold"``, ``"lowering"`` for ``"lower"``).
 """
 
 from __future__ import annotations

@@ -116,3 +116,19 @@ def test_a_non_grasp_still_fails_while_the_plate_rises_without_the_object(sim_ri
     assert abs(lift[-1][3] - lift[0][3]) < 5.0              # the object stayed on the table
     assert not outcome.success and "slipped" in outcome.reason
     assert rig.physics.outcome is not None and not rig.physics.outcome.success
+
+
+def test_the_shell_log_says_the_arm_is_lifting_and_lowering_while_it_moves(sim_rig, tmp_path):
+    import json
+
+    rig, plant, sim = sim_rig
+    run_trial(plant, constant_controller((0.32, 0.32)), steps=3, log_dir=tmp_path, trial="t0", object_id=1,
+              lift=True, hold_s=0.5)
+    records = [json.loads(line) for line in (tmp_path / "shell" / "t0.jsonl").read_text().splitlines()]
+    assert {r["plant"]["arm"] for r in records if "k" in r} == {"pre_grasp"}
+    arm = [(r["lift"], r["plant"]["arm"]) for r in records if "lift" in r]
+    # every sample of the moves is logged as taken during them (the arm's own phase changes on arrival)
+    assert {phase for phase, _ in arm} == {"lift", "settle", "hold", "lower"}
+    assert all(where == {"lift": "lifting", "settle": "lifted", "hold": "lifted", "lower": "lowering"}[phase]
+               for phase, where in arm), arm
+    assert plant.arm_phase == "lowered" == rig.arm.phase

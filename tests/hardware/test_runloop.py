@@ -25,7 +25,7 @@ from koopjax.hardware.runloop import RunAborted, run_trial
 from koopjax.hardware.clock import SimulatedClock
 from koopjax.hardware.rig_plant import Ticker
 
-from hw_fakes import REPLY_TIMEOUT, constant_controller, proportional_controller, wait_until
+from hw_fakes import REPLY_TIMEOUT, WAIT_S, constant_controller, proportional_controller, wait_until
 
 STEPS = 12
 
@@ -492,3 +492,49 @@ def test_a_stream_that_stalls_after_the_pre_grasp_move_is_a_named_fault_before_a
         str(info.value)
     assert rig.clock.now() - t0 < min(frame_timeout_s, 0.25) + 0.05   # the shorter limit ended the wait
     assert rig.all_safe and not any(b.core.armed for b in rig.boards)
+
+
+class _BlockingArm:
+    """The Interbotix arm's interface: blocking moves, no ``phase`` and no ``start_lift``. The lift
+    lasts until ``release`` is set (the plant steps in the meantime, from its own thread)."""
+
+    def __init__(self, arm, release):
+        self.arm, self.release = arm, release
+
+    def pre_grasp(self):
+        self.arm.pre_grasp()
+
+    def lift(self, height_mm):
+        assert self.release.wait(WAIT_S)
+        self.arm.lift(height_mm)
+
+    def lower(self, height_mm):
+        self.arm.lower(height_mm)
+
+    def close(self):
+        pass
+
+
+def test_samples_taken_while_a_blocking_arm_moves_say_so(rig, plant, tmp_path):
+    import threading
+
+    release = threading.Event()
+    plant.arm = _BlockingArm(rig.arm, release)
+    seen = []
+
+    def record(phase, obs):
+        seen.append((phase, obs.info["arm"]))
+        if phase == "lift" and len(seen) == 2:
+            release.set()                              # the arm arrives after two lift samples
+
+    assert plant.reset(object_id=1).info["arm"] == "pre_grasp"  # an arm without a phase of its own
+    for _ in range(4):
+        assert plant.step([0.33, 0.33]).info["arm"] == "pre_grasp"
+    plant.lift_test(np.array([0.33, 0.33]), hold_s=0.1, record=record)
+    lifting = [where for phase, where in seen if phase == "lift"]
+    assert len(lifting) >= 2 and set(lifting) == {"lifting"}
+    assert {where for phase, where in seen if phase in ("settle", "hold")} == {"lifted"}
+    assert {where for phase, where in seen if phase == "lower"} <= {"lowering"}
+    assert plant.arm_phase == "lowered" and rig.arm.phase == "lowered"
+    plant.safe_stop()
+    assert rig.all_safe
