@@ -32,8 +32,28 @@ from koopjax.hardware.natnet import Frame, NatNetClient, TipTracker
 from koopjax.hardware.programmable_air import PneumaticBank
 from koopjax.plants.interface import INPUT_NAMES, STATE_NAMES, GraspOutcome, Observation
 
+# Fingers (1-based) each input drives (``koopjax.plants.interface``: u1 fingers 1 and 3, u2 finger 2).
+INPUT_FINGERS: tuple[tuple[int, ...], ...] = ((1, 3), (2,))
 # Clock seconds between two looks at the mocap stream while reset waits for a fresh frame.
 FRAME_POLL_S = 0.002
+
+
+def board_name(board_id: int, input_index: int, input_fingers=INPUT_FINGERS) -> str:
+    """The label of a board in messages and driver counters: its id and the fingers it drives.
+
+    Args:
+      board_id: the id in the board's EEPROM.
+      input_index: the index of the input it takes (``hardware.input_map``; 0 is ``u1``).
+      input_fingers: the fingers each input drives, 1-based.
+
+    Returns:
+      ``"board 1 (fingers 1, 3)"``; ``"board 1 (u3)"`` for an input without known fingers.
+    """
+    j = int(input_index)
+    fingers = tuple(input_fingers[j]) if 0 <= j < len(input_fingers) else ()
+    if not fingers:
+        return f"board {board_id} (u{j + 1})"
+    return f"board {board_id} (finger{'s' if len(fingers) > 1 else ''} {', '.join(str(f) for f in fingers)})"
 
 
 class Ticker:
@@ -439,7 +459,7 @@ def build_rig_plant(config) -> RigPlant:
             opened.append(ProgrammableAirBoard(
                 url, bid, duty_min=hw.duty_min, duty_max=hw.duty_max, baudrate=hw.baudrate,
                 reply_timeout=hw.reply_timeout, retries=hw.retries, boot_timeout=hw.boot_timeout,
-                watchdog_ms=hw.watchdog_ms, name=f"board {bid} (u{j + 1})"))
+                watchdog_ms=hw.watchdog_ms, name=board_name(bid, j)))
         bank = PneumaticBank(opened, hw.input_map, hw.duty_min, hw.duty_max)
         client = NatNetClient((mc.server_host, mc.command_port), local=(mc.local_host, 0),
                               stall_timeout=mc.stall_timeout)

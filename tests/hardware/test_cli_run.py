@@ -89,6 +89,39 @@ def test_a_calibration_that_is_not_4x4_is_refused_by_name_before_any_device_open
         build_rig_plant(config)
 
 
+def test_the_rig_and_the_emulated_rig_name_the_boards_alike_by_the_fingers_they_drive(rig):
+    """The driver counters of the shell log are keyed by these names: ``board 1 (u1)`` on the rig
+    read ``board 1 (fingers 1, 3)`` on the emulated rig."""
+    from koopjax.config import load_config
+    from koopjax.hardware.rig_plant import build_rig_plant
+
+    config = load_config("rig")
+    config.hardware.ports = tuple(b.url for b in rig.boards)   # the rig's driver, on the emulated boards
+    config.hardware.reply_timeout, config.hardware.boot_timeout = REPLY_TIMEOUT, 0.5
+    config.mocap.server_host, config.mocap.command_port = rig.natnet.address
+    config.arm.backend = "simulated"
+    names = {}
+    for input_map in ((0, 1), (1, 0)):
+        config.hardware.input_map = input_map
+        plant = build_rig_plant(config)
+        try:
+            names[input_map] = sorted(plant.driver_stats())
+        finally:
+            plant.close()
+    emulated = rig.make_plant(reply_timeout=REPLY_TIMEOUT)
+    try:
+        assert names[(0, 1)] == sorted(emulated.driver_stats()) == ["board 1 (fingers 1, 3)", "board 2 (finger 2)"]
+    finally:
+        emulated.close()
+    assert names[(1, 0)] == ["board 1 (finger 2)", "board 2 (fingers 1, 3)"]   # board 1 on u2 drives finger 2
+
+
+def test_a_board_on_an_input_without_known_fingers_is_named_by_the_input():
+    from koopjax.hardware.rig_plant import board_name
+
+    assert board_name(3, 2) == "board 3 (u3)" and board_name(1, 0, ((2,), (1, 3))) == "board 1 (finger 2)"
+
+
 def test_several_hardware_trials_without_a_terminal_are_refused_before_any_device_opens(tmp_path, capsys):
     """Between hardware trials the operator re-places the object (Enter); with stdin not a
     terminal (pytest's) that prompt could never be answered."""

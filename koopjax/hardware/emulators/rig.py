@@ -334,26 +334,28 @@ class EmulatedRig:
 
         ``swap_ports`` connects the port of board 2 where board 1 is expected (the wrong-identity
         fault). ``settle_s`` is the plant's wait after the pre-grasp move (clock seconds; the
-        simulator's reset already settles, so 0 by default).
+        simulator's reset already settles, so 0 by default). Board ``i`` takes ``u[i]`` and is
+        named as :func:`~koopjax.hardware.rig_plant.build_rig_plant` names it on the rig.
         """
         from koopjax.hardware.natnet import NatNetClient, TipTracker
         from koopjax.hardware.programmable_air import PneumaticBank, ProgrammableAirBoard
-        from koopjax.hardware.rig_plant import RigPlant
+        from koopjax.hardware.rig_plant import RigPlant, board_name
 
         urls = [b.url for b in self.boards]
         if swap_ports:
             urls = urls[::-1]
+        input_map = (0, 1)
         boards = []
         try:
-            for i, (url, name) in enumerate(zip(urls, ("board 1 (fingers 1, 3)", "board 2 (finger 2)"))):
+            for i, (url, j) in enumerate(zip(urls, input_map)):
                 boards.append(ProgrammableAirBoard(url, i + 1, duty_min=duty_min, duty_max=duty_max,
                                                    reply_timeout=reply_timeout, boot_timeout=0.5,
-                                                   watchdog_ms=watchdog_ms, name=name))
+                                                   watchdog_ms=watchdog_ms, name=board_name(i + 1, j)))
         except Exception:
             for b in boards:
                 b.close()
             raise
-        bank = PneumaticBank(boards, (0, 1), duty_min, duty_max)
+        bank = PneumaticBank(boards, input_map, duty_min, duty_max)
         stall = stall_timeout if stall_timeout is not None else max(0.25, 0.5 * self.wall_period)
         if self._timer is None:
             client = NatNetClient(self.natnet.address, stall_timeout=stall)
