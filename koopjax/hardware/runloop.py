@@ -34,7 +34,8 @@ step recompiled) on a plant that has them, at most one ``"unconfirmed_stops"`` a
 one ``"fault"`` (with the phase it struck in, the rows logged and ``"wall_s"``; the shell log
 is opened before the plant's reset, so a pre-flight fault is recorded too). The driver's
 counters are those of this trial. Step and lift records carry ``"t"`` (the sample's time since the trial's
-start, s: the end of that step's period; its ``"pressures"`` are the boards' replies to the
+start, s: the end of that step's period, so step ``k``'s ``"t"`` is the time of the trial CSV's
+row ``k + 1`` while its input is row ``k``'s; its ``"pressures"`` are the boards' replies to the
 step's command, read at the start of the period), ``"wall_s"`` (Unix time when the record
 was written, to line the log up with other recordings) and ``"plant"``, the plant's sample info
 (on the rig: ``"frame"``, the NatNet frame number; ``"frames_lost"``; ``"object_height_mm"``,

@@ -63,6 +63,9 @@ def test_normal_trial_logs_every_step_and_ends_safe(rig, plant, tmp_path, finger
     assert records[-1]["clamped_steps"] == 0 and "driver" in records[-1] and records[-1]["controller_traces"] == 1
     walls = [r["wall_s"] for r in records if "k" in r]
     assert np.all(np.diff(walls) >= 0) and abs(walls[-1] - time.time()) < 60
+    # a step record's t ends its period: record k is at the CSV's row k + 1 (k = 0 at one period)
+    np.testing.assert_array_equal([r["t"] for r in records if "k" in r], tr.t[1:])
+    assert records[0]["t"] == pytest.approx(plant.sample_time) and tr.t[0] == 0.0
 
 
 def test_warmup_happens_before_any_pump(rig, plant, tmp_path):
