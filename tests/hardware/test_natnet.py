@@ -107,6 +107,41 @@ def test_tracker_markerset_form():
     assert np.all(np.isnan(tips[1]))
 
 
+def test_a_scene_assigned_while_a_frame_is_sent_waits_for_that_frame():
+    # the emulated rig moves the plate by assigning a scene: a frame built from the old scene must
+    # not reach the client after the move has returned (it would pass for a frame of the new scene)
+    import threading
+    import time
+
+    clock = SimulatedClock()
+    emu = NatNetEmulator(clock=clock)                 # no time passes: only this test sends frames
+    client = LockstepClient(emu, clock=clock.now)
+    built = threading.Event()
+    build = emu.build_frame
+
+    def slow_build():
+        frame = build()
+        built.set()
+        time.sleep(0.05)                              # the sender is preempted with the old scene
+        return frame
+
+    emu.build_frame = slow_build
+    sender = threading.Thread(target=emu.send_frame)
+    try:
+        sender.start()
+        assert built.wait(10.0) and emu.sent == 0
+        emu.scene = emu.scene._replace(plate_pos=np.array([0.0, 0.0, 0.5]))
+        assert emu.sent == 1                          # the assignment waited for the frame in flight
+        assert client.latest().rigid_bodies[0].pos[2] == pytest.approx(0.3)   # built from the old scene
+        emu.build_frame = build
+        emu.send_frame()
+        assert client.latest().rigid_bodies[0].pos[2] == pytest.approx(0.5)
+    finally:
+        sender.join()
+        client.close()
+        emu.close()
+
+
 def test_client_stream_loss_occlusion_and_stall():
     # frames, losses, occlusion bursts and the stall limit all run on one simulated clock: the
     # stream sends a frame every 5 ms of it, and nothing happens while it stands still

@@ -76,7 +76,8 @@ def test_koopjax_run_emulated_on_the_wall_clock(tmp_path, capsys):
 def test_a_second_trial_on_the_wall_clock_starts_at_rest_not_from_the_first_one_s_last_frame(fingers, tmp_path):
     # `koopjax run --plant emulated --config.trials=2` on the wall clock read trial 1's first row
     # from a frame sent before the simulator's reset: trial 0's last sample, to every decimal.
-    # Frames 50 ms apart make such a frame the newest one at the reset nearly every time.
+    # Frames 50 ms apart make such a frame the newest one at the reset nearly every time (the
+    # test failed 5 runs of 5 before the reset waited for a newer frame).
     from koopjax.hardware.emulators.rig import EmulatedRig
 
     rig = EmulatedRig(fingers, time_scale=10.0, natnet_rate=20.0)

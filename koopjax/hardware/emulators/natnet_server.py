@@ -68,7 +68,10 @@ class NatNetEmulator:
 
     Attributes:
       address: ``("127.0.0.1", command_port)`` to give the client.
-      scene: the current :class:`Scene` (assign a new one to move things).
+      scene: the current :class:`Scene` (assign a new one to move things). A frame is built
+        and sent with one scene: an assignment waits for a frame being sent, so once it
+        returns every frame built from the old scene has been sent and every later frame
+        shows the new one.
       sent, dropped: frames sent and dropped.
       last_sent: frame number of the newest frame sent (0 before the first).
     """
@@ -78,6 +81,7 @@ class NatNetEmulator:
         self.rate_hz = float(rate_hz)
         self._now = time.monotonic if clock is None else clock.now
         self.tip_ids = np.array(default_tip_ids(n_fingers))
+        self._send_lock = threading.Lock()
         self.scene = Scene(np.zeros((n_fingers, 3)), np.array([0.0, 0.0, 0.3]), np.array([0.0, 0.0, 0.0, 1.0]))
         self.drop_probability = 0.0
         self.sent = self.dropped = self.last_sent = 0
@@ -92,11 +96,19 @@ class NatNetEmulator:
         self._sock.bind(("127.0.0.1", 0))
         self._sock.settimeout(0.002)
         self.address = self._sock.getsockname()
-        self._send_lock = threading.Lock()
         self._timer = None if clock is None else clock.every(1.0 / self.rate_hz, self.send_frame)
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._serve, name="natnet-emulator", daemon=True)
         self._thread.start()
+
+    @property
+    def scene(self) -> Scene:
+        return self._scene
+
+    @scene.setter
+    def scene(self, scene: Scene) -> None:
+        with self._send_lock:  # not in the middle of a frame built from the previous scene
+            self._scene = scene
 
     # -- faults -----------------------------------------------------------------------------
     def occlude(self, fingers, duration: float = float("inf")) -> None:
