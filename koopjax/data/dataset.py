@@ -538,7 +538,8 @@ def read_datasets(path: str | os.PathLike, *, where: str = "read_datasets") -> D
     """The dataset at ``path``, or every dataset in its sub-directories merged.
 
     ``koopjax run`` writes one dataset per run (``<out_dir>/run_<stamp>/``), so a folder of
-    runs is read as one dataset whose trials are named ``<run>/<trial>``.
+    runs is read as one dataset whose trials are named ``<run>/<trial>``; :func:`write_datasets`
+    writes such a dataset back as a folder of runs.
 
     Args:
       path: a dataset directory, or a directory of dataset directories.
@@ -562,6 +563,58 @@ def read_datasets(path: str | os.PathLike, *, where: str = "read_datasets") -> D
             raise DataError(f"{where}: {d} has other columns or another sample time than {parts[0]}")
     trials = [tr._replace(name=f"{d.name}/{tr.name}") for d, ds in zip(parts, sets) for tr in ds.trials]
     return Dataset(trials, first.state_names, first.input_names, first.sample_time, first.units, first.metadata)
+
+
+def write_datasets(path: str | os.PathLike, dataset: Dataset, *, overwrite: bool = False) -> pathlib.Path:
+    """Writes ``dataset`` so that :func:`read_datasets` reads it back with the same trial names.
+
+    Trials named ``<run>/<trial>`` (a folder of runs merged by :func:`read_datasets`) are
+    written as one dataset per run, ``path/<run>/``, each with the column description and
+    dataset-wide metadata of ``dataset``; a dataset whose names hold no ``/`` is written as
+    one dataset at ``path`` (:func:`write_dataset`).
+
+    Args:
+      path: directory to create (parents included).
+      dataset: the trials and their column description.
+      overwrite: allow writing over datasets already there (files of other runs are kept).
+
+    Returns:
+      The directory written.
+
+    Raises:
+      DatasetFormatError: a trial name with more than one ``/``, names with and without one
+        mixed, bad names or shapes, or an existing dataset without ``overwrite``.
+
+    Not jittable: writes files.
+    """
+    root = pathlib.Path(path)
+    names = [tr.name for tr in dataset.trials]
+    nested = [n for n in names if isinstance(n, str) and "/" in n]
+    if not nested:
+        return write_dataset(root, dataset, overwrite=overwrite)
+    flat = [n for n in names if n not in nested]
+    if flat:
+        raise _error(root, f"trials {flat[:3]} have no run prefix while {nested[:3]} do: a dataset is written either "
+                           "as one dataset or as a folder of runs (<run>/<trial>)", field="name")
+    deep = [n for n in nested if n.count("/") > 1]
+    if deep:
+        raise _error(root, f"trial name {deep[0]!r}: a folder of runs holds one level, <run>/<trial>", field="name")
+    runs: dict = {}
+    for tr in dataset.trials:   # every name checked before anything is written
+        run, name = tr.name.split("/")
+        if not _SAFE_NAME.match(run):
+            raise _error(root, f"trial {tr.name!r}: run name {run!r} must start with a letter or digit and use "
+                               "only letters, digits, '_', '.', '-'", field="name")
+        _check_trial_name(name, root / run / INDEX_FILE)
+        runs.setdefault(run, []).append(tr._replace(name=name))
+    taken = [p for p in [root / INDEX_FILE] + [root / run / INDEX_FILE for run in runs] if p.exists()]
+    if taken and not overwrite:
+        raise DatasetFormatError(f"{taken[0]} already exists; pass overwrite=True or choose another directory")
+    if (root / INDEX_FILE).exists():
+        (root / INDEX_FILE).unlink()   # else read_datasets would read the old single dataset, not the runs
+    for run, trials in runs.items():
+        write_dataset(root / run, dataset._replace(trials=trials), overwrite=overwrite)
+    return root
 
 
 def validate_dataset(path: str | os.PathLike) -> DatasetSummary:

@@ -13,7 +13,9 @@ depends on the dataset, unless the config already sets it:
   out and the others train; a single trial is split in time, its first ``1 - held_out`` of
   rows training and the rest held out. Both the offline and the online rows are then scored
   on the held-out part, so the two are comparable. The split is written under
-  ``OUT/split/{train,held_out}`` (ordinary datasets) and reported.
+  ``OUT/split/{train,held_out}`` and reported: as datasets, or, for a folder of ``koopjax
+  run`` runs (trials ``<run>/<trial>``), as folders of runs, so that the trials keep their
+  names in the tables (:func:`~koopjax.data.dataset.write_datasets`).
 
 Not jittable: reads and writes datasets.
 """
@@ -27,7 +29,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from koopjax.data.dataset import Dataset, Trial, read_datasets, write_dataset
+from koopjax.data.dataset import Dataset, Trial, read_datasets, write_datasets
 from koopjax.errors import DataError, DatasetFormatError
 from koopjax.evaluation.importers import PERIODIC_KEY
 
@@ -120,9 +122,11 @@ def prepare_generic(config, data_dir, train_dir=None, *, out_dir, held_out: floa
 
     Args:
       config: the ``generic`` config (overrides applied); changed in place.
-      data_dir: the dataset to evaluate.
-      train_dir: the offline training dataset; None splits ``data_dir`` (offline modes).
-      out_dir: where the split datasets are written (``out_dir/split``).
+      data_dir: the dataset to evaluate, or a folder of them (``koopjax run``'s out_dir).
+      train_dir: the offline training dataset (or folder of them); None splits ``data_dir``
+        (offline modes).
+      out_dir: where the split datasets are written (``out_dir/split``; the split's own
+        ``train`` and ``held_out`` there are replaced).
       held_out: fraction held out by the split.
 
     Returns:
@@ -151,10 +155,7 @@ def prepare_generic(config, data_dir, train_dir=None, *, out_dir, held_out: floa
     elif offline:
         train, data, how = split_dataset(data, held_out)
         root = pathlib.Path(out_dir) / "split"
-        created = not pathlib.Path(out_dir).exists()
-        train_dir = write_dataset(root / "train", train, overwrite=True)
-        data_dir = write_dataset(root / "held_out", data, overwrite=True)
-        split = SplitInfo(how, str(train_dir), str(data_dir), tuple(t.name for t in train.trials),
+        split = SplitInfo(how, str(root / "train"), str(root / "held_out"), tuple(t.name for t in train.trials),
                           tuple(t.name for t in data.trials))
     else:
         train = None
@@ -171,7 +172,14 @@ def prepare_generic(config, data_dir, train_dir=None, *, out_dir, held_out: floa
     if not len(config.input_bounds):
         config.input_bounds = _box([tr.U[:, [d.input_names.index(n) for n in inputs]]
                                     for d in sets for tr in d.trials])
+    created = not pathlib.Path(out_dir).exists()
     try:
+        if split.how in ("by trial", "in time"):
+            for part, ds in (("train", train), ("held_out", data)):
+                # an earlier split of other runs left there would be read back with this one
+                shutil.rmtree(root / part, ignore_errors=True)
+                write_datasets(root / part, ds)
+            train_dir, data_dir = root / "train", root / "held_out"
         # the training set is given on to online-only runs too: the adaptive methods fit their prior on it
         return prepare(config, data_dir, train_dir), split
     except Exception:  # refused before any computation: leave no output behind

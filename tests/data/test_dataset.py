@@ -194,3 +194,37 @@ def test_bad_trial_names_and_shapes(tmp_path):
     bad = _trial("a")._replace(X=np.zeros((3, 9)))
     with pytest.raises(DatasetFormatError, match="shapes"):
         write_dataset(tmp_path / "y", _dataset([bad]))
+
+
+# ----------------------------------------------------------------------------- folders of runs
+
+
+def test_a_folder_of_runs_is_written_back_as_one_and_read_with_the_same_names(tmp_path):
+    """read_datasets names a folder of runs' trials <run>/<trial>; write_datasets writes that
+    dataset back as a folder of runs, so that the names survive the round trip."""
+    from koopjax.data.dataset import read_datasets, write_datasets
+
+    for k in range(2):
+        write_dataset(tmp_path / "runs" / f"run_{k}", _dataset([_trial("trial_00", seed=k),
+                                                                _trial("trial_01", seed=9)]))
+    merged = read_datasets(tmp_path / "runs")
+    names = ["run_0/trial_00", "run_0/trial_01", "run_1/trial_00", "run_1/trial_01"]
+    assert [tr.name for tr in merged.trials] == names
+    out = write_datasets(tmp_path / "copy", merged._replace(trials=merged.trials[1:]))
+    assert sorted(p.name for p in out.iterdir()) == ["run_0", "run_1"] and not (out / "dataset.json").exists()
+    back = read_datasets(out)
+    assert [tr.name for tr in back.trials] == names[1:]
+    for a, b in zip(back.trials, merged.trials[1:]):
+        assert _same(a.X, b.X) and _same(a.U, b.U) and a.metadata == b.metadata
+    assert back.metadata == merged.metadata and back.units == merged.units
+    plain = write_datasets(tmp_path / "plain", read_dataset(tmp_path / "runs" / "run_0"))
+    assert (plain / "dataset.json").is_file()       # no run prefix: one ordinary dataset
+    with pytest.raises(DatasetFormatError, match="already exists"):
+        write_datasets(out, merged)
+    with pytest.raises(DatasetFormatError, match="have no run prefix while"):
+        write_datasets(tmp_path / "mixed", _dataset([_trial("a/b"), _trial("c")]))
+    with pytest.raises(DatasetFormatError, match="holds one level"):
+        write_datasets(tmp_path / "deep", _dataset([_trial("a/b/c")]))
+    with pytest.raises(DatasetFormatError, match=r"run name '\.\.'"):
+        write_datasets(tmp_path / "evil", _dataset([_trial("../evil")]))
+    assert not (tmp_path / "evil").exists() and not (tmp_path / "mixed").exists()

@@ -258,3 +258,34 @@ def test_an_offline_fit_that_truncates_rank_says_so_and_records_it(tmp_path, cap
     assert len(ranks) == 1
     fit = ranks[0]["ACD-EDMD acd^2"]
     assert fit["features"] == 18 and fit["pairs"] == 299 and fit["rank"] < 18
+
+
+def test_the_generic_evaluation_takes_a_folder_of_runs(tmp_path, rng, capsys):
+    """``koopjax run``'s out_dir (one dataset per run, trials ``<run>/<trial>``), no --train or
+    --config: the split is written as folders of runs and the tables keep the runs' names."""
+    from koopjax.data.dataset import read_datasets
+
+    runs = tmp_path / "runs"
+    for k in range(2):
+        write_dataset(runs / f"run_{k}", _dataset([_bilinear(rng, T=30) for _ in range(2)]))
+    out = tmp_path / "o"
+    args = ["evaluate", "--data", str(runs), "--out", str(out), "--quiet", "--config.methods=acd_edmd,persistence",
+            "--config.n_t=5", "--config.figures=false"]
+    assert main(args) == 0, capsys.readouterr().err
+    assert "fit on ['run_0/run0', 'run_0/run1', 'run_1/run0'], scored on ['run_1/run1']" in capsys.readouterr().out
+    for mode in ("offline", "online"):
+        meta = json.loads((out / f"generic_{mode}.json").read_text())["meta"]
+        assert meta["trials"] == ["run_1/run1"] and meta["data"] == str(out / "split" / "held_out")
+    assert [t.name for t in read_datasets(out / "split" / "train").trials] == ["run_0/run0", "run_0/run1", "run_1/run0"]
+    # Again into the same OUT with another split: the first split's runs are not read back with it.
+    assert main(args + ["--held-out", "0.5"]) == 0, capsys.readouterr().err
+    assert [t.name for t in read_datasets(out / "split" / "train").trials] == ["run_0/run0", "run_0/run1"]
+    assert _rows(out, "offline")[("ACD-EDMD", None)]["trials"] == 2
+    # One run of one trial is split in time; the parts keep the run's name.
+    write_dataset(tmp_path / "one" / "run_0", _dataset([_bilinear(rng, T=40)]))
+    assert main(["evaluate", "--data", str(tmp_path / "one"), "--out", str(tmp_path / "p"), "--quiet",
+                 "--config.methods=persistence", "--config.n_t=5", "--config.figures=false"]) == 0
+    assert "fit on ['run_0/run0_train'], scored on ['run_0/run0_held_out']" in capsys.readouterr().out
+    # Refused before any computation (N_T longer than the held-out trials): no output left behind.
+    assert main(args[:4] + [str(tmp_path / "q")] + args[5:-2] + ["--config.n_t=40"]) == 1
+    assert not (tmp_path / "q").exists()
