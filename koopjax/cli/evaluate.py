@@ -43,6 +43,31 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--process-id", type=int, default=None, help="this process's index (with --distributed)")
 
 
+def check_dataset_arguments(*flags) -> None:
+    """Refuses a dataset argument that is a file or no directory, before anything is read.
+
+    Args:
+      flags: ``(flag, value)`` pairs, e.g. ``("--data", args.data)``; a value of None or ``""``
+        is not checked.
+
+    Raises:
+      DatasetFormatError: naming the flag, its value and what a dataset directory is.
+    """
+    import pathlib
+
+    from koopjax.errors import DatasetFormatError
+
+    for flag, value in flags:
+        if value and pathlib.Path(value).is_file():
+            raise DatasetFormatError(f"{flag} {value}: a file, not a dataset directory; turn a log into a dataset "
+                                     f"first: koopjax import {value} --out DIR --time ... --states ... --inputs ... "
+                                     "(README, 'Your own data')")
+        if value and not pathlib.Path(value).is_dir():
+            raise DatasetFormatError(f"{flag} {value}: no such dataset directory (a dataset is a directory with "
+                                     "dataset.json, as koopjax import or koopjax simulate write it, or a folder of "
+                                     "them, as koopjax run's out_dir)")
+
+
 def run(args) -> int:
     """Not jittable: reads datasets, runs sweeps, writes files."""
     if getattr(args, "distributed", False):
@@ -55,21 +80,10 @@ def run(args) -> int:
         initialize_distributed(args.coordinator, args.num_processes, args.process_id)
         if jax.process_index() != 0:  # every process computes its share; process 0 alone writes --out
             args.out = tempfile.mkdtemp(prefix=f"koopjax-evaluate-p{jax.process_index()}-")
-    import pathlib
-
     from koopjax.config import load_config
-    from koopjax.errors import DatasetFormatError
     from koopjax.evaluation.runner import evaluate, prepare
 
-    for flag, value in (("--data", args.data), ("--train", args.train)):
-        if value and pathlib.Path(value).is_file():
-            raise DatasetFormatError(f"{flag} {value}: a file, not a dataset directory; turn a log into a dataset "
-                                     f"first: koopjax import {value} --out DIR --time ... --states ... --inputs ... "
-                                     "(README, 'Your own data')")
-        if value and not pathlib.Path(value).is_dir():
-            raise DatasetFormatError(f"{flag} {value}: no such dataset directory (a dataset is a directory with "
-                                     "dataset.json, as koopjax import or koopjax simulate write it, or a folder of "
-                                     "them, as koopjax run's out_dir)")
+    check_dataset_arguments(("--data", args.data), ("--train", args.train))
     config = load_config(args.config or "generic", args.overrides)
     generic = bool(config.get("generic", False))  # the generic config or a copy of it
     if generic:  # the generic evaluation: dataset-dependent keys filled from the data

@@ -1,12 +1,13 @@
 """``koopjax online``: the online ACD-EDMD demo on a trajectory (paper Alg. 1, modelling part).
 
 Fits the paper's 29-term dictionary at every step on the last N_T pairs of a trajectory — a
-logged dataset trial when ``--data`` is given, otherwise a synthetic gripper-like trajectory
-— and writes the one-step error per N_T (mean and median squared error, the worst step,
-beside persistence ``x_{t+1} = x_t`` on the same steps) as JSON and CSV, and a prediction
-plot, under ``--out``. The plain refit at small ``N_T`` extrapolates far on the few steps where
-the motion changes, so its mean is far above its median; the README's *Which online method to
-pick* says what to use instead.
+logged dataset trial when ``--data`` is given (a dataset, or a folder of them as ``koopjax
+run`` writes, read as ``koopjax evaluate`` reads them: trials ``<run>/<trial>``), otherwise a
+synthetic gripper-like trajectory — and writes the one-step error per N_T (mean and median
+squared error, the worst step, beside persistence ``x_{t+1} = x_t`` on the same steps) as
+JSON and CSV, and a prediction plot, under ``--out``. The plain refit at small ``N_T``
+extrapolates far on the few steps where the motion changes, so its mean is far above its
+median; the README's *Which online method to pick* says what to use instead.
 """
 
 from __future__ import annotations
@@ -19,8 +20,10 @@ import pathlib
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", default="runs/online_demo", help="output directory")
     parser.add_argument("--n-t", default="3,5,10", help="comma-separated window lengths N_T")
-    parser.add_argument("--data", default=None, help="a logged gripper dataset directory: 9 tip columns and 2 inputs (default: synthetic data)")
-    parser.add_argument("--trial", default=None, help="trial name in --data (default: the first)")
+    parser.add_argument("--data", default=None, help="a logged gripper dataset directory, or a folder of them (koopjax "
+                        "run's out_dir): 9 tip columns and 2 inputs (default: synthetic data)")
+    parser.add_argument("--trial", default=None, help="trial name in --data, <run>/<trial> in a folder of runs "
+                        "(default: the first)")
     parser.add_argument("--steps", type=int, default=60, help="synthetic trajectory length")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--no-plot", action="store_true", help="skip the PNG figure")
@@ -38,9 +41,11 @@ def run(args) -> int:
     from koopjax.errors import DataError
 
     if args.data:
-        from koopjax.data.dataset import read_dataset
+        from koopjax.cli.evaluate import check_dataset_arguments
+        from koopjax.data.dataset import read_datasets
 
-        dataset = read_dataset(args.data)
+        check_dataset_arguments(("--data", args.data))
+        dataset = read_datasets(args.data, where="koopjax online --data")
         trials = {tr.name: tr for tr in dataset.trials}
         if args.trial is not None and args.trial not in trials:
             raise DataError(f"--trial {args.trial!r} is not in {args.data} (trials: {', '.join(trials)})")

@@ -184,6 +184,28 @@ def test_the_evaluation_sweep_s_progress_prints_tenths_in_a_log(monkeypatch):
     assert _progress("online", False) is None
 
 
+def test_online_demo_takes_a_folder_of_runs_as_evaluate_does(tmp_path, capsys):
+    """--data of koopjax online reads what koopjax evaluate reads: koopjax run's out_dir too."""
+    from koopjax.data.dataset import Dataset, Trial, write_dataset
+    from koopjax.plants.interface import INPUT_NAMES, STATE_NAMES
+    from koopjax.plants.synthetic import synthetic_gripper_trajectory
+
+    runs = tmp_path / "runs"
+    for k in range(2):
+        X, U = synthetic_gripper_trajectory(np.random.default_rng(k), 20 + k, noise_mm=0.05, hold=4)
+        trial = Trial("trial_00", 0.5 * np.arange(len(X)), X, np.vstack([U, np.full((1, 2), np.nan)]), {})
+        write_dataset(runs / f"run_{k}", Dataset([trial], STATE_NAMES, INPUT_NAMES, 0.5, {}, {}))
+    out = tmp_path / "o"
+    assert main(["online", "--data", str(runs), "--trial", "run_1/trial_00", "--out", str(out), "--n-t", "3",
+                 "--no-plot"]) == 0, capsys.readouterr().err
+    assert f"trial 'run_1/trial_00' of {runs}: 21 steps" in capsys.readouterr().out
+    assert json.loads((out / "online_mse.json").read_text())[0]["predictions"] == 21 - 3
+    assert main(["online", "--data", str(runs), "--trial", "trial_00", "--out", str(out), "--no-plot"]) == 1
+    assert "trials: run_0/trial_00, run_1/trial_00" in capsys.readouterr().err
+    assert main(["online", "--data", str(tmp_path / "nope"), "--out", str(out), "--no-plot"]) == 1
+    assert f"--data {tmp_path / 'nope'}: no such dataset directory" in capsys.readouterr().err
+
+
 def test_a_folder_of_runs_is_evaluated_as_one_dataset(tiny_sim, tmp_path, capsys):
     """koopjax run writes one dataset per run: --data / --train take the folder of them."""
     import shutil
