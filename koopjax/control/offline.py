@@ -49,6 +49,20 @@ def dataset_pairs(dataset, filter_window: int = 1) -> tuple:
     return tuple(np.concatenate(a) for a in (X, U, Xn, Un))
 
 
+class PriorDataNote(UserWarning):
+    """What :func:`read_unloaded_sets` merged into the prior, and what it skipped or kept
+    flagged: one line each time the unloaded sets are read from a directory."""
+
+
+def _count(k: int, what: str) -> str:
+    return f"{k} {what}{'' if k == 1 else 's'}"
+
+
+def _listed(items, shown: int = 5) -> str:
+    items = list(items)
+    return ", ".join(items[:shown]) + (f" and {len(items) - shown} more" if len(items) > shown else "")
+
+
 def read_unloaded_sets(path):
     """The logged unloaded sets at ``path`` (a dataset, or a folder of ``koopjax run`` datasets, merged).
 
@@ -56,19 +70,54 @@ def read_unloaded_sets(path):
     grasp, as in every grasp run) is refused: fitted into the prior, it would make the
     "unloaded" model a mixture. Trials without that key (imported logs) are taken as they are.
 
-    Raises:
-      DataError: no dataset there, datasets with different columns or sample times, or
-        loaded trials among the sets (named).
-    """
-    from koopjax.data.dataset import read_datasets
+    How each run ended comes from its ``run.json``
+    (:func:`~koopjax.data.dataset.run_faults`; a log without one, or older than its end
+    fields, counts as complete):
 
-    ds = read_datasets(path, where="offline fit")
+    * a trial a fault stopped (a device error, a safety trip) is left out: the rig
+      misbehaved around its last samples, and the logged duty need not be what the boards
+      did;
+    * a trial an interrupt stopped (Ctrl-C, SIGTERM) is kept: its samples before the stop
+      were logged as in any run, and a constant-duty set cut short is the early part of
+      that duty's response. Move its run folder out of ``path`` to leave it out.
+
+    Every read issues one :class:`PriorDataNote` naming the runs, trials and pairs merged, the
+    folders and trials skipped and the interrupted trials kept.
+
+    Raises:
+      DataError: no dataset there, datasets with different columns or sample times, loaded
+        trials among the sets (named), or no trial left once the faulted ones are left out.
+      DatasetFormatError: a defective dataset or ``run.json``.
+    """
+    from koopjax.data.dataset import read_runs
+
+    ds, merged = read_runs(path, where="offline fit")
     loaded = [tr.name for tr in ds.trials if tr.metadata.get("loaded") is True]
     if loaded:
-        shown = ", ".join(loaded[:5]) + (f" and {len(loaded) - 5} more" if len(loaded) > 5 else "")
         raise DataError(f"offline fit: {path} holds {len(loaded)} loaded trial(s) (an object in the grasp): "
-                        f"{shown}. The prior is fitted on unloaded sets only: record the constant-duty sets "
+                        f"{_listed(loaded)}. The prior is fitted on unloaded sets only: record the constant-duty sets "
                         "(controller.name='hold', no object) into their own out_dir and point prior_data there")
+    faulted = set(merged.faulted)
+    kept = [tr for tr in ds.trials if tr.name not in faulted]
+    if not kept:
+        raise DataError(f"offline fit: every trial at {path} ended on a fault (run.json): "
+                        + _listed(f"{n} ({merged.faults[n]})" for n in merged.faulted)
+                        + "; record the unloaded sets again")
+    ds = ds._replace(trials=kept)
+    runs = {tr.name.split("/")[0] for tr in kept} if merged.runs else set()
+    pairs = sum(max(tr.num_samples - 1, 0) for tr in kept)
+    note = (f"offline fit: prior data {path}: " + (_count(len(runs), "run") + ", " if merged.runs else "")
+            + f"{_count(len(kept), 'trial')}, {pairs} pairs")
+    skipped = [f"{name} ({why})" for name, why in merged.skipped]
+    skipped += [f"{n} (ended on a fault: {merged.faults[n]})" for n in merged.faulted]
+    if skipped:
+        note += f"; skipped: {_listed(skipped)}"
+    if merged.interrupted:
+        size = {tr.name: tr.num_samples - 1 for tr in kept}
+        note += ("; kept though interrupted (a constant-duty set cut short: its early response): "
+                 + _listed(f"{n} ({size[n]} pairs, {merged.faults[n]})" for n in merged.interrupted)
+                 + "; move a run folder out of the prior data to leave it out")
+    warnings.warn(note, PriorDataNote, stacklevel=2)
     return ds
 
 

@@ -534,12 +534,185 @@ def read_dataset(path: str | os.PathLike) -> Dataset:
                    dict(index["metadata"]))
 
 
+RUN_FILE = "run.json"   # written by ``koopjax run`` beside each run's dataset: how the run ended
+
+
+class MergedRuns(NamedTuple):
+    """What :func:`read_runs` read: which datasets were merged, which folders were not, which
+    trials did not end normally.
+
+    Attributes:
+      path: the directory read.
+      runs: names of the sub-directories merged, in order; ``()`` when ``path`` is one dataset.
+      skipped: ``(name, reason)`` of each sub-directory that was not merged (no ``dataset.json``,
+        or one listing no trial).
+      faults: trial name -> how its run says it ended, for every trial whose run's
+        ``run.json`` records a fault or an interrupt (see :func:`run_faults`); the same text is
+        in the trial's metadata under ``"fault"``.
+      trials: number of trials merged.
+      pairs: sample pairs ``(x_k, u_k) -> x_{k+1}`` over every trial merged (rows - 1 each,
+        before any filter; pairs with missing samples included).
+    """
+
+    path: pathlib.Path
+    runs: tuple
+    skipped: tuple
+    faults: dict
+    trials: int
+    pairs: int
+
+    @property
+    def interrupted(self) -> tuple:
+        """Trials whose run was stopped by SIGINT or SIGTERM (their fault starts with ``interrupted``)."""
+        return tuple(n for n, f in self.faults.items() if f.startswith("interrupted"))
+
+    @property
+    def faulted(self) -> tuple:
+        """Trials whose run ended on any other fault or exception."""
+        return tuple(n for n, f in self.faults.items() if not f.startswith("interrupted"))
+
+
+def _run_ending(info: dict) -> str | None:
+    """How a run ended by its ``run.json``'s ``exit_code`` / ``ended_by``; None when normally or unknown."""
+    if "exit_code" not in info and "ended_by" not in info:
+        return None   # an older log, or a run still being written: nothing says it did not finish
+    ended_by, code = info.get("ended_by"), info.get("exit_code")
+    if ended_by:
+        return f"interrupted ({ended_by})" if ended_by == "KeyboardInterrupt" else f"run ended by {ended_by}"
+    if code in (0, None):
+        return None
+    return "interrupted (exit code 130)" if code == 130 else f"run ended with exit code {code}"
+
+
+def run_faults(run_dir: str | os.PathLike, trial_names: Sequence[str]) -> dict:
+    """Which of a run's trials did not end normally, from the ``run.json`` beside its dataset.
+
+    ``koopjax run`` writes ``run.json`` when a run starts and again when it ends, with
+    ``trials`` (per trial: ``rows`` and, for the trial a fault or an interrupt stopped,
+    ``fault``), ``exit_code`` (0, 1 after a fault, 130 after SIGINT/SIGTERM) and ``ended_by``
+    (the exception on its way out, else null). A trial is reported when its entry has a
+    ``fault``, or when the run did not end normally and it has no entry (the run stopped
+    before its outcome was recorded). Without ``run.json``, or without its end fields (a log
+    older than them), every trial counts as complete.
+
+    Args:
+      run_dir: the run's dataset directory.
+      trial_names: the trials its ``dataset.json`` lists.
+
+    Returns:
+      trial name -> fault text (``"interrupted (SIGINT) at step 7"``, ``"ValueError at step 3:
+      ..."``), for the trials that did not end normally only.
+
+    Raises:
+      DatasetFormatError: ``run.json`` is not a JSON object, or its ``trials`` not a list
+        of objects.
+    """
+    path = pathlib.Path(run_dir) / RUN_FILE
+    if not path.is_file():
+        return {}
+    try:
+        with open(path, encoding="utf-8") as fh:
+            info = json.load(fh)
+    except json.JSONDecodeError as err:
+        raise _error(path, f"is not valid JSON ({err.msg}); move it away to read the run as complete",
+                     line=err.lineno) from None
+    if not isinstance(info, dict):
+        raise _error(path, "must hold a JSON object")
+    outcomes = info.get("trials", [])
+    if not isinstance(outcomes, list) or not all(isinstance(o, dict) for o in outcomes):
+        raise _error(path, "must be a list of per-trial objects", field="trials")
+    recorded = {o.get("trial"): o for o in outcomes}
+    ending = _run_ending(info)
+    faults = {}
+    for name in trial_names:
+        entry = recorded.get(name)
+        if entry is not None and entry.get("fault"):
+            faults[name] = str(entry["fault"])
+        elif entry is None and ending is not None:
+            faults[name] = f"{ending} before the trial's outcome was recorded"
+    return faults
+
+
+def _with_faults(ds: Dataset, faults: dict, prefix: str = "") -> Dataset:
+    trials = [tr._replace(name=prefix + tr.name,
+                          metadata=dict(tr.metadata, fault=faults[tr.name]) if tr.name in faults else tr.metadata)
+              for tr in ds.trials]
+    return ds._replace(trials=trials)
+
+
+def _pairs(ds: Dataset) -> int:
+    return sum(max(tr.num_samples - 1, 0) for tr in ds.trials)
+
+
+def read_runs(path: str | os.PathLike, *, where: str = "read_runs") -> tuple[Dataset, MergedRuns]:
+    """The dataset at ``path``, or every dataset in its sub-directories merged, and what was merged.
+
+    ``koopjax run`` writes one dataset per run (``<out_dir>/run_<stamp>/``), so a folder of
+    runs is read as one dataset whose trials are named ``<run>/<trial>``. Sub-directories
+    without a ``dataset.json`` (a run that logged no sample) or whose ``dataset.json`` lists
+    no trial are skipped and named in :attr:`MergedRuns.skipped`; hidden ones (``.name``)
+    are ignored. A trial whose run's ``run.json`` records a fault or an interrupt
+    (:func:`run_faults`) is kept, with the fault in its metadata under ``"fault"`` and in
+    :attr:`MergedRuns.faults`: what to do with it is the caller's choice.
+
+    Args:
+      path: a dataset directory, or a directory of dataset directories.
+      where: the caller's name, for the messages.
+
+    Returns:
+      ``(dataset, merged)``: the :class:`Dataset` (units and dataset-wide metadata of the first
+      run) and a :class:`MergedRuns`.
+
+    Raises:
+      DataError: no dataset there, or datasets with different columns or sample times.
+      DatasetFormatError: a defective dataset (file, line and field) or ``run.json``.
+
+    Not jittable: reads files.
+    """
+    root = pathlib.Path(path)
+    if (root / INDEX_FILE).exists():
+        ds = read_dataset(root)
+        faults = run_faults(root, [tr.name for tr in ds.trials])
+        return _with_faults(ds, faults), MergedRuns(root, (), (), faults, len(ds.trials), _pairs(ds))
+    subdirs = sorted(d for d in root.iterdir() if d.is_dir() and not d.name.startswith(".")) if root.is_dir() else []
+    parts, sets, skipped = [], [], []
+    for d in subdirs:
+        if not (d / INDEX_FILE).exists():
+            logged = " (run.json there: the run logged no sample)" if (d / RUN_FILE).is_file() else ""
+            skipped.append((d.name, f"no {INDEX_FILE}{logged}"))
+            continue
+        ds = read_dataset(d)
+        if not ds.trials:
+            skipped.append((d.name, "no trials"))
+            continue
+        parts.append(d)
+        sets.append(ds)
+    if not parts:
+        shown = "; skipped: " + ", ".join(f"{n} ({why})" for n, why in skipped) if skipped else ""
+        raise DataError(f"{where}: no logged dataset at {root} (no {INDEX_FILE} there or in its "
+                        f"sub-directories){shown}")
+    first = sets[0]
+    for d, ds in zip(parts, sets):
+        if (ds.state_names, ds.input_names) != (first.state_names, first.input_names) or \
+                not np.isclose(ds.sample_time, first.sample_time):
+            raise DataError(f"{where}: {d} has other columns or another sample time than {parts[0]}")
+    trials, faults = [], {}
+    for d, ds in zip(parts, sets):
+        own = run_faults(d, [tr.name for tr in ds.trials])
+        trials += _with_faults(ds, own, f"{d.name}/").trials
+        faults.update({f"{d.name}/{name}": text for name, text in own.items()})
+    merged = Dataset(trials, first.state_names, first.input_names, first.sample_time, first.units, first.metadata)
+    return merged, MergedRuns(root, tuple(d.name for d in parts), tuple(skipped), faults, len(trials),
+                              _pairs(merged))
+
+
 def read_datasets(path: str | os.PathLike, *, where: str = "read_datasets") -> Dataset:
     """The dataset at ``path``, or every dataset in its sub-directories merged.
 
     ``koopjax run`` writes one dataset per run (``<out_dir>/run_<stamp>/``), so a folder of
-    runs is read as one dataset whose trials are named ``<run>/<trial>``; :func:`write_datasets`
-    writes such a dataset back as a folder of runs.
+    runs is read as one dataset whose trials are named ``<run>/<trial>``; :func:`read_runs`
+    also says what was merged and skipped, and :func:`write_datasets` writes such a dataset
+    back as a folder of runs.
 
     Args:
       path: a dataset directory, or a directory of dataset directories.
@@ -547,22 +720,9 @@ def read_datasets(path: str | os.PathLike, *, where: str = "read_datasets") -> D
 
     Raises:
       DataError: no dataset there, or datasets with different columns or sample times.
-      DatasetFormatError: a defective dataset (file, line and field).
+      DatasetFormatError: a defective dataset (file, line and field) or ``run.json``.
     """
-    root = pathlib.Path(path)
-    if (root / "dataset.json").exists():
-        return read_dataset(root)
-    parts = sorted(d for d in root.glob("*") if (d / "dataset.json").exists()) if root.is_dir() else []
-    if not parts:
-        raise DataError(f"{where}: no logged dataset at {root} (no dataset.json there or in its sub-directories)")
-    sets = [read_dataset(d) for d in parts]
-    first = sets[0]
-    for d, ds in zip(parts, sets):
-        if (ds.state_names, ds.input_names) != (first.state_names, first.input_names) or \
-                not np.isclose(ds.sample_time, first.sample_time):
-            raise DataError(f"{where}: {d} has other columns or another sample time than {parts[0]}")
-    trials = [tr._replace(name=f"{d.name}/{tr.name}") for d, ds in zip(parts, sets) for tr in ds.trials]
-    return Dataset(trials, first.state_names, first.input_names, first.sample_time, first.units, first.metadata)
+    return read_runs(path, where=where)[0]
 
 
 def write_datasets(path: str | os.PathLike, dataset: Dataset, *, overwrite: bool = False) -> pathlib.Path:

@@ -386,7 +386,7 @@ def test_structured_adaptive_controller_keeps_each_board_on_its_fingers():
 
 def test_prior_data_may_be_a_directory_of_runs(tmp_path):
     """Each `koopjax run` writes its own dataset; a directory of them is merged."""
-    from koopjax.control.offline import read_unloaded_sets
+    from koopjax.control.offline import PriorDataNote, read_unloaded_sets
     from koopjax.data.dataset import Dataset, Trial, write_dataset
     from koopjax.errors import DataError
     from koopjax.plants.interface import INPUT_NAMES, STATE_NAMES
@@ -396,7 +396,8 @@ def test_prior_data_may_be_a_directory_of_runs(tmp_path):
     for k in range(2):
         write_dataset(tmp_path / "runs" / f"run_{k}", Dataset([Trial("trial_00", 0.5 * np.arange(5), X, U, {})],
                                                               STATE_NAMES, INPUT_NAMES, 0.5, {}, {}))
-    ds = read_unloaded_sets(tmp_path / "runs")
+    with pytest.warns(PriorDataNote, match=r"prior data .*runs: 2 runs, 2 trials, 8 pairs$"):
+        ds = read_unloaded_sets(tmp_path / "runs")
     assert [t.name for t in ds.trials] == ["run_0/trial_00", "run_1/trial_00"]
     with pytest.raises(DataError, match="no logged dataset"):
         read_unloaded_sets(tmp_path / "nothing")
@@ -407,6 +408,54 @@ def test_prior_data_may_be_a_directory_of_runs(tmp_path):
                                                        STATE_NAMES, INPUT_NAMES, 0.5, {}, {}))
     with pytest.raises(DataError, match=r"1 loaded trial\(s\) .*: run_2/trial_00\. The prior"):
         read_unloaded_sets(tmp_path / "runs")
+
+
+def test_prior_data_says_what_it_merged_and_leaves_the_sets_a_fault_stopped_out(tmp_path):
+    """One note per read names the runs, trials and pairs merged and what was skipped; run.json
+    says how each run ended: a set a fault stopped is left out, one an interrupt cut short kept
+    (and said so), an older log without the end fields taken as complete."""
+    import json
+    import warnings
+
+    from koopjax.control.offline import PriorDataNote, read_unloaded_sets
+    from koopjax.data.dataset import Dataset, Trial, write_dataset
+    from koopjax.errors import DataError
+    from koopjax.plants.interface import INPUT_NAMES, STATE_NAMES
+
+    def run(name, rows, **end):
+        X = np.tile([0.0, 60.0, -100.0], (rows, 3)).astype(float)
+        U = np.vstack([np.full((rows - 1, 2), 0.25), np.full((1, 2), np.nan)])
+        write_dataset(root / name, Dataset([Trial("trial_00", 0.5 * np.arange(rows), X, U,
+                                                  {"loaded": False, "object": None})],
+                                           STATE_NAMES, INPUT_NAMES, 0.5, {}, {}))
+        (root / name / "run.json").write_text(json.dumps({"plant": "emulated", "config": {}, **end}))
+
+    root = tmp_path / "unloaded"
+    run("run_0", 9, trials=[{"trial": "trial_00", "rows": 9, "deadline_misses": 0, "lift": None}], exit_code=0,
+        ended_by=None)
+    run("run_1", 9)                                               # older: no end fields
+    run("run_2", 4, trials=[{"trial": "trial_00", "rows": 4, "fault": "interrupted (SIGINT) at step 3",
+                             "unconfirmed_stops": []}], exit_code=130, ended_by=None)
+    run("run_3", 6, trials=[{"trial": "trial_00", "rows": 6, "fault": "HardwareError at step 5: board 1: no reply",
+                             "unconfirmed_stops": []}], exit_code=1, ended_by=None)
+    (root / "run_4").mkdir()                                      # a run that logged nothing
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        ds = read_unloaded_sets(root)
+    notes = [str(w.message) for w in caught if w.category is PriorDataNote]
+    assert len(caught) == len(notes) == 1
+    assert notes[0] == (f"offline fit: prior data {root}: 3 runs, 3 trials, 19 pairs; skipped: run_4 (no "
+                        "dataset.json), run_3/trial_00 (ended on a fault: HardwareError at step 5: board 1: no reply); "
+                        "kept though interrupted (a constant-duty set cut short: its early response): run_2/trial_00 "
+                        "(3 pairs, interrupted (SIGINT) at step 3); move a run folder out of the prior data to leave "
+                        "it out")
+    assert [t.name for t in ds.trials] == ["run_0/trial_00", "run_1/trial_00", "run_2/trial_00"]
+    assert ds.trial("run_2/trial_00").metadata["fault"] == "interrupted (SIGINT) at step 3"
+    with pytest.warns(PriorDataNote, match=r"run_2: 1 trial, 3 pairs; kept though interrupted"):
+        read_unloaded_sets(root / "run_2")                        # one run's folder: its own run.json
+    with pytest.raises(DataError, match=r"every trial at .*run_3 ended on a fault \(run.json\): trial_00 "
+                                        r"\(HardwareError at step 5"):
+        read_unloaded_sets(root / "run_3")
 
 
 def test_offline_fit_takes_its_own_tolerance_and_ridge():

@@ -199,6 +199,12 @@ def test_bad_trial_names_and_shapes(tmp_path):
 # ----------------------------------------------------------------------------- folders of runs
 
 
+def _run_json(run_dir, **end):
+    """A ``run.json`` as ``koopjax run`` writes it (the end fields only when given)."""
+    run_dir.mkdir(parents=True, exist_ok=True)
+    (run_dir / "run.json").write_text(json.dumps({"plant": "emulated", "overrides": [], "config": {}, **end}))
+
+
 def test_a_folder_of_runs_is_written_back_as_one_and_read_with_the_same_names(tmp_path):
     """read_datasets names a folder of runs' trials <run>/<trial>; write_datasets writes that
     dataset back as a folder of runs, so that the names survive the round trip."""
@@ -228,3 +234,47 @@ def test_a_folder_of_runs_is_written_back_as_one_and_read_with_the_same_names(tm
     with pytest.raises(DatasetFormatError, match=r"run name '\.\.'"):
         write_datasets(tmp_path / "evil", _dataset([_trial("../evil")]))
     assert not (tmp_path / "evil").exists() and not (tmp_path / "mixed").exists()
+
+
+def test_a_folder_of_runs_says_what_it_merged_skipped_and_how_each_run_ended(tmp_path):
+    """run.json (koopjax run's record of how a run ended) flags the trials a fault or an interrupt
+    stopped; folders without a dataset are named, not dropped silently."""
+    from koopjax.data.dataset import read_runs
+
+    root = tmp_path / "runs"
+    ok = {"trial": "trial_00", "rows": 7, "deadline_misses": 0, "lift": None}
+    write_dataset(root / "run_a", _dataset([_trial("trial_00")]))
+    _run_json(root / "run_a", trials=[ok], exit_code=0, ended_by=None)
+    write_dataset(root / "run_b", _dataset([_trial("trial_00")]))       # Ctrl-C during the trial
+    _run_json(root / "run_b", trials=[{"trial": "trial_00", "rows": 7, "fault": "interrupted (SIGINT) at step 6",
+                                       "unconfirmed_stops": []}], exit_code=130, ended_by=None)
+    write_dataset(root / "run_c", _dataset([_trial("trial_00"), _trial("trial_01")]))   # a fault in the second
+    _run_json(root / "run_c", trials=[ok, {"trial": "trial_01", "rows": 4, "fault": "HardwareError at step 3: board 2",
+                                           "unconfirmed_stops": []}], exit_code=1, ended_by=None)
+    write_dataset(root / "run_d", _dataset([_trial("trial_00")]))
+    _run_json(root / "run_d")                    # an older log: no end fields, so complete
+    write_dataset(root / "run_e", _dataset([_trial("trial_00")]))       # an exception on its way out
+    _run_json(root / "run_e", trials=[], exit_code=None, ended_by="OSError")
+    write_dataset(root / "run_f", _dataset([_trial("trial_00")]))       # no run.json at all: complete
+    _run_json(root / "run_g", trials=[], exit_code=1, ended_by=None)    # the plant never opened: nothing logged
+    (root / "run_h").mkdir()
+    write_dataset(root / "run_i", _dataset([]))
+    (root / ".cache").mkdir()
+    (root / "notes.txt").write_text("not a run")
+    ds, merged = read_runs(root)
+    assert merged.runs == ("run_a", "run_b", "run_c", "run_d", "run_e", "run_f")
+    assert merged.skipped == (("run_g", "no dataset.json (run.json there: the run logged no sample)"),
+                              ("run_h", "no dataset.json"), ("run_i", "no trials"))
+    assert merged.faults == {"run_b/trial_00": "interrupted (SIGINT) at step 6",
+                             "run_c/trial_01": "HardwareError at step 3: board 2",
+                             "run_e/trial_00": "run ended by OSError before the trial's outcome was recorded"}
+    assert merged.interrupted == ("run_b/trial_00",) and merged.faulted == ("run_c/trial_01", "run_e/trial_00")
+    assert merged.trials == len(ds.trials) == 7 and merged.pairs == 7 * 6
+    assert ds.trial("run_c/trial_01").metadata["fault"] == "HardwareError at step 3: board 2"
+    assert "fault" not in ds.trial("run_c/trial_00").metadata and "fault" not in ds.trial("run_d/trial_00").metadata
+    one, alone = read_runs(root / "run_b")         # one run's folder: the same record
+    assert alone.runs == () and alone.faults == {"trial_00": "interrupted (SIGINT) at step 6"}
+    assert one.trials[0].metadata["fault"] == "interrupted (SIGINT) at step 6"
+    (root / "run_a" / "run.json").write_text('{"plant": ')
+    with pytest.raises(DatasetFormatError, match=r"run_a/run\.json, line 1: is not valid JSON"):
+        read_runs(root)
