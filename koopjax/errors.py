@@ -45,6 +45,11 @@ class UnusedSettingWarning(KoopjaxWarning):
     more specific key (its own block, or a plate's entry) sets the same thing."""
 
 
+class PriorDataNote(KoopjaxWarning):
+    """What :func:`koopjax.control.offline.read_unloaded_sets` merged into an offline prior, and
+    what it skipped or kept flagged: one line each time the unloaded sets are read from a directory."""
+
+
 class RankWarning(KoopjaxWarning):
     """A least-squares fit discarded a direction its data has (numerical rank below
     ``min(pairs, features)``): the tolerance, not the data, decided part of the model.

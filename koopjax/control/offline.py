@@ -15,7 +15,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from koopjax.errors import ConfigError, DataError, RankWarning
+from koopjax.errors import ConfigError, DataError, PriorDataNote, RankWarning
 
 
 class OfflineFit(NamedTuple):
@@ -47,11 +47,6 @@ def dataset_pairs(dataset, filter_window: int = 1) -> tuple:
     if not X:
         raise DataError("offline fit: the dataset has no trial with two samples or more")
     return tuple(np.concatenate(a) for a in (X, U, Xn, Un))
-
-
-class PriorDataNote(UserWarning):
-    """What :func:`read_unloaded_sets` merged into the prior, and what it skipped or kept
-    flagged: one line each time the unloaded sets are read from a directory."""
 
 
 def _count(k: int, what: str) -> str:
