@@ -35,7 +35,7 @@ def get_config():
     c.runtime.cpu = ml_collections.FieldReference(None, field_type=int)
 
     c.controller = ml_collections.ConfigDict()
-    c.controller.name = "hold"    # hold | mpc (mpc: wired by koopjax.control)
+    c.controller.name = "hold"    # hold | mpc | schedule (the reference's PWM schedule, open loop: README step 5)
     c.controller.duty = (0.27, 0.27)
     c.controller.method = "online_acd_edmd"  # mpc: online_acd_edmd | online_sindy | offline_acd_edmd | adaptive_acd_edmd
     # mpc with method offline_acd_edmd / adaptive_acd_edmd: a logged dataset of unloaded
