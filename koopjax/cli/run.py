@@ -257,86 +257,6 @@ def schedule_duties(config):
     return np.asarray(schedule(merged, _controller_method(config), str(config.get("plate", "symmetric"))), float)
 
 
-def schedule_controller(duties):
-    """A controller that plays ``duties`` open loop, one row per step, holding the last row after them.
-
-    Args:
-      duties: ``(T, m)`` duty fractions (:func:`schedule_duties`).
-
-    Returns:
-      A pure :class:`koopjax.control.interface.Controller`; its state counts steps.
-    """
-    import jax.numpy as jnp
-
-    from koopjax.control.interface import Controller
-
-    u = jnp.asarray(duties)
-    last = u.shape[0] - 1
-
-    def step(state, x_obs):
-        return state + 1, u[jnp.minimum(state, last)].astype(x_obs.dtype), ()
-
-    return Controller(init=lambda key: jnp.zeros((), jnp.int32), step=step)
-
-
-def logged_waypoints(run_dir, trials=None):
-    """The tips' path of logged trials as waypoints: ``(times_s (W,), tips_mm (W, 9))``.
-
-    Sample ``k``'s time is ``t[k] - t[0]`` of the first trial; with several trials the tips are
-    their mean at each sample (NaN-aware, over the shortest trial's samples); a sample with an
-    occluded tip in every trial is left out (the waypoints interpolate over it).
-
-    Args:
-      run_dir: a ``koopjax run`` folder (a logged dataset).
-      trials: trial names to use (default: every trial in it).
-
-    Raises:
-      DatasetFormatError: an unreadable dataset; ConfigError: no usable sample.
-    """
-    import numpy as np
-
-    from koopjax.data.dataset import read_dataset
-    from koopjax.errors import ConfigError
-
-    ds = read_dataset(run_dir)
-    chosen = [ds.trial(name) for name in trials] if trials is not None else list(ds.trials)
-    if not chosen:
-        raise ConfigError(f"{run_dir}: no trial to read the tips' path from")
-    n = min(tr.num_samples for tr in chosen)
-    t = chosen[0].t[:n] - chosen[0].t[0]
-    stack = np.stack([tr.X[:n] for tr in chosen])
-    seen = np.all(np.any(np.isfinite(stack), axis=0), axis=1)
-    if not np.any(seen):
-        raise ConfigError(f"{run_dir}: every sample has an occluded tip; no waypoint to write")
-    return t[seen], np.nanmean(stack[:, seen], axis=0)   # every coordinate of a kept sample seen at least once
-
-
-def waypoint_overrides(times_s, tips_mm) -> list:
-    """The command-line words that make ``(times_s, tips_mm)`` the MPC's desired trajectory.
-
-    Args:
-      times_s: ``(W,)`` increasing waypoint times, seconds.
-      tips_mm: ``(W, 9)`` tip positions, mm, plate frame (:func:`logged_waypoints`).
-
-    Returns:
-      ``["--config.controller.reference.kind=waypoints", "...waypoint_times_s=(...)",
-      "...waypoints_mm=((...),...)"]``, without spaces (safe for ``$(cat reference_waypoints.txt)``).
-    """
-    import numpy as np
-
-    times = np.asarray(times_s, dtype=float).reshape(-1)
-    tips = np.asarray(tips_mm, dtype=float)
-
-    def tup(items):
-        items = list(items)
-        return "(" + ",".join(items) + ("," if len(items) == 1 else "") + ")"
-
-    rows = tup(tup(f"{round(v, 1) + 0.0:.1f}" for v in row) for row in tips)   # + 0.0: no "-0.0"
-    return ["--config.controller.reference.kind=waypoints",
-            f"--config.controller.reference.waypoint_times_s={tup(f'{v:.3f}' for v in times)}",
-            f"--config.controller.reference.waypoints_mm={rows}"]
-
-
 def build_controller(config, state_dim: int, input_dim: int):
     """The controller named by ``config.controller.name`` (:data:`CONTROLLERS`).
 
@@ -354,6 +274,8 @@ def build_controller(config, state_dim: int, input_dim: int):
             raise ConfigError(f"controller.duty has {len(duty)} entries, the plant takes {input_dim}")
         return hold_duty_controller(duty)
     if name == "schedule":
+        from koopjax.control.open_loop import schedule_controller
+
         return schedule_controller(schedule_duties(config))
     if name == "mpc":
         try:
@@ -470,6 +392,8 @@ def _report_waypoints(out, trials: list, object_id) -> None:
               "without an object, so no waypoints were written (run it with --config.object_id=None "
               "--config.lift=false)")
         return
+    from koopjax.control.grasp_reference import logged_waypoints, waypoint_overrides
+
     words = waypoint_overrides(*logged_waypoints(out, trials))
     (out / WAYPOINTS_FILE).write_text(" ".join(words) + "\n")
     print(f"koopjax run: the tips' path ({'mean of ' if len(trials) > 1 else ''}{', '.join(trials)}) as the MPC's "

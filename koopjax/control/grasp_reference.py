@@ -6,6 +6,11 @@ Two kinds, chosen by ``config.reference.kind``:
   plate *without an object*; the noise-free tip path it produces is the target;
 * ``blend``: a smooth step from the rest pose raising each tip's ``z`` by ``goal_dz_mm``.
 
+On the rig the schedule's free-space path is measured rather than simulated: play it with no
+object (``koopjax run --config.controller.name=schedule``), then :func:`logged_waypoints`
+reads the tips' path from the log and :func:`waypoint_overrides` turns it into the
+``reference.kind = "waypoints"`` settings.
+
 This lives in the control layer because the controller factory needs it
 (:func:`koopjax.control.factory.make_controller`) as much as the grasp experiment does; the
 plant is passed in (anything with ``reset``, ``step``, ``true_tips_mm`` and ``safe_stop``),
@@ -77,3 +82,56 @@ def build_reference(sim, plate: str, config, method: str | None = None) -> np.nd
         ramp = max(1, int(round(r.ramp_s / config.sim.sample_time_s)))
         return np.asarray(blend_reference(rest, goal, ramp, steps + 1))
     raise ConfigError(f"grasp config: reference.kind must be 'free_space_schedule' or 'blend'; got {r.kind!r}")
+
+
+def logged_waypoints(run_dir, trials=None):
+    """The tips' path of logged trials as waypoints: ``(times_s (W,), tips_mm (W, 9))``.
+
+    Sample ``k``'s time is ``t[k] - t[0]`` of the first trial; with several trials the tips are
+    their mean at each sample (NaN-aware, over the shortest trial's samples); a sample with an
+    occluded tip in every trial is left out (the waypoints interpolate over it).
+
+    Args:
+      run_dir: a ``koopjax run`` folder (a logged dataset).
+      trials: trial names to use (default: every trial in it).
+
+    Raises:
+      DatasetFormatError: an unreadable dataset; ConfigError: no usable sample.
+    """
+    from koopjax.data.dataset import read_dataset
+
+    ds = read_dataset(run_dir)
+    chosen = [ds.trial(name) for name in trials] if trials is not None else list(ds.trials)
+    if not chosen:
+        raise ConfigError(f"{run_dir}: no trial to read the tips' path from")
+    n = min(tr.num_samples for tr in chosen)
+    t = chosen[0].t[:n] - chosen[0].t[0]
+    stack = np.stack([tr.X[:n] for tr in chosen])
+    seen = np.all(np.any(np.isfinite(stack), axis=0), axis=1)
+    if not np.any(seen):
+        raise ConfigError(f"{run_dir}: every sample has an occluded tip; no waypoint to write")
+    return t[seen], np.nanmean(stack[:, seen], axis=0)   # every coordinate of a kept sample seen at least once
+
+
+def waypoint_overrides(times_s, tips_mm) -> list:
+    """The command-line words that make ``(times_s, tips_mm)`` the MPC's desired trajectory.
+
+    Args:
+      times_s: ``(W,)`` increasing waypoint times, seconds.
+      tips_mm: ``(W, 9)`` tip positions, mm, plate frame (:func:`logged_waypoints`).
+
+    Returns:
+      ``["--config.controller.reference.kind=waypoints", "...waypoint_times_s=(...)",
+      "...waypoints_mm=((...),...)"]``, without spaces (safe for ``$(cat reference_waypoints.txt)``).
+    """
+    times = np.asarray(times_s, dtype=float).reshape(-1)
+    tips = np.asarray(tips_mm, dtype=float)
+
+    def tup(items):
+        items = list(items)
+        return "(" + ",".join(items) + ("," if len(items) == 1 else "") + ")"
+
+    rows = tup(tup(f"{round(v, 1) + 0.0:.1f}" for v in row) for row in tips)   # + 0.0: no "-0.0"
+    return ["--config.controller.reference.kind=waypoints",
+            f"--config.controller.reference.waypoint_times_s={tup(f'{v:.3f}' for v in times)}",
+            f"--config.controller.reference.waypoints_mm={rows}"]

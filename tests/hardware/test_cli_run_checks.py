@@ -238,7 +238,7 @@ def test_the_schedule_is_the_reference_s_with_the_method_s_and_plate_s_entries()
 
 
 def test_waypoint_overrides_read_back_as_the_reference():
-    from koopjax.cli.run import waypoint_overrides
+    from koopjax.control.grasp_reference import waypoint_overrides
 
     tips = np.arange(27.0).reshape(3, 9) - 13.04
     words = waypoint_overrides([0.0, 0.5, 1.0], tips)
@@ -251,7 +251,7 @@ def test_waypoint_overrides_read_back_as_the_reference():
 
 
 def test_logged_waypoints_average_trials_and_skip_samples_no_trial_saw(tmp_path):
-    from koopjax.cli.run import logged_waypoints
+    from koopjax.control.grasp_reference import logged_waypoints
     from koopjax.data.dataset import TrialWriter
     from koopjax.plants.interface import INPUT_NAMES, STATE_NAMES
 
