@@ -285,8 +285,10 @@ def build_controller(config, state_dim: int, input_dim: int):
                               "build; use controller.name='hold'") from err
         # The plate the run grasps with: a simulator-derived reference (and its ``plates`` entry)
         # is that plate's, not the default's.
+        # The run's steps and period: the desired trajectory covers the whole trial, at its rate.
         return make_controller(config.controller, state_dim=state_dim, input_dim=input_dim,
-                               plate=str(config.get("plate", "symmetric")))
+                               plate=str(config.get("plate", "symmetric")), steps=int(config.steps),
+                               sample_time=config.get("sample_time", None))
     raise ConfigError(f"controller.name {name!r}: choose 'hold', 'mpc' or 'schedule'")
 
 

@@ -586,7 +586,8 @@ def controller_from_config(config, method: str, reference, *, initial_params=Non
 
 
 def make_controller(controller_config=None, *, state_dim: int = STATE_DIM, input_dim: int = INPUT_DIM,
-                    reference=None, plate: str = "symmetric", prior_data=None) -> Controller:
+                    reference=None, plate: str = "symmetric", prior_data=None, steps: int | None = None,
+                    sample_time: float | None = None) -> Controller:
     """The run loop's factory: the configured online MPC controller of paper Alg. 1.
 
     Args:
@@ -605,6 +606,10 @@ def make_controller(controller_config=None, *, state_dim: int = STATE_DIM, input
         constant duties held by ``koopjax run`` with ``controller.name='hold'``;
         default ``controller_config.prior_data``. The offline model is fitted on it with
         ``offline.filter_window``, ``edmd`` and the method's input structure.
+      steps: the run's controller steps (the reference has ``steps + 1`` samples); default
+        the grasp config's ``steps``.
+      sample_time: the run's sample period, s: the waypoints are sampled at it; default the
+        simulator's. A simulator-derived reference exists at the simulator's period only.
 
     Returns:
       A :class:`Controller` (not jitted).
@@ -630,15 +635,23 @@ def make_controller(controller_config=None, *, state_dim: int = STATE_DIM, input
         if prior_data is None:
             raise ConfigError(f"make_controller: {method} needs a model fitted offline: set controller.prior_data "
                               f"to a logged dataset of unloaded sets (or call controller_from_config with a fit)")
+    if steps is not None:
+        config.steps = int(steps)
+    period = float(config.sim.sample_time_s) if sample_time is None else float(sample_time)
     if reference is None:
         r = reference_block(config, method, plate)
-        steps = int(config.steps) + 1
+        n_ref = int(config.steps) + 1
         if r.kind == "waypoints":
             values = np.asarray(r.waypoints_mm, float)
             if values.ndim != 2 or values.shape[1] != STATE_DIM:
                 raise ConfigError(f"reference.waypoints_mm must be (W, {STATE_DIM}) mm; got shape {values.shape}")
-            reference = np.asarray(waypoint_reference(r.waypoint_times_s, values, config.sim.sample_time_s, steps))
+            reference = np.asarray(waypoint_reference(r.waypoint_times_s, values, period, n_ref))
         else:
+            if abs(period - float(config.sim.sample_time_s)) > 1e-9:
+                raise ConfigError(f"make_controller: reference.kind {r.kind!r} is computed on the simulator, which "
+                                  f"samples every {config.sim.sample_time_s} s, not the run's {period} s: measure "
+                                  "the rig's path and give it as reference.kind='waypoints' (README, 'Running on "
+                                  "the real rig', step 5)")
             from koopjax.control.grasp_reference import build_reference
             from koopjax.plants.protocols import sim_params_from_config
             from koopjax.plants.sim import GripperSim

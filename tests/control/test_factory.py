@@ -39,6 +39,18 @@ def test_make_controller_from_waypoints_runs_in_the_box():
     assert s.buffer.X.shape == (3, 9)
 
 
+
+def test_the_rig_s_reference_follows_the_run_s_steps_and_period():
+    ctrl = make_controller(_rig_controller_config(), steps=26, sample_time=0.25)
+    ref = np.asarray(ctrl.init(jax.random.PRNGKey(0)).reference)
+    assert ref.shape == (27, 9)    # every step of the run, not the grasp config's 20
+    t = 0.25 * np.arange(27)
+    np.testing.assert_allclose(ref[:, 2], -100.0 + 15.0 * np.minimum(t, 4.0) / 4.0, rtol=1e-6)
+    c = _rig_controller_config()
+    c.reference = ml_collections.ConfigDict(dict(kind="free_space_schedule"))
+    with pytest.raises(ConfigError, match=r"computed on the simulator, which samples every 0.5 s, not the run's 0.25 s"):
+        make_controller(c, sample_time=0.25)
+
 def test_make_controller_rejects_typos_and_wrong_plants():
     c = _rig_controller_config()
     c.mpc.horizn = 4
