@@ -201,10 +201,18 @@ def _counts_since(now: dict | None, before: dict | None) -> dict | None:
 
 
 class _Signals:
-    """SIGINT/SIGTERM -> KeyboardInterrupt while a trial runs (main thread only)."""
+    """SIGINT/SIGTERM -> KeyboardInterrupt while a trial runs (main thread only).
+
+    The handler raises where the main thread happens to be. If that is inside code that drops
+    exceptions (a garbage-collection callback: JAX's prints ``Exception ignored in:
+    _xla_gc_callback``), the interrupt would be lost and the trial go on; every signal is
+    therefore also kept in ``received``, and :meth:`check` (called once per step) raises for
+    one that was swallowed.
+    """
 
     def __enter__(self):
         self._old = {}
+        self.received: list[str] = []
         if threading.current_thread() is threading.main_thread():
             for sig in (signal.SIGINT, signal.SIGTERM):
                 self._old[sig] = signal.getsignal(sig)
@@ -212,7 +220,13 @@ class _Signals:
         return self
 
     def _handle(self, signum, _frame):
+        self.received.append(signal.Signals(signum).name)
         raise KeyboardInterrupt(signal.Signals(signum).name)
+
+    def check(self) -> None:
+        """Raises ``KeyboardInterrupt`` if a signal arrived whose exception was dropped on the way."""
+        if self.received:
+            raise KeyboardInterrupt(self.received[0])
 
     def __exit__(self, *exc):
         for sig, old in self._old.items():
@@ -289,7 +303,7 @@ def run_trial(plant, controller, *, steps: int, log_dir, trial: str, key=None, m
     stats = getattr(plant, "driver_stats", None)
     stats0 = None
     try:
-        with _Signals():
+        with _Signals() as signals:
             # The shell log opens first, so a fault at the reset (the pre-flight) is on disk too.
             (log_dir / "shell").mkdir(parents=True, exist_ok=True)
             shell = open(log_dir / "shell" / f"{trial}.jsonl", "w", encoding="utf-8")
@@ -323,6 +337,7 @@ def run_trial(plant, controller, *, steps: int, log_dir, trial: str, key=None, m
                 rows += 1
                 log_s = time.perf_counter() - t_l
                 obs = plant.step(u)
+                signals.check()   # a Ctrl-C that code in the step swallowed stops the trial here
                 missed = bool(obs.info.get("deadline_missed", False))
                 misses += missed
                 io_s = getattr(plant, "io_time", 0.0)
@@ -357,6 +372,7 @@ def run_trial(plant, controller, *, steps: int, log_dir, trial: str, key=None, m
                     outcome = plant.lift_test(np.asarray(u), hold_s=hold_s, record=record)
                 else:   # a plant that judges the lift internally (the simulator)
                     outcome = plant.lift_test(np.asarray(u), hold_s=hold_s)
+                signals.check()
                 shell.write(json.dumps({"lift_outcome": _jsonable(outcome._asdict())}) + "\n")
                 shell.flush()
     except KeyboardInterrupt as err:

@@ -251,6 +251,25 @@ def test_sigint_stops_safely(rig, plant, tmp_path):
     assert _rows(tmp_path).num_samples == err.result.rows == 4
 
 
+
+def test_a_sigint_that_code_in_the_step_swallowed_still_stops_the_trial(rig, plant, tmp_path, monkeypatch):
+    step = plant.step
+    calls = []
+
+    def step_with_a_swallowing_callback(u):
+        calls.append(1)
+        if len(calls) == 4:
+            try:   # as a garbage-collection callback does: the handler's exception is dropped
+                signal.raise_signal(signal.SIGINT)
+            except KeyboardInterrupt:
+                pass
+        return step(u)
+
+    monkeypatch.setattr(plant, "step", step_with_a_swallowing_callback)
+    err = _abort(plant, constant_controller(), tmp_path)
+    assert "interrupted (SIGINT) at step 3" in str(err) and rig.all_safe
+    assert _rows(tmp_path).num_samples == err.result.rows == 4
+
 def test_a_second_sigint_during_the_stop_is_held_off_until_both_boards_are_stopped(rig, plant, tmp_path, monkeypatch):
     stop = plant.safe_stop
 
