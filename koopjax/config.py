@@ -192,6 +192,16 @@ def _pairs(overrides: Sequence[str]):
         yield key, value
 
 
+def override_keys(overrides: Sequence[str]) -> set[str]:
+    """The dotted keys that command-line words set (``--config.arm.backend=simulated`` and
+    ``--config.arm.backend simulated`` -> ``arm.backend``), as :func:`apply_overrides` reads them.
+
+    Raises:
+      ConfigError: a word that is not an override, or an override without a value.
+    """
+    return {key for key, _ in _pairs(overrides)}
+
+
 def apply_overrides(config: ml_collections.ConfigDict, overrides: Sequence[str], source: str = "config") -> None:
     """Applies ``--config.a.b=value`` words in place; unknown keys raise :class:`ConfigError`."""
     for key, text in _pairs(overrides):

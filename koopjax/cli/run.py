@@ -50,11 +50,6 @@ def default_config_file(plant: str | None) -> str:
     return DEFAULT_CONFIGS[plant]
 
 
-def _override_keys(overrides) -> set:
-    """The dotted keys set by command-line words (``--config.arm.backend=simulated`` -> ``arm.backend``)."""
-    return {w[len("--config."):].split("=", 1)[0] for w in overrides if w.startswith("--config.")}
-
-
 def check_hardware_config(config, overrides, config_file) -> None:
     """Refuses a rig run with settings meant for the emulated rig, unless asked for on the command line.
 
@@ -71,9 +66,10 @@ def check_hardware_config(config, overrides, config_file) -> None:
     Raises:
       ConfigError: naming the key, its value and the command that fixes it.
     """
+    from koopjax.config import override_keys
     from koopjax.errors import ConfigError
 
-    keys = _override_keys(overrides)
+    keys = override_keys(overrides)
     if config.get("plant", None) != "hardware":   # --config.plant=hardware makes it so
         arm, hw = config.get("arm", {}), config.get("hardware", {})
         raise ConfigError(
