@@ -50,7 +50,18 @@ class PriorDataNote(KoopjaxWarning):
     what it skipped or kept flagged: one line each time the unloaded sets are read from a directory."""
 
 
+class DataNote(KoopjaxWarning):
+    """What :func:`koopjax.data.dataset.read_datasets` left out of a folder of runs, and which
+    trials it kept although their run ended on a fault or an interrupt: one line per read."""
+
+
 class RankWarning(KoopjaxWarning):
     """A least-squares fit discarded a direction its data has (numerical rank below
     ``min(pairs, features)``): the tolerance, not the data, decided part of the model.
     Issued once per host-level fit, never from jitted code."""
+
+
+def listed(items, shown: int = 5) -> str:
+    """``"a, b, c"``, or the first ``shown`` items and ``"and N more"``: lists in messages."""
+    items = list(items)
+    return ", ".join(items[:shown]) + (f" and {len(items) - shown} more" if len(items) > shown else "")

@@ -357,7 +357,9 @@ def _open_plant(kind: str, config):
         try:
             plant = rig.make_plant(duty_min=hw.duty_min, duty_max=hw.duty_max, reply_timeout=hw.reply_timeout,
                                    watchdog_ms=hw.watchdog_ms, max_occluded_steps=config.mocap.max_occluded_steps,
-                                   max_plate_lost_steps=config.mocap.get("max_plate_lost_steps", 1))
+                                   max_plate_lost_steps=config.mocap.get("max_plate_lost_steps", 1),
+                                   settle_s=config.arm.get("settle_s", 0.0),
+                                   frame_timeout_s=config.mocap.get("frame_timeout_s", 1.0))
         except BaseException:
             rig.close()
             raise

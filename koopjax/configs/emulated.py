@@ -5,10 +5,10 @@
 Same keys as ``configs/rig.py``; the driver, mocap client and run loop are the real ones. The
 emulators bring their own serial ports, board ids, marker ids, rigid bodies and a simulated arm,
 so these keys are *not* exercised here: ``hardware.ports / board_ids / input_map / baudrate /
-retries``, ``mocap`` (all but ``max_occluded_steps`` and
-``max_plate_lost_steps``) and the ``arm`` block's moves. Used:
+retries``, ``mocap`` (all but ``max_occluded_steps``, ``max_plate_lost_steps`` and
+``frame_timeout_s``) and the ``arm`` block's moves (all but ``settle_s``). Used:
 ``hardware.duty_min / duty_max / reply_timeout / watchdog_ms``, ``mocap.max_occluded_steps /
-max_plate_lost_steps``,
+max_plate_lost_steps / frame_timeout_s``, ``arm.settle_s``,
 ``emulator.*`` and the run keys (controller, steps, trials, lift, hold_s, object_id, plate,
 seed). The simulated physics is seeded once per command, so repeated trials repeat. On the rig,
 the mocap ids are checked against the stream before any pump starts (``RigPlant`` pre-flight).

@@ -72,6 +72,7 @@ def get_config():
     c.mocap.length_scale = 1000.0         # Motive metres -> mm
     c.mocap.max_occluded_steps = 6
     c.mocap.max_plate_lost_steps = 1  # the plate body (every tip's frame) may vanish for this many samples
+    c.mocap.frame_timeout_s = 1.0         # s a reset waits for a frame newer than the pre-grasp move
 
     c.arm = ml_collections.ConfigDict()
     c.arm.backend = "interbotix"          # interbotix | simulated

@@ -15,7 +15,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from koopjax.errors import ConfigError, DataError, PriorDataNote, RankWarning
+from koopjax.errors import ConfigError, DataError, PriorDataNote, RankWarning, listed
 
 
 class OfflineFit(NamedTuple):
@@ -53,11 +53,6 @@ def _count(k: int, what: str) -> str:
     return f"{k} {what}{'' if k == 1 else 's'}"
 
 
-def _listed(items, shown: int = 5) -> str:
-    items = list(items)
-    return ", ".join(items[:shown]) + (f" and {len(items) - shown} more" if len(items) > shown else "")
-
-
 def read_unloaded_sets(path):
     """The logged unloaded sets at ``path`` (a dataset, or a folder of ``koopjax run`` datasets, merged).
 
@@ -90,13 +85,13 @@ def read_unloaded_sets(path):
     loaded = [tr.name for tr in ds.trials if tr.metadata.get("loaded") is True]
     if loaded:
         raise DataError(f"offline fit: {path} holds {len(loaded)} loaded trial(s) (an object in the grasp): "
-                        f"{_listed(loaded)}. The prior is fitted on unloaded sets only: record the constant-duty sets "
+                        f"{listed(loaded)}. The prior is fitted on unloaded sets only: record the constant-duty sets "
                         "(controller.name='hold', no object) into their own out_dir and point prior_data there")
     faulted = set(merged.faulted)
     kept = [tr for tr in ds.trials if tr.name not in faulted]
     if not kept:
         raise DataError(f"offline fit: every trial at {path} ended on a fault (run.json): "
-                        + _listed(f"{n} ({merged.faults[n]})" for n in merged.faulted)
+                        + listed(f"{n} ({merged.faults[n]})" for n in merged.faulted)
                         + "; record the unloaded sets again")
     ds = ds._replace(trials=kept)
     runs = {tr.name.split("/")[0] for tr in kept} if merged.runs else set()
@@ -106,11 +101,11 @@ def read_unloaded_sets(path):
     skipped = [f"{name} ({why})" for name, why in merged.skipped]
     skipped += [f"{n} (ended on a fault: {merged.faults[n]})" for n in merged.faulted]
     if skipped:
-        note += f"; skipped: {_listed(skipped)}"
+        note += f"; skipped: {listed(skipped)}"
     if merged.interrupted:
         size = {tr.name: tr.num_samples - 1 for tr in kept}
         note += ("; kept though interrupted (a constant-duty set cut short: its early response): "
-                 + _listed(f"{n} ({size[n]} pairs, {merged.faults[n]})" for n in merged.interrupted)
+                 + listed(f"{n} ({size[n]} pairs, {merged.faults[n]})" for n in merged.interrupted)
                  + "; move a run folder out of the prior data to leave it out")
     warnings.warn(note, PriorDataNote, stacklevel=2)
     return ds

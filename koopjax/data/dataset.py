@@ -47,11 +47,12 @@ import math
 import os
 import pathlib
 import re
+import warnings
 from typing import NamedTuple, Sequence
 
 import numpy as np
 
-from koopjax.errors import DataError, DatasetFormatError
+from koopjax.errors import DataError, DataNote, DatasetFormatError, listed
 
 FORMAT_NAME = "koopjax-dataset"
 FORMAT_VERSION = 1
@@ -721,8 +722,22 @@ def read_datasets(path: str | os.PathLike, *, where: str = "read_datasets") -> D
     Raises:
       DataError: no dataset there, or datasets with different columns or sample times.
       DatasetFormatError: a defective dataset (file, line and field) or ``run.json``.
+
+    Warns:
+      DataNote: once per read of a folder of runs that skipped a sub-directory or kept trials
+        whose run ended on a fault or an interrupt (each named, with the reason).
     """
-    return read_runs(path, where=where)[0]
+    dataset, merged = read_runs(path, where=where)
+    parts = [f"{name} ({why})" for name, why in merged.skipped]
+    if parts:
+        parts = [f"skipped {listed(parts)}"]
+    if merged.faults:
+        parts.append("kept, though their run did not end normally (metadata 'fault'): "
+                     + listed(f"{n} ({f})" for n, f in merged.faults.items()))
+    if parts:
+        warnings.warn(f"{where}: {merged.path}: {merged.trials} trial(s) read; " + "; ".join(parts),
+                      DataNote, stacklevel=2)
+    return dataset
 
 
 def write_datasets(path: str | os.PathLike, dataset: Dataset, *, overwrite: bool = False) -> pathlib.Path:

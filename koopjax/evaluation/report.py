@@ -8,6 +8,7 @@ from __future__ import annotations
 import csv
 import json
 import math
+import os
 import pathlib
 from typing import Sequence
 
@@ -102,11 +103,19 @@ def save_figure(fig, path, dpi: int = 110) -> pathlib.Path:
 
 
 def write_json(path, obj) -> pathlib.Path:
-    """Writes ``obj`` as indented JSON (NaN as null). Not jittable: writes a file."""
+    """Writes ``obj`` as indented JSON (NaN as null), atomically: the text goes to a temporary
+    file in the same folder, which then replaces ``path``, so a reader (or a run killed
+    mid-write) sees the old file or the new one, never half of one. Not jittable: writes a file."""
     path = pathlib.Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-
-    path.write_text(json.dumps(to_jsonable(obj), indent=1, allow_nan=False) + "\n")
+    text = json.dumps(to_jsonable(obj), indent=1, allow_nan=False) + "\n"
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    try:
+        tmp.write_text(text)
+        os.replace(tmp, path)
+    finally:
+        if tmp.exists():
+            tmp.unlink()
     return path
 
 

@@ -484,4 +484,5 @@ def build_rig_plant(config) -> RigPlant:
     return RigPlant(bank, client, tracker, arm, sample_time=config.sample_time,
                     max_occluded_steps=mc.max_occluded_steps,
                     max_plate_lost_steps=mc.get("max_plate_lost_steps", 1), lift_mm=ac.lift_mm,
-                    lift_tolerance_mm=ac.lift_tolerance_mm, settle_s=ac.settle_s)
+                    lift_tolerance_mm=ac.lift_tolerance_mm, settle_s=ac.settle_s,
+                    frame_timeout_s=mc.get("frame_timeout_s", 1.0))

@@ -1,6 +1,7 @@
 """Round trips and defect detection of the logged-dataset format."""
 
 import json
+import warnings
 
 import numpy as np
 import pytest
@@ -275,6 +276,20 @@ def test_a_folder_of_runs_says_what_it_merged_skipped_and_how_each_run_ended(tmp
     one, alone = read_runs(root / "run_b")         # one run's folder: the same record
     assert alone.runs == () and alone.faults == {"trial_00": "interrupted (SIGINT) at step 6"}
     assert one.trials[0].metadata["fault"] == "interrupted (SIGINT) at step 6"
+    from koopjax.data.dataset import read_datasets
+    from koopjax.errors import DataNote
+
+    with pytest.warns(DataNote) as notes:        # the evaluate / online path says it too
+        assert [tr.name for tr in read_datasets(root, where="koopjax evaluate --data").trials] == \
+            [tr.name for tr in ds.trials]
+    assert len(notes) == 1
+    text = str(notes[0].message)
+    assert text.startswith(f"koopjax evaluate --data: {root}: 7 trial(s) read; skipped run_g (no dataset.json (run.json")
+    assert "run_h (no dataset.json), run_i (no trials)" in text
+    assert "run_c/trial_01 (HardwareError at step 3: board 2)" in text and "run_b/trial_00 (interrupted" in text
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        read_datasets(root / "run_a")            # nothing left out, nothing flagged: no note
     (root / "run_a" / "run.json").write_text('{"plant": ')
     with pytest.raises(DatasetFormatError, match=r"run_a/run\.json, line 1: is not valid JSON"):
         read_runs(root)

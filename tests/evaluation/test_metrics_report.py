@@ -187,3 +187,26 @@ def test_columns_of_different_units_are_ranked_relative_to_persistence(rng):
     assert persistence_scale(X, ("a", "b"), {"a": "mm", "b": "mm"}) is None
     sel = select_design(res, held_out=1, seed=0, scale=scale)
     assert sel.chosen.design_index == 1
+
+
+def test_write_json_replaces_the_file_whole(tmp_path, monkeypatch):
+    """A write that fails half-way (here: the rename) leaves the old file as it was and no
+    temporary file beside it; a good write replaces it."""
+    import os
+
+    from koopjax.evaluation import report
+
+    path = report.write_json(tmp_path / "run.json", {"trials": [1, 2]})
+    assert json.loads(path.read_text()) == {"trials": [1, 2]}
+
+    def broken_replace(src, dst):
+        raise OSError("disk full")
+
+    monkeypatch.setattr(os, "replace", broken_replace)
+    with pytest.raises(OSError, match="disk full"):
+        report.write_json(path, {"trials": [1, 2, 3]})
+    assert json.loads(path.read_text()) == {"trials": [1, 2]}
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["run.json"]
+    monkeypatch.undo()
+    report.write_json(path, {"trials": []})
+    assert json.loads(path.read_text()) == {"trials": []}

@@ -191,6 +191,37 @@ def test_end_fields():
     assert end_fields(0, ConfigError("bad")) == {"exit_code": 1, "ended_by": "ConfigError: bad"}
 
 
+def test_the_emulated_plant_takes_the_arm_settle_and_frame_timeout_keys():
+    """Before: ``arm.settle_s`` reached only the rig's plant, and the fresh-frame wait of a reset
+    was fixed at 1 s on both."""
+    from koopjax.cli.run import _open_plant
+
+    config = load_config("configs/emulated.py", ["--config.emulator.clock=simulated", "--config.arm.settle_s=0.25",
+                                                 "--config.mocap.frame_timeout_s=0.4"])
+    plant, close = _open_plant("emulated", config)
+    try:
+        assert plant.settle_s == 0.25 and plant.frame_timeout_s == 0.4
+    finally:
+        plant.close()
+        close()
+
+
+def test_the_rig_plant_takes_the_frame_timeout_key(monkeypatch):
+    import koopjax.hardware.programmable_air as pa
+    import koopjax.hardware.rig_plant as rig_plant
+
+    class Fake:
+        def __init__(self, *args, **kwargs):
+            self.args, self.kwargs = args, kwargs
+
+    for module, name in ((pa, "ProgrammableAirBoard"), (rig_plant, "PneumaticBank"), (rig_plant, "NatNetClient"),
+                         (rig_plant, "TipTracker"), (rig_plant, "RigPlant")):
+        monkeypatch.setattr(module, name, Fake)
+    config = load_config("configs/rig.py", ["--config.arm.backend=simulated", "--config.mocap.frame_timeout_s=2.5"])
+    plant = rig_plant.build_rig_plant(config)
+    assert plant.kwargs["frame_timeout_s"] == 2.5 and plant.kwargs["settle_s"] == config.arm.settle_s
+
+
 # ------------------------------------------------------------------ Ctrl-C while the controller is built
 
 

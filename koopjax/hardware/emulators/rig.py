@@ -329,12 +329,14 @@ class EmulatedRig:
     def make_plant(self, *, duty_min: float = 0.20, duty_max: float = 0.35, reply_timeout: float = 0.2,
                    watchdog_ms: int = 1000, stall_timeout: float | None = None, max_occluded_steps: int = 6,
                    max_plate_lost_steps: int = 1,
-                   lift_mm: float | None = None, swap_ports: bool = False, settle_s: float = 0.0):
+                   lift_mm: float | None = None, swap_ports: bool = False, settle_s: float = 0.0,
+                   frame_timeout_s: float = 1.0):
         """A :class:`~koopjax.hardware.rig_plant.RigPlant` over the real driver and client.
 
         ``swap_ports`` connects the port of board 2 where board 1 is expected (the wrong-identity
         fault). ``settle_s`` is the plant's wait after the pre-grasp move (clock seconds; the
-        simulator's reset already settles, so 0 by default). Board ``i`` takes ``u[i]`` and is
+        simulator's reset already settles, so 0 by default); ``frame_timeout_s`` is how long its
+        reset waits for a fresh mocap frame (clock seconds). Board ``i`` takes ``u[i]`` and is
         named as :func:`~koopjax.hardware.rig_plant.build_rig_plant` names it on the rig.
         """
         from koopjax.hardware.natnet import NatNetClient, TipTracker
@@ -367,7 +369,7 @@ class EmulatedRig:
             lift_mm = getattr(self.physics, "lift_mm", 80.0)
         return RigPlant(bank, client, tracker, self.arm, sample_time=self.sample_period,
                         max_occluded_steps=max_occluded_steps, max_plate_lost_steps=max_plate_lost_steps,
-                        lift_mm=lift_mm, settle_s=settle_s, clock=self.clock)
+                        lift_mm=lift_mm, settle_s=settle_s, frame_timeout_s=frame_timeout_s, clock=self.clock)
 
     def close(self) -> None:
         if self._timer is not None:
