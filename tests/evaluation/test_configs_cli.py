@@ -36,7 +36,9 @@ def test_every_shipped_config_is_covered():
     assert evaluation == set(SHIPPED)
 
 
-@pytest.mark.parametrize("name", SHIPPED)
+# table1 and errorbars also run in full in ``koopjax reproduce --quick`` (slow run); here in -m slow too
+@pytest.mark.parametrize("name", [pytest.param(n, marks=pytest.mark.slow) if n in ("table1", "errorbars") else n
+                                  for n in SHIPPED])
 def test_shipped_config_tiny(name, tiny_sim, tmp_path, capsys):
     out = tmp_path / name
     rc = main(["evaluate", "--config", name, "--data", str(tiny_sim["online"]), "--train", str(tiny_sim["unloaded"]),

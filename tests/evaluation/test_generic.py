@@ -187,6 +187,7 @@ def test_generic_recovers_a_bilinear_system_exactly(tmp_path, rng, x64):
         assert np.all(floor > 1e-4)
 
 
+@pytest.mark.slow   # 19 s
 def test_periodic_marker_gives_the_angle_its_sin_cos_subspace(tmp_path, rng, x64):
     trajs = [_pendulum(rng) for _ in range(3)]
     marked, _, config = _generic(tmp_path / "a", _dataset(trajs, ("theta", "omega"), periodic=("theta",)))
@@ -260,6 +261,7 @@ def test_an_offline_fit_that_truncates_rank_says_so_and_records_it(tmp_path, cap
     assert fit["features"] == 18 and fit["pairs"] == 299 and fit["rank"] < 18
 
 
+@pytest.mark.slow   # 21 s; read_datasets on a folder of runs is checked by tests/data/test_dataset.py
 def test_the_generic_evaluation_takes_a_folder_of_runs(tmp_path, rng, capsys):
     """``koopjax run``'s out_dir (one dataset per run, trials ``<run>/<trial>``), no --train or
     --config: the split is written as folders of runs and the tables keep the runs' names."""

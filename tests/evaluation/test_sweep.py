@@ -32,6 +32,7 @@ def batch(synthetic):
     return stack_trials(synthetic)
 
 
+@pytest.mark.slow   # 47 s; test_online_matches_core_online_predictions checks the sweep per design in the default run
 def test_sweep_equals_per_configuration_loop(batch):
     kw = dict(n_t=(3, 6))
     swept = run_sweep(DESIGNS, batch, **kw)

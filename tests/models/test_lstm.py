@@ -77,6 +77,7 @@ def test_overfits_a_tiny_fixed_sequence():
     assert np.all(np.isfinite(pred))
 
 
+@pytest.mark.slow   # 15 s
 def test_warm_start_starts_from_previous_weights():
     w, X, U = _window(N=5)
     cold0, warm0 = lstm_estimator(num_steps=0), lstm_estimator(num_steps=0, warm_start=True)

@@ -15,7 +15,13 @@ def test_there_are_notebooks():
     assert len(NOTEBOOKS) >= 1
 
 
-@pytest.mark.parametrize("path", NOTEBOOKS, ids=[p.stem for p in NOTEBOOKS])
+# The grasp notebook runs in the default suite; the two evaluation notebooks (about a minute
+# together, their steps also covered by the sweep and config tests) run with ``-m slow``.
+SLOW_NOTEBOOKS = ("01_dictionaries_and_online_fitting", "03_sweeps_and_error_bars")
+
+
+@pytest.mark.parametrize("path", [pytest.param(p, marks=pytest.mark.slow) if p.stem in SLOW_NOTEBOOKS else p
+                                  for p in NOTEBOOKS], ids=[p.stem for p in NOTEBOOKS])
 def test_notebook_runs(path, monkeypatch):
     nb = nbformat.read(path, as_version=4)
     assert all(not c.get("outputs") for c in nb.cells if c.cell_type == "code"), "outputs must be stripped in git"
