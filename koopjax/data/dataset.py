@@ -575,6 +575,8 @@ class MergedRuns(NamedTuple):
 
 def _run_ending(info: dict) -> str | None:
     """How a run ended by its ``run.json``'s ``exit_code`` / ``ended_by``; None when normally or unknown."""
+    if info.get("status") == "running":
+        return "run left no end record (killed outright, or still running)"
     if "exit_code" not in info and "ended_by" not in info:
         return None   # an older log, or a run still being written: nothing says it did not finish
     ended_by, code = info.get("ended_by"), info.get("exit_code")
@@ -588,13 +590,15 @@ def _run_ending(info: dict) -> str | None:
 def run_faults(run_dir: str | os.PathLike, trial_names: Sequence[str]) -> dict:
     """Which of a run's trials did not end normally, from the ``run.json`` beside its dataset.
 
-    ``koopjax run`` writes ``run.json`` when a run starts and again when it ends, with
-    ``trials`` (per trial: ``rows`` and, for the trial a fault or an interrupt stopped,
-    ``fault``), ``exit_code`` (0, 1 after a fault, 130 after SIGINT/SIGTERM) and ``ended_by``
-    (the exception on its way out, else null). A trial is reported when its entry has a
-    ``fault``, or when the run did not end normally and it has no entry (the run stopped
-    before its outcome was recorded). Without ``run.json``, or without its end fields (a log
-    older than them), every trial counts as complete.
+    ``koopjax run`` writes ``run.json`` when a run starts, after each trial and when it ends,
+    with ``trials`` (per trial: ``rows`` and, for the trial a fault or an interrupt stopped,
+    ``fault``), ``status`` (``"running"`` until the end record, then ``"ended"``),
+    ``exit_code`` (0, 1 after a fault, 130 after SIGINT/SIGTERM) and ``ended_by`` (the
+    exception on its way out, else null). A trial is reported when its entry has a ``fault``,
+    or when the run did not end normally (a ``"running"`` status included: killed outright)
+    and it has no entry (the run stopped before its outcome was recorded). Without
+    ``run.json``, or without its status and end fields (a log older than them), every trial
+    counts as complete.
 
     Args:
       run_dir: the run's dataset directory.

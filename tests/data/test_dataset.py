@@ -293,3 +293,20 @@ def test_a_folder_of_runs_says_what_it_merged_skipped_and_how_each_run_ended(tmp
     (root / "run_a" / "run.json").write_text('{"plant": ')
     with pytest.raises(DatasetFormatError, match=r"run_a/run\.json, line 1: is not valid JSON"):
         read_runs(root)
+
+
+def test_a_run_killed_outright_flags_only_its_unfinished_trial(tmp_path):
+    """koopjax run rewrites run.json after each trial with status "running"; a run killed by
+    SIGKILL keeps that record, so the trials it recorded stay complete and the rest are flagged."""
+    from koopjax.data.dataset import read_runs
+
+    root = tmp_path / "runs"
+    write_dataset(root / "run_a", _dataset([_trial("trial_00"), _trial("trial_01")]))
+    _run_json(root / "run_a", trials=[{"trial": "trial_00", "rows": 7, "deadline_misses": 0, "lift": None}],
+              status="running")
+    _, merged = read_runs(root)
+    assert merged.faults == {"run_a/trial_01": "run left no end record (killed outright, or still running) "
+                                               "before the trial's outcome was recorded"}
+    _run_json(root / "run_a", trials=[{"trial": "trial_00", "rows": 7}, {"trial": "trial_01", "rows": 7}],
+              status="ended", exit_code=0, ended_by=None)
+    assert read_runs(root)[1].faults == {}

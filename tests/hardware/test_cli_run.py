@@ -33,6 +33,7 @@ def test_run_writes_a_dataset_and_reports(plant, tmp_path, capsys):
     assert set(run["provenance"]) >= {"koopjax", "commit", "jax", "numpy"}
     # ... and how it ended: the exit code and each trial's rows and lift outcome
     assert run["exit_code"] == 0 and run["ended_by"] is None and run["controller_compile_s"] > 0
+    assert run["status"] == "ended"   # "running" while the run goes (and if it is killed outright)
     assert [t["trial"] for t in run["trials"]] == ["trial_00"] and run["trials"][0]["rows"] == 5
     assert "success" in run["trials"][0]["lift"]
 

@@ -53,6 +53,12 @@ def test_sigkill_mid_trial_keeps_the_log_and_the_watchdog_vents(wall_rig, tmp_pa
             child.kill()
     trial = read_dataset(csv.parent).trial("trial_00")
     assert trial.num_samples >= 8
+    # run.json still says "running": the killed trial reads as unfinished, not complete
+    from koopjax.data.dataset import read_runs
+
+    _, merged = read_runs(csv.parent)
+    assert merged.faults == {"trial_00": "run left no end record (killed outright, or still running) "
+                                         "before the trial's outcome was recorded"}
     assert np.all(np.isfinite(trial.U)) and np.all((trial.U >= 0.2) & (trial.U <= 0.35))
     # nobody sends STOP any more: the firmware watchdog must act on its own
     assert wait_until(lambda: rig.all_safe, timeout=WATCHDOG_MS / 1000 + WAIT_S)
