@@ -13,6 +13,7 @@ import importlib
 import sys
 import warnings
 
+from koopjax.cli.interrupts import HeldInterrupt, caused_by_interrupt, redelivered_interrupts
 from koopjax.errors import KoopjaxError, KoopjaxWarning
 
 # name -> (module, one-line help). Order is the order shown by --help.
@@ -79,21 +80,42 @@ def main(argv: list[str] | None = None) -> int:
     if extra and not getattr(module, "ACCEPTS_OVERRIDES", False):
         parser.error(f"unrecognized arguments: {' '.join(extra)}")
     args.overrides = extra
+    # every sub-command needs numpy and JAX: imported here with Ctrl-C held, because an interrupt
+    # inside a C extension's initialisation comes out as an ImportError, or is swallowed
+    with HeldInterrupt(f"koopjax {args.command}: Ctrl-C: stopping once start-up ends (Ctrl-C again quits at once)"
+                       ) as held:
+        for heavy in ("numpy", "jax"):
+            importlib.import_module(heavy)
+    if held.received:
+        print(f"koopjax {args.command}: interrupted (Ctrl-C) during start-up; nothing ran", file=sys.stderr)
+        return 130
     try:
         return int(module.run(args) or 0)
     except KoopjaxError as err:
         print(f"koopjax {args.command}: error: {err}", file=sys.stderr)
         return 1
-    except KeyboardInterrupt:   # what was finished is on disk (partial tables say so); no traceback
+    except (KeyboardInterrupt, ImportError) as err:
+        # a Ctrl-C while a C extension initialises (numpy's, jaxlib's) reaches here as an
+        # ImportError caused by the KeyboardInterrupt: an interrupt all the same
+        if not isinstance(err, KeyboardInterrupt) and not caused_by_interrupt(err):
+            raise
+        # what was finished is on disk (partial tables say so); no traceback
         print(f"koopjax {args.command}: interrupted (Ctrl-C); results written so far are kept", file=sys.stderr)
         return 130
 
 
 def console() -> int:
-    """The installed ``koopjax`` command: :func:`main`, with koopjax's warnings in one line each."""
+    """The installed ``koopjax`` command: :func:`main`, with koopjax's warnings in one line each
+    and a Ctrl-C that a callback swallowed raised again (:func:`redelivered_interrupts`)."""
     command = next((word for word in sys.argv[1:] if word in SUBCOMMANDS), "")
     _one_line_warnings(command)
-    return main()
+    try:
+        with redelivered_interrupts():
+            return main()
+    except KeyboardInterrupt:   # before a sub-command started (its parser, its import): nothing ran
+        print(f"koopjax{' ' + command if command else ''}: interrupted (Ctrl-C) before anything ran",
+              file=sys.stderr)
+        return 130
 
 
 if __name__ == "__main__":

@@ -27,6 +27,8 @@ from __future__ import annotations
 
 import argparse
 
+from koopjax.cli.interrupts import HeldInterrupt
+
 ACCEPTS_OVERRIDES = True
 PLANTS = ("sim", "emulated", "hardware")
 # The config a plant runs without --config; None (neither --plant nor --config): the emulated rig.
@@ -288,48 +290,6 @@ def build_controller(config, state_dim: int, input_dim: int):
     raise ConfigError(f"controller.name {name!r}: choose 'hold', 'mpc' or 'schedule'")
 
 
-class _HeldInterrupt:
-    """SIGINT held while the controller is built and compiled: counted in ``received``, not raised.
-
-    A KeyboardInterrupt raised mid-build can leave the interpreter exiting while XLA's compile
-    threads still run (a segmentation fault at exit), or be swallowed by a callback (JAX's
-    garbage-collection hook) so that the run goes on to open the devices. Held, it ends the run
-    cleanly once the build returns. The first Ctrl-C restores the default action, so a second
-    one ends the process at once (no device is open yet). Main thread only; elsewhere a no-op.
-    """
-
-    NOTE = (b"\nkoopjax run: Ctrl-C: stopping once the controller is built (no device is opened; "
-            b"Ctrl-C again quits at once)\n")
-
-    def __enter__(self):
-        import signal
-        import threading
-
-        self.received = False
-        self._old = None
-        if threading.current_thread() is threading.main_thread():
-            self._old = signal.getsignal(signal.SIGINT)
-            signal.signal(signal.SIGINT, self._handle)
-        return self
-
-    def _handle(self, signum, _frame):
-        import os
-        import signal
-
-        self.received = True
-        signal.signal(signal.SIGINT, signal.SIG_DFL)
-        try:
-            os.write(2, self.NOTE)   # not print(): the handler may run in the middle of one
-        except OSError:
-            pass
-
-    def __exit__(self, *exc):
-        import signal
-
-        if self._old is not None:
-            signal.signal(signal.SIGINT, self._old)
-
-
 def _open_plant(kind: str, config):
     """Returns ``(plant, cleanup)``."""
     if kind == "sim":
@@ -444,8 +404,9 @@ def run(args) -> int:
                           "but stdin is not a terminal: run it interactively, or pass "
                           "--config.prompt_between_trials=false to run them back to back")
     # the controller is built and compiled once, for every trial, before any device is touched;
-    # a Ctrl-C meanwhile is held until the build returns (see _HeldInterrupt)
-    with _HeldInterrupt() as interrupt:
+    # a Ctrl-C meanwhile is held until the build returns (see HeldInterrupt)
+    with HeldInterrupt("koopjax run: Ctrl-C: stopping once the controller is built (no device is opened; "
+                       "Ctrl-C again quits at once)") as interrupt:
         import jax
 
         from koopjax.hardware.runloop import warm_up
