@@ -38,9 +38,16 @@ __all__ = sorted(["ConfigError", "DataError", "DatasetFormatError", "HardwareErr
                   "SafetyError", "ShapeError", *_LAZY])
 
 
+# sub-packages reachable as attributes (``koopjax.control.grasp_reference``), imported on first use
+_SUBPACKAGES = ("cli", "configs", "control", "data", "dictionaries", "estimators", "evaluation", "hardware",
+                "models", "online", "plants")
+
+
 def __getattr__(name: str):
     module = _LAZY.get(name)
     if module is None:
+        if name in _SUBPACKAGES:
+            return importlib.import_module(f"koopjax.{name}")   # the import sets the attribute
         raise AttributeError(f"module 'koopjax' has no attribute {name!r}")
     value = getattr(importlib.import_module(module), name)
     globals()[name] = value      # later look-ups skip this function

@@ -20,6 +20,7 @@ def test_every_public_name_resolves_to_its_module_s_object():
         module = koopjax._LAZY.get(name, "koopjax.errors")
         assert value is getattr(importlib.import_module(module), name), name
     assert set(koopjax.__all__) <= set(dir(koopjax))
+    assert koopjax.estimators.edmd.fit_edmd is koopjax.fit_edmd        # sub-packages as attributes too
     with pytest.raises(AttributeError, match="has no attribute 'fit_edmdd'"):
         koopjax.fit_edmdd   # noqa: B018
 
