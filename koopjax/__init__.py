@@ -38,7 +38,7 @@ __all__ = sorted(["ConfigError", "DataError", "DatasetFormatError", "HardwareErr
                   "SafetyError", "ShapeError", *_LAZY])
 
 
-# sub-packages reachable as attributes (``koopjax.control.grasp_reference``), imported on first use
+# sub-packages reachable as attributes (``koopjax.estimators.edmd``), imported on first use
 _SUBPACKAGES = ("cli", "configs", "control", "data", "dictionaries", "estimators", "evaluation", "hardware",
                 "models", "online", "plants")
 
