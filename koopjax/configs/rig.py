@@ -42,6 +42,8 @@ def get_config():
     # constant-duty sets recorded on this rig (e.g. by runs of the hold controller) to fit
     # the offline model on. Set with --config.controller.prior_data=DIR.
     c.controller.prior_data = ""
+    # a constant-duty set there that a Ctrl-C cut short: "keep" (its early response) or "drop"
+    c.controller.prior_interrupted = "keep"
     # The controller's settings: configs/grasp.py's blocks (mpc, adaptive, reference, edmd, sindy,
     # offline), laid over that config when the controller is built; any of them can be set here, e.g.
     # --config.controller.adaptive.mpc.initial_duty=None (Alg. 1's random first inputs).

@@ -94,7 +94,7 @@ def merged_config(controller_config=None):
     base = default_config()
     if controller_config is None:
         return base
-    own = ("name", "duty", "method", "prior_data")   # the run loop's own keys, read apart
+    own = ("name", "duty", "method", "prior_data", "prior_interrupted")   # the run loop's own keys, read apart
     _lay_over(base, {k: controller_config[k] for k in controller_config.keys() if k not in own}, "")
     return base
 
@@ -666,7 +666,9 @@ def make_controller(controller_config=None, *, state_dim: int = STATE_DIM, input
     from koopjax.control import offline
     from koopjax.data.dataset import Dataset
 
-    ds = prior_data if isinstance(prior_data, Dataset) else offline.read_unloaded_sets(prior_data)
+    interrupted = "keep" if controller_config is None else str(controller_config.get("prior_interrupted", "keep"))
+    ds = prior_data if isinstance(prior_data, Dataset) else offline.read_unloaded_sets(prior_data,
+                                                                                      interrupted=interrupted)
     if len(ds.state_names) != STATE_DIM or len(ds.input_names) != INPUT_DIM:
         raise ConfigError(f"make_controller: prior_data has {len(ds.state_names)} states and {len(ds.input_names)} "
                           f"inputs; the gripper controller takes {STATE_DIM} and {INPUT_DIM}")

@@ -53,7 +53,7 @@ def _count(k: int, what: str) -> str:
     return f"{k} {what}{'' if k == 1 else 's'}"
 
 
-def read_unloaded_sets(path):
+def read_unloaded_sets(path, *, interrupted: str = "keep"):
     """The logged unloaded sets at ``path`` (a dataset, or a folder of ``koopjax run`` datasets, merged).
 
     A trial whose metadata says it was loaded (``"loaded": true``: an object was in the
@@ -69,16 +69,24 @@ def read_unloaded_sets(path):
       did;
     * a trial an interrupt stopped (Ctrl-C, SIGTERM) is kept: its samples before the stop
       were logged as in any run, and a constant-duty set cut short is the early part of
-      that duty's response. Move its run folder out of ``path`` to leave it out.
+      that duty's response; with ``interrupted="drop"`` it is left out too.
 
     Every read issues one :class:`PriorDataNote` naming the runs, trials and pairs merged, the
-    folders and trials skipped and the interrupted trials kept.
+    folders and trials skipped and the interrupted trials kept or dropped.
+
+    Args:
+      path: a dataset directory, or a directory of ``koopjax run`` dataset directories.
+      interrupted: ``"keep"`` (default) or ``"drop"`` the trials an interrupt cut short
+        (the rig configs' ``controller.prior_interrupted``).
 
     Raises:
       DataError: no dataset there, datasets with different columns or sample times, loaded
         trials among the sets (named), or no trial left once the faulted ones are left out.
       DatasetFormatError: a defective dataset or ``run.json``.
     """
+    if interrupted not in ("keep", "drop"):
+        raise ConfigError(f"offline fit: interrupted={interrupted!r} (controller.prior_interrupted): choose 'keep' "
+                          "or 'drop' for the unloaded sets a Ctrl-C cut short")
     from koopjax.data.dataset import read_runs
 
     ds, merged = read_runs(path, where="offline fit")
@@ -88,10 +96,11 @@ def read_unloaded_sets(path):
                         f"{listed(loaded)}. The prior is fitted on unloaded sets only: record the constant-duty sets "
                         "(controller.name='hold', no object) into their own out_dir and point prior_data there")
     faulted = set(merged.faulted)
-    kept = [tr for tr in ds.trials if tr.name not in faulted]
+    dropped = set(merged.interrupted) if interrupted == "drop" else set()
+    kept = [tr for tr in ds.trials if tr.name not in faulted | dropped]
     if not kept:
-        raise DataError(f"offline fit: every trial at {path} ended on a fault (run.json): "
-                        + listed(f"{n} ({merged.faults[n]})" for n in merged.faulted)
+        raise DataError(f"offline fit: every trial at {path} ended on a fault or was dropped as interrupted "
+                        "(run.json): " + listed(f"{n} ({merged.faults[n]})" for n in merged.faults)
                         + "; record the unloaded sets again")
     ds = ds._replace(trials=kept)
     runs = {tr.name.split("/")[0] for tr in kept} if merged.runs else set()
@@ -100,13 +109,14 @@ def read_unloaded_sets(path):
             + f"{_count(len(kept), 'trial')}, {pairs} pairs")
     skipped = [f"{name} ({why})" for name, why in merged.skipped]
     skipped += [f"{n} (ended on a fault: {merged.faults[n]})" for n in merged.faulted]
+    skipped += [f"{n} (interrupted, dropped: {merged.faults[n]})" for n in merged.interrupted if n in dropped]
     if skipped:
         note += f"; skipped: {listed(skipped)}"
-    if merged.interrupted:
+    if merged.interrupted and not dropped:
         size = {tr.name: tr.num_samples - 1 for tr in kept}
         note += ("; kept though interrupted (a constant-duty set cut short: its early response): "
                  + listed(f"{n} ({size[n]} pairs, {merged.faults[n]})" for n in merged.interrupted)
-                 + "; move a run folder out of the prior data to leave it out")
+                 + "; controller.prior_interrupted='drop' leaves them out")
     warnings.warn(note, PriorDataNote, stacklevel=2)
     return ds
 

@@ -459,15 +459,24 @@ def test_prior_data_says_what_it_merged_and_leaves_the_sets_a_fault_stopped_out(
     assert notes[0] == (f"offline fit: prior data {root}: 3 runs, 3 trials, 19 pairs; skipped: run_4 (no "
                         "dataset.json), run_3/trial_00 (ended on a fault: HardwareError at step 5: board 1: no reply); "
                         "kept though interrupted (a constant-duty set cut short: its early response): run_2/trial_00 "
-                        "(3 pairs, interrupted (SIGINT) at step 3); move a run folder out of the prior data to leave "
-                        "it out")
+                        "(3 pairs, interrupted (SIGINT) at step 3); controller.prior_interrupted='drop' leaves them "
+                        "out")
     assert [t.name for t in ds.trials] == ["run_0/trial_00", "run_1/trial_00", "run_2/trial_00"]
     assert ds.trial("run_2/trial_00").metadata["fault"] == "interrupted (SIGINT) at step 3"
     with pytest.warns(PriorDataNote, match=r"run_2: 1 trial, 3 pairs; kept though interrupted"):
         read_unloaded_sets(root / "run_2")                        # one run's folder: its own run.json
-    with pytest.raises(DataError, match=r"every trial at .*run_3 ended on a fault \(run.json\): trial_00 "
-                                        r"\(HardwareError at step 5"):
+    with pytest.raises(DataError, match=r"every trial at .*run_3 ended on a fault or was dropped as interrupted "
+                                        r"\(run.json\): trial_00 \(HardwareError at step 5"):
         read_unloaded_sets(root / "run_3")
+    # the switch: interrupted sets dropped, and said so
+    with pytest.warns(PriorDataNote) as dropped:
+        ds = read_unloaded_sets(root, interrupted="drop")
+    assert [t.name for t in ds.trials] == ["run_0/trial_00", "run_1/trial_00"]
+    assert "run_2/trial_00 (interrupted, dropped: interrupted (SIGINT) at step 3)" in str(dropped[0].message)
+    assert "kept though interrupted" not in str(dropped[0].message)
+    with pytest.raises(ConfigError, match=r"interrupted='drop ' \(controller.prior_interrupted\): choose 'keep' "
+                                          r"or 'drop'"):
+        read_unloaded_sets(root, interrupted="drop ")
 
 
 def test_offline_fit_takes_its_own_tolerance_and_ridge():
@@ -619,3 +628,20 @@ def test_the_installed_command_prints_koopjax_warnings_in_one_line(monkeypatch, 
         warnings.warn_explicit("another library's", UserWarning, "y.py", 2)
     assert capsys.readouterr().err == "koopjax grasp: warning: mpc.horizon is set\n"
     assert passed_on == [UserWarning]   # other warnings keep Python's format
+
+
+def test_the_rig_config_s_prior_interrupted_key_reaches_the_prior_reader(monkeypatch):
+    from koopjax.control import offline
+
+    seen = {}
+
+    def reader(path, *, interrupted="keep"):
+        seen.update(path=path, interrupted=interrupted)
+        raise RuntimeError("read")
+
+    monkeypatch.setattr(offline, "read_unloaded_sets", reader)
+    c = _rig_controller_config()
+    c.method, c.prior_data, c.prior_interrupted = "adaptive_acd_edmd", "/runs/unloaded", "drop"
+    with pytest.raises(RuntimeError, match="read"):
+        make_controller(c)
+    assert seen == {"path": "/runs/unloaded", "interrupted": "drop"}
