@@ -728,8 +728,8 @@ def read_datasets(path: str | os.PathLike, *, where: str = "read_datasets") -> D
       DatasetFormatError: a defective dataset (file, line and field) or ``run.json``.
 
     Warns:
-      DataNote: once per read of a folder of runs that skipped a sub-directory or kept trials
-        whose run ended on a fault or an interrupt (each named, with the reason).
+      DataNote: once per read that skipped a sub-directory of a folder of runs, or kept
+        trials whose run ended on a fault or an interrupt (each named, with the reason).
     """
     dataset, merged = read_runs(path, where=where)
     parts = [f"{name} ({why})" for name, why in merged.skipped]
