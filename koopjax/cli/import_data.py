@@ -22,6 +22,8 @@ from __future__ import annotations
 
 import argparse
 
+STARTUP_IMPORTS = ("numpy",)   # the importers need no JAX (koopjax.cli.main holds Ctrl-C over these)
+
 
 def _names(text):
     return [s.strip() for s in text.split(",") if s.strip()] if text else None

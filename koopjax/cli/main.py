@@ -28,6 +28,11 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
 }
 
 
+# What a sub-command imports before it runs, with Ctrl-C held; a module narrows it with its own
+# ``STARTUP_IMPORTS`` (``koopjax import`` needs no JAX).
+DEFAULT_STARTUP_IMPORTS = ("numpy", "jax")
+
+
 OVERRIDES_HELP = ("Any key of the config can be overridden after the options: --config.KEY=VALUE or "
                   "--config.KEY VALUE, dotted for nested blocks (e.g. --config.steps=10; --config.mpc.horizon=4 "
                   "in the grasp config, --config.controller.mpc.horizon=4 in the rig configs). An unknown key is refused before anything runs and the "
@@ -80,11 +85,11 @@ def main(argv: list[str] | None = None) -> int:
     if extra and not getattr(module, "ACCEPTS_OVERRIDES", False):
         parser.error(f"unrecognized arguments: {' '.join(extra)}")
     args.overrides = extra
-    # every sub-command needs numpy and JAX: imported here with Ctrl-C held, because an interrupt
-    # inside a C extension's initialisation comes out as an ImportError, or is swallowed
+    # the sub-command's heavy imports (STARTUP_IMPORTS, default numpy and JAX) with Ctrl-C held:
+    # an interrupt inside a C extension's initialisation comes out as an ImportError, or is swallowed
     with HeldInterrupt(f"koopjax {args.command}: Ctrl-C: stopping once start-up ends (Ctrl-C again quits at once)"
                        ) as held:
-        for heavy in ("numpy", "jax"):
+        for heavy in getattr(module, "STARTUP_IMPORTS", DEFAULT_STARTUP_IMPORTS):
             importlib.import_module(heavy)
     if held.received:
         print(f"koopjax {args.command}: interrupted (Ctrl-C) during start-up; nothing ran", file=sys.stderr)

@@ -120,3 +120,13 @@ def test_an_import_error_an_interrupt_caused_is_an_interrupt():
     except ImportError as err:
         assert caused_by_interrupt(err)
     assert not caused_by_interrupt(ImportError("No module named 'mujoco'"))
+
+
+def test_koopjax_import_starts_without_jax(tmp_path):
+    """The start-up imports follow the sub-command: converting files needs numpy only."""
+    (tmp_path / "log.csv").write_text("t,a,b,u\n0,1,2,0.2\n0.5,1.1,2.1,0.25\n1.0,1.2,2.2,0.3\n")
+    code = (f"import sys; from koopjax.cli.main import main; "
+            f"code = main(['import', {str(tmp_path / 'log.csv')!r}, '--out', {str(tmp_path / 'ds')!r}, '--time', 't', "
+            f"'--states', 'a,b', '--inputs', 'u']); print(code, 'jax' in sys.modules)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, check=True)
+    assert out.stdout.strip().splitlines()[-1] == "0 False", out.stdout + out.stderr
