@@ -255,6 +255,14 @@ def schedule_duties(config):
     return np.asarray(schedule(merged, _controller_method(config), str(config.get("plate", "symmetric"))), float)
 
 
+def unknown_controller(name):
+    """The ``ConfigError`` for a ``controller.name`` outside :data:`CONTROLLERS`, naming the choices."""
+    from koopjax.errors import ConfigError
+
+    *rest, last = (repr(c) for c in CONTROLLERS)
+    return ConfigError(f"controller.name {name!r}: choose {', '.join(rest)} or {last}")
+
+
 def build_controller(config, state_dim: int, input_dim: int):
     """The controller named by ``config.controller.name`` (:data:`CONTROLLERS`).
 
@@ -287,7 +295,7 @@ def build_controller(config, state_dim: int, input_dim: int):
         return make_controller(config.controller, state_dim=state_dim, input_dim=input_dim,
                                plate=str(config.get("plate", "symmetric")), steps=int(config.steps),
                                sample_time=config.get("sample_time", None))
-    raise ConfigError(f"controller.name {name!r}: choose 'hold', 'mpc' or 'schedule'")
+    raise unknown_controller(name)
 
 
 def _open_plant(kind: str, config):
@@ -386,7 +394,7 @@ def run(args) -> int:
     else:
         _check_simulated_plant(config, kind)
     if config.controller.name not in CONTROLLERS:
-        raise ConfigError(f"controller.name {config.controller.name!r}: choose 'hold', 'mpc' or 'schedule'")
+        raise unknown_controller(config.controller.name)
     check_duties(config, kind)
     stamp = datetime.datetime.now(datetime.timezone.utc).strftime("%Y%m%d-%H%M%S")
     out = pathlib.Path(config.out_dir) / f"run_{stamp}"
