@@ -427,13 +427,17 @@ def run(args) -> int:
     out.mkdir(parents=True, exist_ok=True)
     run_info = {"plant": kind, "config_file": str(config_file), "overrides": list(args.overrides),
                 "config": config.to_dict(), "provenance": provenance(), "controller_compile_s": controller.warmup_s}
+    outcomes: list = []   # one summary per trial, for run.json after each trial and at the end
+
+    def record(status: str, **end) -> None:
+        write_json(out / "run.json", dict(run_info, trials=outcomes, status=status, **end))
+
     # "running" until the end record replaces it: a run killed outright (SIGKILL, power loss)
     # keeps it, so its last trial reads as unfinished (koopjax.data.dataset.run_faults)
-    write_json(out / "run.json", dict(run_info, trials=[], status="running"))
+    record("running")
     # from here on, every way out writes run.json's end fields (the finally below)
     plant = cleanup = error = None
     code = 0
-    outcomes: list = []   # one summary per trial, for run.json after each trial and at the end
     try:
         print(f"koopjax run: plant={kind}, writing to {out}", flush=True)
         plant, cleanup = _open_plant(kind, config)
@@ -473,7 +477,7 @@ def run(args) -> int:
             finished.append(trial)
             outcomes.append({"trial": trial, "rows": res.rows, "deadline_misses": res.deadline_misses,
                              "lift": None if res.outcome is None else dict(res.outcome._asdict())})
-            write_json(out / "run.json", dict(run_info, trials=outcomes, status="running"))
+            record("running")
             grasp = ""
             if res.outcome is not None:
                 o = res.outcome
@@ -504,6 +508,6 @@ def run(args) -> int:
             raise
         finally:
             # run.json says how the run ended too (written at the start, before any device opened)
-            write_json(out / "run.json", dict(run_info, trials=outcomes, status="ended", **end_fields(code, error)))
+            record("ended", **end_fields(code, error))
     print(f"koopjax run: dataset in {out}")
     return code

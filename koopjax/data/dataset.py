@@ -732,9 +732,9 @@ def read_datasets(path: str | os.PathLike, *, where: str = "read_datasets") -> D
         trials whose run ended on a fault or an interrupt (each named, with the reason).
     """
     dataset, merged = read_runs(path, where=where)
-    parts = [f"{name} ({why})" for name, why in merged.skipped]
-    if parts:
-        parts = [f"skipped {listed(parts)}"]
+    parts = []
+    if merged.skipped:
+        parts.append("skipped " + listed(f"{name} ({why})" for name, why in merged.skipped))
     if merged.faults:
         parts.append("kept, though their run did not end normally (metadata 'fault'): "
                      + listed(f"{n} ({f})" for n, f in merged.faults.items()))
