@@ -70,10 +70,14 @@ def redelivered_interrupts():
         if unraisable.exc_type is not None and issubclass(unraisable.exc_type, KeyboardInterrupt):
             name = str(unraisable.exc_value.args[0]) if getattr(unraisable.exc_value, "args", ()) else ""
             signum = signal.Signals[name] if name in ("SIGINT", "SIGTERM") else signal.SIGINT  # runloop's names
-            timer = threading.Timer(0.01, signal.pthread_kill, args=(main_thread, signum))
-            timer.daemon = True
-            timer.start()
-            return
+            while True:
+                try:
+                    timer = threading.Timer(0.01, signal.pthread_kill, args=(main_thread, signum))
+                    timer.daemon = True
+                    timer.start()
+                    return
+                except KeyboardInterrupt:   # the re-sent one arrived while this hook still ran: send again
+                    continue
         previous(unraisable)
 
     sys.unraisablehook = hook

@@ -63,7 +63,8 @@ def test_a_ctrl_c_a_gc_callback_swallowed_is_raised_again(name, signum):
         with pytest.raises(KeyboardInterrupt):
             with redelivered_interrupts():
                 gc.collect()                 # the callback's interrupt is dropped here ...
-                time.sleep(30)               # ... and sent again 10 ms later, which ends the sleep
+                for _ in range(3000):        # ... and sent again 10 ms later, while Python code runs
+                    time.sleep(0.01)
         assert time.monotonic() - t0 < 10
         # each time it lands in a callback (JAX's gc callback too) it is sent again, as the same signal
         assert seen and set(seen) == {signum}
