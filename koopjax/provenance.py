@@ -35,8 +35,13 @@ def source_commit() -> str | None:
     return head.stdout.strip() + ("+dirty" if dirty.returncode == 0 and dirty.stdout.strip() else "")
 
 
+# Libraries whose floating-point details a result can depend on (the physics engine included:
+# the plain online refit's grasp rows move between MuJoCo releases, README "Results").
+LIBRARIES = ("jax", "jaxlib", "numpy", "scipy", "mujoco", "pysindy", "optax", "flax")
+
+
 def provenance() -> dict:
-    """``{"koopjax", "commit", "python", "jax", "jaxlib", "numpy", "platform", "argv"}``."""
+    """``{"koopjax", "commit", "python", <each of LIBRARIES>, "platform", "argv"}``; a library
+    that is not installed is None."""
     return {"koopjax": _version("koopjax"), "commit": source_commit(), "python": platform.python_version(),
-            "jax": _version("jax"), "jaxlib": _version("jaxlib"), "numpy": _version("numpy"),
-            "platform": platform.platform(), "argv": list(sys.argv)}
+            **{name: _version(name) for name in LIBRARIES}, "platform": platform.platform(), "argv": list(sys.argv)}

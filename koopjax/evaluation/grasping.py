@@ -50,7 +50,9 @@ from koopjax.control.grasp_reference import build_reference, schedule  # noqa: F
 from koopjax.control.offline import OfflineFit, dataset_pairs  # noqa: F401  (OfflineFit re-exported)
 from koopjax.data.dataset import Dataset, Trial, default_units, write_dataset
 from koopjax.errors import ConfigError
+from koopjax.evaluation import stats
 from koopjax.plants.interface import INPUT_NAMES, STATE_NAMES, GraspOutcome
+from koopjax.provenance import provenance
 
 METHODS = ("online_acd_edmd", "open_loop", "offline_acd_edmd", "online_sindy", "adaptive_acd_edmd")
 METHOD_LABELS = {
@@ -321,29 +323,63 @@ def find_paper_reference(config=None):
     return paper_reference_file(explicit or None)
 
 
+def _outcomes(logs, method: str) -> dict:
+    """``{(plate, object, repeat): success}`` of one method's trials (repeat = order in its cell if unlogged)."""
+    out, seen = {}, {}
+    for lg in logs:
+        if lg.method != method:
+            continue
+        md = lg.trial.metadata
+        cell = (md["plate"], int(md["object"]))
+        repeat = md.get("repeat", seen.get(cell, 0))
+        seen[cell] = seen.get(cell, 0) + 1
+        out[cell + (int(repeat),)] = bool(lg.outcome.success)
+    return out
+
+
 def success_table(logs, config) -> dict:
     """Success rates per method, plate and object, with the paper's Table III beside them.
 
+    Beside the rates it says how sure they are (:mod:`koopjax.evaluation.stats`): the count
+    and the 95 % Wilson interval of every cell, an exact McNemar test between every two
+    methods over the trials both ran (every method gets the same trial seeds, so the same
+    placements), and a Fisher exact test of every cell against the paper's (10 real trials
+    per cell, independent of ours).
+
     Returns:
       ``{"objects": [...], "plates": [...], "trials": int, "methods": {method: {plate: [rate
-      or None per object]}}, "paper": {plate: [...]} or None, "paper_source": str}``.
+      or None per object]}}, "counts": {method: {plate: [[successes, trials] or None]}},
+      "intervals": {method: {plate: [[low, high] or None]}}, "paired": [{"a", "b", "both",
+      "a_only", "b_only", "neither", "p_value"}], "paper": {plate: [...]} or None,
+      "paper_source": str, "vs_paper": {method: {plate: [Fisher p or None]}} or None}``.
     """
     objects, plates = [int(o) for o in config.objects], list(config.plates)
     out = {"objects": objects, "plates": plates, "trials": int(config.trials), "n_t": int(config.mpc.n_t),
-           "horizon": int(config.mpc.horizon), "methods": {}}
-    for method in method_names(config):
-        rows = {}
+           "horizon": int(config.mpc.horizon), "methods": {}, "counts": {}, "intervals": {}}
+    methods = method_names(config)
+    outcomes = {m: _outcomes(logs, m) for m in methods}
+    for method in methods:
+        rows, counts, intervals = {}, {}, {}
         for plate in plates:
-            rates = []
+            rates, cell_counts, cell_intervals = [], [], []
             for obj in objects:
-                hits = [lg.outcome.success for lg in logs
-                        if lg.method == method and lg.trial.metadata["plate"] == plate
-                        and lg.trial.metadata["object"] == obj]
-                rates.append(float(np.mean(hits)) if hits else None)
-            rows[plate] = rates
-        out["methods"][method] = rows
+                hits = [v for (p, o, _), v in outcomes[method].items() if p == plate and o == obj]
+                k, n = int(sum(hits)), len(hits)
+                rates.append(k / n if n else None)
+                cell_counts.append([k, n] if n else None)
+                cell_intervals.append(list(stats.wilson_interval(k, n)) if n else None)
+            rows[plate], counts[plate], intervals[plate] = rates, cell_counts, cell_intervals
+        out["methods"][method], out["counts"][method], out["intervals"][method] = rows, counts, intervals
+    out["paired"] = []
+    for i, a in enumerate(methods):
+        for b in methods[i + 1:]:
+            shared = sorted(set(outcomes[a]) & set(outcomes[b]))
+            if shared:
+                test = stats.paired_test([outcomes[a][t] for t in shared], [outcomes[b][t] for t in shared],
+                                         where=f"success_table ({a} against {b})")
+                out["paired"].append({"a": a, "b": b, **test._asdict()})
     path = find_paper_reference(config)
-    out["paper"], out["paper_source"] = None, "not found (set --config.paper_reference)"
+    out["paper"], out["paper_source"], out["vs_paper"] = None, "not found (set --config.paper_reference)", None
     if path is not None and path.is_file():
         ref = json.loads(path.read_text())["table_III_grasp_success_rate"]
         paper = {}
@@ -351,6 +387,12 @@ def success_table(logs, config) -> dict:
             by_obj = dict(zip(ref["objects"], ref[plate]))
             paper[plate] = [by_obj.get(o) for o in objects]
         out["paper"], out["paper_source"] = paper, str(path)
+        n_paper = stats.PAPER_TRIALS
+        out["vs_paper"] = {
+            m: {plate: [None if c is None or r is None
+                        else stats.fisher_exact(c[0], c[1], round(r * n_paper), n_paper)
+                        for c, r in zip(out["counts"][m][plate], paper[plate])] for plate in plates}
+            for m in methods}
     return out
 
 
@@ -387,7 +429,49 @@ def table_markdown(table: dict, not_run: dict | None = None) -> str:
         lines.append("")
     for method, why in (not_run or {}).items():
         lines.append(f"- {METHOD_LABELS.get(method, method)}: not run ({why}).")
+    if table.get("counts"):
+        lines += [""] + _certainty_markdown(table)
     return "\n".join(lines) + "\n"
+
+
+def _certainty_markdown(table: dict) -> list:
+    """The table's "how sure" section: totals with intervals, paired tests, shortfalls against the paper."""
+    label = lambda m: METHOD_LABELS.get(m, m)   # noqa: E731
+    n = max(1, int(table["trials"]))
+    k = round(0.8 * n)
+    lo, hi = stats.wilson_interval(k, n)
+    lines = ["## How sure these numbers are", "",
+             f"Every cell is a count of trials, so it is a binomial draw: at {n} trials a rate of {100 * k / n:.0f} % "
+             f"has a 95 % Wilson interval of {100 * lo:.0f}–{100 * hi:.0f} %. Every method ran the same trial seeds "
+             "(the same placements and noise), "
+             "so two methods are compared on the trials only one of them won (exact McNemar test); a cell is "
+             f"compared with the paper's ({stats.PAPER_TRIALS} real trials, independent of ours) by Fisher's "
+             "exact test. A p-value above 0.05 means the difference could be the draw.", "",
+             "| method | successes | rate (95 % Wilson interval, pooled over the cells) |", "|---|---|---|"]
+    for method, plates in table["counts"].items():
+        cells = [c for plate in table["plates"] for c in plates[plate] if c is not None]
+        k, n = sum(c[0] for c in cells), sum(c[1] for c in cells)
+        if n:
+            lo, hi = stats.wilson_interval(k, n)
+            lines.append(f"| {label(method)} | {k} of {n} | {100 * k / n:.0f} % ({100 * lo:.0f}–{100 * hi:.0f} %) |")
+    if table.get("paired"):
+        lines += ["", "| first | second | both held | first only | second only | neither | exact McNemar p |",
+                  "|---|---|---|---|---|---|---|"]
+        for t in table["paired"]:
+            lines.append(f"| {label(t['a'])} | {label(t['b'])} | {t['both']} | {t['a_only']} | {t['b_only']} | "
+                         f"{t['neither']} | {t['p_value']:.3g} |")
+    short = []
+    for method, plates in (table.get("vs_paper") or {}).items():
+        for plate in table["plates"]:
+            for obj, c, r, p in zip(table["objects"], table["counts"][method][plate], table["paper"][plate],
+                                    plates[plate]):
+                if p is not None and c[0] / c[1] < r - 0.1 - 1e-9:
+                    short.append(f"| {label(method)} | {plate} | {obj} | {c[0]} of {c[1]} | "
+                                 f"{round(r * stats.PAPER_TRIALS)} of {stats.PAPER_TRIALS} | {p:.3g} |")
+    if short:
+        lines += ["", "Cells more than 10 points below the paper's:", "",
+                  "| method | plate | object | ours | paper | Fisher exact p |", "|---|---|---|---|---|---|"] + short
+    return lines
 
 
 def plot_tracking(log: GraspTrialLog, path) -> pathlib.Path:
@@ -497,7 +581,8 @@ def run_grasp_experiment(config, out_dir, *, progress_fn: Callable[[str, int, in
                          not_run: dict | None = None) -> dict:
     """Runs every method × plate × object × trial and writes the results under ``out_dir``.
 
-    Writes ``table.md`` / ``table.json`` (success rates, paper beside ours), ``trials.json``
+    Writes ``table.md`` / ``table.json`` (success rates, paper beside ours, how sure they are,
+    and the library versions that produced them), ``trials.json``
     (per-trial outcome, flags, controller latency), ``trials/<method>/`` datasets in the
     logged-dataset format, and ``plots/`` tracking figures (the first trial per object).
 
@@ -536,7 +621,7 @@ def run_grasp_experiment(config, out_dir, *, progress_fn: Callable[[str, int, in
     table = success_table(logs, config)
     paths = {"table_md": out / "table.md", "table_json": out / "table.json", "trials_json": out / "trials.json"}
     paths["table_md"].write_text(table_markdown(table, not_run))
-    table_out = dict(table, not_run=dict(not_run or {}), config=config.to_dict())
+    table_out = dict(table, not_run=dict(not_run or {}), config=config.to_dict(), provenance=provenance())
     paths["table_json"].write_text(json.dumps(table_out, indent=1, default=str))
     summary = []
     for lg in logs:

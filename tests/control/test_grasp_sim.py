@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 
 import numpy as np
+import scipy.stats
 import pytest
 
 from koopjax.config import load_config
@@ -173,6 +174,36 @@ def test_success_table_counts_and_places_paper_numbers(small_config, tmp_path):
     assert "| 50 % | 100 % |" in md and "n/a" in md and "not run" in md
     assert "2 trial(s) per cell: a smoke run" in md                   # below SMOKE_TRIALS it says so
     assert "smoke run" not in grasping.table_markdown({**table, "trials": grasping.SMOKE_TRIALS})
+    # How sure: counts and Wilson intervals per cell, Fisher against the paper's 10 real trials.
+    assert table["counts"]["online_acd_edmd"]["symmetric"] == [[1, 2], [2, 2]]
+    assert table["counts"]["online_acd_edmd"]["asymmetric"] == [[0, 2], None]
+    np.testing.assert_allclose(table["intervals"]["online_acd_edmd"]["symmetric"][0],
+                               scipy.stats.binomtest(1, 2).proportion_ci(method="wilson"), rtol=1e-12)
+    assert table["vs_paper"]["online_acd_edmd"]["asymmetric"][0] == pytest.approx(
+        scipy.stats.fisher_exact([[0, 2], [9, 1]])[1])
+    assert "## How sure these numbers are" in md and "| online ACD-EDMD MPC (ours, Alg. 1) | asymmetric | 1 | 0 of 2 | 9 of 10 |" in md
+
+
+def test_success_table_pairs_methods_on_the_same_trials(small_config):
+    c = small_config.copy_and_resolve_references()
+    c.objects, c.plates, c.trials = (1,), ("symmetric",), 4
+    c.methods = ("online_acd_edmd", "open_loop")
+    a, b = [True, True, True, False], [False, False, True, False]
+    logs = []
+    for repeat in (3, 2, 1, 0):   # logged out of order: paired by repeat, not by position
+        for method, won in (("online_acd_edmd", a[repeat]), ("open_loop", b[repeat])):
+            lg = _fake_log(method, "symmetric", 1, won)
+            lg.trial.metadata["repeat"] = repeat
+            logs.append(lg)
+    table = grasping.success_table(logs, c)
+    (pair,) = table["paired"]
+    assert (pair["a"], pair["b"], pair["both"], pair["a_only"], pair["b_only"], pair["neither"]) == \
+        ("online_acd_edmd", "open_loop", 1, 2, 0, 1)
+    assert pair["p_value"] == pytest.approx(scipy.stats.binomtest(2, 2).pvalue)
+    assert table["paper"]["symmetric"] == [1.0]     # the shipped paper reference: 10 of 10
+    assert table["vs_paper"]["open_loop"]["symmetric"][0] == pytest.approx(scipy.stats.fisher_exact([[1, 3], [10, 0]])[1])
+    md = grasping.table_markdown(table)
+    assert "| 1 | 2 | 0 | 1 | 0.5 |" in md and "| open loop (desired PWM schedule) | symmetric | 1 | 1 of 4 | 10 of 10 |" in md
 
 
 def test_paper_reference_is_found_from_the_repo():
