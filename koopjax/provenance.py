@@ -35,8 +35,8 @@ def source_commit() -> str | None:
     return head.stdout.strip() + ("+dirty" if dirty.returncode == 0 and dirty.stdout.strip() else "")
 
 
-# Libraries whose floating-point details a result can depend on (the physics engine included:
-# the plain online refit's grasp rows move between MuJoCo releases, README "Results").
+# Libraries whose floating-point details a result can depend on, the physics engine included
+# (the grasp table's online SINDy row moves between MuJoCo releases, README "Results").
 LIBRARIES = ("jax", "jaxlib", "numpy", "scipy", "mujoco", "pysindy", "optax", "flax")
 
 
