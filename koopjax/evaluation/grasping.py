@@ -324,16 +324,26 @@ def find_paper_reference(config=None):
 
 
 def _outcomes(logs, method: str) -> dict:
-    """``{(plate, object, repeat): success}`` of one method's trials (repeat = order in its cell if unlogged)."""
+    """``{(plate, object, trial seed, repeat): success}`` of one method's trials.
+
+    The trial seed and the repeat identify a trial across methods (:func:`trial_seed`), so
+    logs of several runs pair up; a log without them counts by its order in its cell.
+
+    Raises:
+      ValueError: two logs of ``method`` for the same trial.
+    """
     out, seen = {}, {}
     for lg in logs:
         if lg.method != method:
             continue
         md = lg.trial.metadata
         cell = (md["plate"], int(md["object"]))
-        repeat = md.get("repeat", seen.get(cell, 0))
+        key = cell + (md.get("seed"), int(md.get("repeat", seen.get(cell, 0))))
         seen[cell] = seen.get(cell, 0) + 1
-        out[cell + (int(repeat),)] = bool(lg.outcome.success)
+        if key in out:
+            raise ValueError(f"success_table: two {method} logs of the same trial (plate {key[0]}, object {key[1]}, "
+                             f"trial seed {key[2]}, repeat {key[3]}); pass each trial once")
+        out[key] = bool(lg.outcome.success)
     return out
 
 
@@ -363,7 +373,7 @@ def success_table(logs, config) -> dict:
         for plate in plates:
             rates, cell_counts, cell_intervals = [], [], []
             for obj in objects:
-                hits = [v for (p, o, _), v in outcomes[method].items() if p == plate and o == obj]
+                hits = [v for (p, o, _, _), v in outcomes[method].items() if p == plate and o == obj]
                 k, n = int(sum(hits)), len(hits)
                 rates.append(k / n if n else None)
                 cell_counts.append([k, n] if n else None)

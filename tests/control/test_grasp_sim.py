@@ -202,6 +202,8 @@ def test_success_table_pairs_methods_on_the_same_trials(small_config):
     assert pair["p_value"] == pytest.approx(scipy.stats.binomtest(2, 2).pvalue)
     assert table["paper"]["symmetric"] == [1.0]     # the shipped paper reference: 10 of 10
     assert table["vs_paper"]["open_loop"]["symmetric"][0] == pytest.approx(scipy.stats.fisher_exact([[1, 3], [10, 0]])[1])
+    with pytest.raises(ValueError, match="two open_loop logs of the same trial"):
+        grasping.success_table(logs + [logs[1]], c)
     md = grasping.table_markdown(table)
     assert "| 1 | 2 | 0 | 1 | 0.5 |" in md and "| open loop (desired PWM schedule) | symmetric | 1 | 1 of 4 | 10 of 10 |" in md
 
