@@ -84,7 +84,8 @@ def _check_adaptive_rows(report: str) -> None:
             assert len(mse) == 18 and np.all(np.isfinite(mse)), (name, r)
     assert "seeds 1–3" in report and "ACD-EDMD prior" in report.split("## Table I", 1)[1]
     label = METHOD_LABELS["adaptive_acd_edmd"]
-    t3 = _rows(report, "## Table III", label)
+    # The plate blocks only: the "how sure" section after them names every method again.
+    t3 = _rows(report.split("How sure these numbers are", 1)[0], "## Table III", label)
     assert len(t3) == 2, f"Table III: expected one {label!r} row per plate, got {t3}"
     for r in t3:
         pct = [float(v.rstrip(" %")) for v in r[1:]]
