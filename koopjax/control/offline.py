@@ -107,7 +107,7 @@ def read_unloaded_sets(path, *, interrupted: str = "keep"):
     pairs = sum(max(tr.num_samples - 1, 0) for tr in kept)
     note = (f"offline fit: prior data {path}: " + (_count(len(runs), "run") + ", " if merged.runs else "")
             + f"{_count(len(kept), 'trial')}, {pairs} pairs")
-    skipped = [f"{name} ({why})" for name, why in merged.skipped]
+    skipped = list(merged.skipped_named)
     skipped += [f"{n} (ended on a fault: {merged.faults[n]})" for n in merged.faulted]
     skipped += [f"{n} (interrupted, dropped: {merged.faults[n]})" for n in merged.interrupted if n in dropped]
     if skipped:

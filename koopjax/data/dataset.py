@@ -538,6 +538,11 @@ def read_dataset(path: str | os.PathLike) -> Dataset:
 RUN_FILE = "run.json"   # written by ``koopjax run`` beside each run's dataset: how the run ended
 
 
+def _named(skipped) -> tuple:
+    """``[(name, reason)]`` -> ``("name (reason)", ...)``."""
+    return tuple(f"{name} ({why})" for name, why in skipped)
+
+
 class MergedRuns(NamedTuple):
     """What :func:`read_runs` read: which datasets were merged, which folders were not, which
     trials did not end normally.
@@ -561,6 +566,11 @@ class MergedRuns(NamedTuple):
     faults: dict
     trials: int
     pairs: int
+
+    @property
+    def skipped_named(self) -> tuple:
+        """Each skipped sub-directory as ``"name (reason)"``, the form the notes print."""
+        return _named(self.skipped)
 
     @property
     def interrupted(self) -> tuple:
@@ -693,7 +703,7 @@ def read_runs(path: str | os.PathLike, *, where: str = "read_runs") -> tuple[Dat
         parts.append(d)
         sets.append(ds)
     if not parts:
-        shown = "; skipped: " + ", ".join(f"{n} ({why})" for n, why in skipped) if skipped else ""
+        shown = "; skipped: " + ", ".join(_named(skipped)) if skipped else ""
         raise DataError(f"{where}: no logged dataset at {root} (no {INDEX_FILE} there or in its "
                         f"sub-directories){shown}")
     first = sets[0]
@@ -734,7 +744,7 @@ def read_datasets(path: str | os.PathLike, *, where: str = "read_datasets") -> D
     dataset, merged = read_runs(path, where=where)
     parts = []
     if merged.skipped:
-        parts.append("skipped " + listed(f"{name} ({why})" for name, why in merged.skipped))
+        parts.append("skipped " + listed(merged.skipped_named))
     if merged.faults:
         parts.append("kept, though their run did not end normally (metadata 'fault'): "
                      + listed(f"{n} ({f})" for n, f in merged.faults.items()))
