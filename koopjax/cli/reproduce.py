@@ -135,6 +135,18 @@ def _table1_markdown(offline: dict, online_rows, state_names, paper) -> str:
     return "\n".join(lines) + "\n"
 
 
+# The report's heading of each step that has its own section (the grasp step's note says why it did not run).
+SECTION_TITLES = {"table1": "Table I: one-step prediction MSE per finger",
+                  "errorbars": "Prediction accuracy against N_T (the paper's error-bar figure)",
+                  "table2": "Table II: training time per step",
+                  "selection": "Model selection over a design sweep"}
+
+
+def _skipped(step: str) -> list:
+    """The report's lines for a step left out with ``--skip``."""
+    return [f"## {SECTION_TITLES[step]}", "", "Not run: skipped (--skip).", ""]
+
+
 def grasp_methods(available, configured) -> tuple:
     """The grasp methods of Table III: every ``configured`` method, plus :data:`ADAPTIVE_GRASP`.
 
@@ -316,7 +328,7 @@ def run(args) -> int:
     if eb is not None and "table1" not in skip:
         state_names = eb["results"]["online"].state_names
         online_rows = [r for r in eb["online"] if r.n_t == 5]
-        md += ["## Table I: one-step prediction MSE per finger", "",
+        md += [f"## {SECTION_TITLES['table1']}", "",
                "Offline rows: fit once on all pairs of the unloaded (32 filtered constant-PWM sets"
                + (", 8 with --quick" if quick else "") + ") or loaded (8 grasps) data, predict every step of "
                "the 8 online trials. Online rows: refit on the last N_T = 5 pairs at every step "
@@ -333,26 +345,24 @@ def run(args) -> int:
     if eb is not None and "errorbars" not in skip:
         fig = pathlib.Path([p for p in eb["paths"] if str(p).endswith("errorbars.png")][0])
         shutil.copy(fig, figs / "errorbars.png")
-        md += ["## Prediction accuracy against N_T (the paper's error-bar figure)", "",
+        md += [f"## {SECTION_TITLES['errorbars']}", "",
                "Online one-step MSE, mean ± 1σ over the 8 online trials. The ACD-EDMD prior / gated / Kalman "
                "rows are the adaptive methods of Table I (not in the paper).", "",
                "![error bars](figures/errorbars.png)", "",
                R.markdown_table(eb["online"], eb["results"]["online"].state_names), ""]
-    for step, title in (("table1", "Table I: one-step prediction MSE per finger"),
-                        ("errorbars", "Prediction accuracy against N_T (the paper's error-bar figure)")):
+    for step in ("table1", "errorbars", "table2"):
         if step in skip:
-            md += [f"## {title}", "", "Not run: skipped (--skip).", ""]
-    if "table2" in skip:
-        md += ["## Table II: training time per step", "", "Not run: skipped (--skip).", ""]
+            md += _skipped(step)
     if timing_rows is not None:
-        md += ["## Table II: training time per step", "",
+        md += [f"## {SECTION_TITLES['table2']}", "",
                "Ours: median wall time of one jitted refit call on one window (dispatch included) / per-step time "
                "of the whole jitted online loop (refit + predict, one `lax.scan`). ACD-EDMD: the 29-term "
                "dictionary, exact pseudo-inverse; SINDy: 60 ADMM iterations; LSTM: 100 Adam steps. "
-               "The paper's times are MATLAB on their machine. Measured while other jobs shared the CPU.", "",
+               "The paper's times are MATLAB on their machine. Wall-clock times: other jobs running at the same "
+               "time make them longer.", "",
                timing.timing_markdown(timing_rows, paper.get("table_II_training_time_per_step_s") if paper else None), ""]
     if sel is not None:
-        md += ["## Model selection over a design sweep", "",
+        md += [f"## {SECTION_TITLES['selection']}", "",
                f"Chosen on {len(sel.train_trials)} training trials ({', '.join(sel.train_trials)}), "
                f"reported on {len(sel.test_trials)} held-out trials ({', '.join(sel.test_trials)}):", "",
                f"- chosen: `{sel.chosen.design}`, N_T = {sel.chosen.n_t}; training MSE {sel.chosen.overall:.4g} mm²",
@@ -360,7 +370,7 @@ def run(args) -> int:
                "- top of the ranking: " + "; ".join(f"`{r.design}` N_T={r.n_t}: {r.overall:.3g}" for r in sel.ranking[:5]),
                ""]
     if "selection" in skip:
-        md += ["## Model selection over a design sweep", "", "Not run: skipped (--skip).", ""]
+        md += _skipped("selection")
     md += ["## Table III: grasp success", ""]
     if grasp_md:
         md += [f"`{ADAPTIVE_GRASP}` (not in the paper) is the Alg. 1 MPC on ACD-EDMD refit on the last N_T pairs "
