@@ -5,7 +5,12 @@ lists) applied to the grasp config; each cell runs ``--method`` (default
 ``adaptive_acd_edmd``) on every plate × object with ``--trials`` trials per seed, beside the
 reference methods of ``--baselines`` (run once per seed, without the overrides). Per cell it
 prints the successes per plate and object summed over the seeds, the total, and the worst
-cell difference against each baseline, and writes everything to ``--out`` as JSON.
+cell difference against each baseline, and writes everything to ``--out`` as JSON. Every cell
+runs the same trials (seeds, placements, noise), so each is also compared, trial by trial, with
+each baseline and with the sweep's first cell: ``+a/-b p=`` counts the trials only this cell held
+(``a``) and only the other held (``b``), with the exact McNemar p-value
+(:mod:`koopjax.evaluation.stats`): a difference of a few trials with p well above 0.05 is the
+draw, not the setting.
 
 A sweep over ``adaptive.reference.schedule_duties`` changes every plate but those with an
 entry in ``adaptive.reference.plates`` (the asymmetric plate's, in ``configs/grasp.py``); add
@@ -39,7 +44,7 @@ import warnings
 from koopjax.config import apply_overrides, load_config
 from koopjax.control.factory import PRIOR_METHODS, gripper_model_dictionary
 from koopjax.errors import RankWarning
-from koopjax.evaluation import grasping
+from koopjax.evaluation import grasping, stats
 from koopjax.plants.sim import GripperSim
 
 EVALUATION_SEED = 0
@@ -121,6 +126,7 @@ def main(argv=None):
         # Compiled once; later seeds swap the offline models (arrays) only.
         runner = grasping.build_method(cfg0, method, ref_len, fits_of(cfg0, method))
         total = {p: [0] * len(objects) for p in plates}
+        outcomes = {}   # (seed, plate, object, repeat) -> held: the same trials in every cell
         for seed in seeds:
             cfg = setups[seed].copy_and_resolve_references()
             apply_overrides(cfg, overrides, source="sweep")
@@ -130,21 +136,37 @@ def main(argv=None):
             logs = grasping.run_grasp_trials(cfg, {method: runner}, references)
             for p, row in successes(logs, method, plates, objects).items():
                 total[p] = [a + b for a, b in zip(total[p], row)]
-        return total
+            for lg in logs:
+                md = lg.trial.metadata
+                outcomes[(seed, md["plate"], int(md["object"]), int(md["repeat"]))] = bool(lg.outcome.success)
+        return total, outcomes
+
+    def paired(a, b):
+        """Exact McNemar test of two runs' outcomes on their shared trials."""
+        keys = sorted(set(a) & set(b))
+        return stats.paired_test([a[k] for k in keys], [b[k] for k in keys], where="grasp_study")
 
     results = {"seeds": seeds, "trials_per_seed": int(args.trials), "objects": objects, "plates": plates,
                "baselines": {}, "cells": []}
+    baseline_outcomes, first = {}, None
     for b in baselines:
-        results["baselines"][b] = run(b, [])
+        results["baselines"][b], baseline_outcomes[b] = run(b, [])
         print(f"{b:>40}: {_row(results['baselines'][b], plates)}", flush=True)
     for overrides in cells:
-        table = run(args.method, overrides)
+        table, outcomes = run(args.method, overrides)
         diffs = {b: min(x - y for p in plates for x, y in zip(table[p], results["baselines"][b][p]))
                  for b in baselines}
-        cell = {"overrides": overrides, "successes": table, "total": _total(table), "worst_cell_vs": diffs}
+        # Paired on the same trials: against each baseline and against the sweep's first cell.
+        against = {b: paired(outcomes, o) for b, o in baseline_outcomes.items()}
+        if first is not None:
+            against["first cell"] = paired(outcomes, first)
+        first = outcomes if first is None else first
+        cell = {"overrides": overrides, "successes": table, "total": _total(table), "worst_cell_vs": diffs,
+                "paired": {k: t._asdict() for k, t in against.items()}}
         results["cells"].append(cell)
         label = " ".join(o.replace("--config.", "") for o in overrides) or "(config defaults)"
-        print(f"{label:>40}: {_row(table, plates)}  worst vs {diffs}", flush=True)
+        tests = "; ".join(f"vs {k} +{t.a_only}/-{t.b_only} p={t.p_value:.2g}" for k, t in against.items())
+        print(f"{label:>40}: {_row(table, plates)}  worst vs {diffs}" + (f"  [{tests}]" if tests else ""), flush=True)
     n = len(seeds) * int(args.trials)
     results["seconds"] = time.perf_counter() - t0
     out = pathlib.Path(args.out)
