@@ -42,7 +42,8 @@ _TIE = 1.0 + 1e-7
 
 def _count(value, name: str, where: str) -> int:
     """``value`` as a non-negative int, or a ValueError that names it."""
-    if isinstance(value, (bool, np.bool_)) or not float(value).is_integer() or value < 0:
+    ok = isinstance(value, (int, float, np.integer, np.floating)) and not isinstance(value, (bool, np.bool_))
+    if not ok or not float(value).is_integer() or value < 0:
         raise ValueError(f"{where}: {name} must be a non-negative whole number; got {value!r}")
     return int(value)
 

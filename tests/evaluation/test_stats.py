@@ -62,6 +62,8 @@ def test_fisher_exact_matches_scipy():
     (lambda: stats.wilson_interval(0, 0), "trials >= 1"),
     (lambda: stats.wilson_interval(2.5, 10), "successes must be a non-negative whole number"),
     (lambda: stats.wilson_interval(True, 10), "successes"),
+    (lambda: stats.wilson_interval("3", 10), "successes must be a non-negative whole number"),
+    (lambda: stats.fisher_exact(1, float("nan"), 1, 2), "n1"),
     (lambda: stats.wilson_interval(5, 10, 1.0), "confidence"),
     (lambda: stats.mcnemar_exact(-1, 3), "a_only"),
     (lambda: stats.fisher_exact(3, 2, 1, 5), "more successes than trials"),
