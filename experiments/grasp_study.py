@@ -126,7 +126,7 @@ def main(argv=None):
         # Compiled once; later seeds swap the offline models (arrays) only.
         runner = grasping.build_method(cfg0, method, ref_len, fits_of(cfg0, method))
         total = {p: [0] * len(objects) for p in plates}
-        outcomes = {}   # (seed, plate, object, repeat) -> held: the same trials in every cell
+        outcomes = {}   # trial (plate, object, trial seed, repeat) -> held: the same trials in every cell
         for seed in seeds:
             cfg = setups[seed].copy_and_resolve_references()
             apply_overrides(cfg, overrides, source="sweep")
@@ -136,15 +136,9 @@ def main(argv=None):
             logs = grasping.run_grasp_trials(cfg, {method: runner}, references)
             for p, row in successes(logs, method, plates, objects).items():
                 total[p] = [a + b for a, b in zip(total[p], row)]
-            for lg in logs:
-                md = lg.trial.metadata
-                outcomes[(seed, md["plate"], int(md["object"]), int(md["repeat"]))] = bool(lg.outcome.success)
+            outcomes.update(grasping.trial_outcomes(logs, method))
         return total, outcomes
 
-    def paired(a, b):
-        """Exact McNemar test of two runs' outcomes on their shared trials."""
-        keys = sorted(set(a) & set(b))
-        return stats.paired_test([a[k] for k in keys], [b[k] for k in keys], where="grasp_study")
 
     results = {"seeds": seeds, "trials_per_seed": int(args.trials), "objects": objects, "plates": plates,
                "baselines": {}, "cells": []}
@@ -157,9 +151,9 @@ def main(argv=None):
         diffs = {b: min(x - y for p in plates for x, y in zip(table[p], results["baselines"][b][p]))
                  for b in baselines}
         # Paired on the same trials: against each baseline and against the sweep's first cell.
-        against = {b: paired(outcomes, o) for b, o in baseline_outcomes.items()}
-        if first is not None:
-            against["first cell"] = paired(outcomes, first)
+        others = dict(baseline_outcomes, **({"first cell": first} if first is not None else {}))
+        against = {k: t for k, o in others.items()
+                   if (t := stats.paired_by_trial(outcomes, o, where="grasp_study")) is not None}
         first = outcomes if first is None else first
         cell = {"overrides": overrides, "successes": table, "total": _total(table), "worst_cell_vs": diffs,
                 "paired": {k: t._asdict() for k, t in against.items()}}

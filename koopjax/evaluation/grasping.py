@@ -323,7 +323,7 @@ def find_paper_reference(config=None):
     return paper_reference_file(explicit or None)
 
 
-def _outcomes(logs, method: str) -> dict:
+def trial_outcomes(logs, method: str) -> dict:
     """``{(plate, object, trial seed, repeat): success}`` of one method's trials.
 
     The trial seed and the repeat identify a trial across methods (:func:`trial_seed`), so
@@ -367,7 +367,7 @@ def success_table(logs, config) -> dict:
     out = {"objects": objects, "plates": plates, "trials": int(config.trials), "n_t": int(config.mpc.n_t),
            "horizon": int(config.mpc.horizon), "methods": {}, "counts": {}, "intervals": {}}
     methods = method_names(config)
-    outcomes = {m: _outcomes(logs, m) for m in methods}
+    outcomes = {m: trial_outcomes(logs, m) for m in methods}
     for method in methods:
         rows, counts, intervals = {}, {}, {}
         for plate in plates:
@@ -383,10 +383,8 @@ def success_table(logs, config) -> dict:
     out["paired"] = []
     for i, a in enumerate(methods):
         for b in methods[i + 1:]:
-            shared = sorted(set(outcomes[a]) & set(outcomes[b]))
-            if shared:
-                test = stats.paired_test([outcomes[a][t] for t in shared], [outcomes[b][t] for t in shared],
-                                         where=f"success_table ({a} against {b})")
+            test = stats.paired_by_trial(outcomes[a], outcomes[b], where=f"success_table ({a} against {b})")
+            if test is not None:
                 out["paired"].append({"a": a, "b": b, **test._asdict()})
     path = find_paper_reference(config)
     out["paper"], out["paper_source"], out["vs_paper"] = None, "not found (set --config.paper_reference)", None

@@ -159,6 +159,23 @@ def paired_test(a, b, *, where: str = "paired_test") -> PairedTest:
     return PairedTest(int(np.sum(a & b)), a_only, b_only, int(np.sum(~a & ~b)), mcnemar_exact(a_only, b_only))
 
 
+def paired_by_trial(a: dict, b: dict, *, where: str = "paired_by_trial") -> PairedTest | None:
+    """:func:`paired_test` of two ``{trial key: success}`` maps on the trials both hold.
+
+    Args:
+      a: the first method's outcome per trial (any hashable key).
+      b: the second method's, keyed the same way.
+      where: names the caller in error messages.
+
+    Returns:
+      :class:`PairedTest`, or None when the two share no trial.
+    """
+    shared = [k for k in a if k in b]
+    if not shared:
+        return None
+    return paired_test([a[k] for k in shared], [b[k] for k in shared], where=where)
+
+
 def fisher_exact(k1, n1, k2, n2) -> float:
     """Two-sided Fisher exact p-value of ``k1`` of ``n1`` against ``k2`` of ``n2``.
 

@@ -45,6 +45,14 @@ def test_paired_test_counts_each_kind_of_trial():
     assert same.p_value == 1.0 and same.a_only == same.b_only == 0
 
 
+def test_paired_by_trial_uses_the_shared_trials_only():
+    a = {("s", 1, 7, 0): True, ("s", 1, 7, 1): True, ("s", 1, 7, 2): False, ("s", 2, 9, 0): True}
+    b = {("s", 1, 7, 2): True, ("s", 1, 7, 1): False, ("s", 1, 7, 0): True}     # other order, one trial fewer
+    t = stats.paired_by_trial(a, b)
+    assert (t.both, t.a_only, t.b_only, t.neither, t.trials) == (1, 1, 1, 0, 3)
+    assert stats.paired_by_trial(a, {("x", 0, 0, 0): True}) is None
+
+
 def test_fisher_exact_matches_scipy():
     rng = np.random.default_rng(7)
     cases = [(8, 10, 10, 10), (0, 10, 10, 10), (10, 10, 10, 10), (0, 1, 0, 1), (3, 10, 9, 10), (5, 10, 5, 10)]
